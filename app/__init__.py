@@ -1,0 +1,1 @@
+"""The running console: settings, CLI, real-time loop, runs, storage, API, live view, analysis."""

@@ -1,0 +1,131 @@
+"""The three force controllers of the paper (Sec. III): FB only, 2-DOF, and 2-DOF with MEC.
+
+All three share one interface: `reset(x_p0, f0)` fixes the zero reference (the piezo position
+and force at the start of a test), `step(f_cmd, f_res, x_p_res)` takes this tick's force
+command and measurements [N, m] and returns the piezo position command [m]. The internals of
+the last step (`x_ff`, `x_fb`, `f_cmp`, `f_hat`) stay readable as attributes for logging.
+
+The model inside works in deviations from the reference, so a test may start from any preload
+and piezo position:
+
+    x_p^cmd = x_p0 + x_ff + x_fb                                           (eq. 4)
+    x_ff    = (1/K_c^nom + G_f^nom) (f_cmd − f0 + f_cmp)                   (eq. 5–7)
+    f_cmp   = f_hat − (f_res − f0)                                         (eq. 8)
+    f_hat   = K_c^nom / (1 + K_c^nom G_f^nom) (x_p_res − x_p0)             (eq. 9)
+    x_fb    = C_FB (f_cmd − f_res)                                         (eq. 10)
+
+"FB only" keeps eq. 10 alone; "2-DOF" drops the MEC (f_cmp = 0).
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+from .lti import DiscreteSS, Filter2, zoh
+from .params import ControllerKind, ControllerSettings, NominalModel
+from .pi import PI
+
+
+def feedforward_tf(nom: NominalModel) -> tuple[list[float], list[float]]:
+    """(num, den) of the FF inverse model 1/K_c + G_f = (M s² + D s + K + K_c) / (K_c (M s² + D s + K)), [m/N]."""
+    m, d, k, kc = nom.mf_kg, nom.df_ns_per_m, nom.kf_n_per_m, nom.kc_n_per_m
+    return [m, d, k + kc], [kc * m, kc * d, kc * k]
+
+
+def estimator_tf(nom: NominalModel) -> tuple[list[float], list[float]]:
+    """(num, den) of the force estimator K_c / (1 + K_c G_f) = K_c (M s² + D s + K) / (M s² + D s + K + K_c), [N/m]."""
+    m, d, k, kc = nom.mf_kg, nom.df_ns_per_m, nom.kf_n_per_m, nom.kc_n_per_m
+    return [kc * m, kc * d, kc * k], [m, d, k + kc]
+
+
+def discretise_feedforward(nom: NominalModel, period_s: float) -> DiscreteSS:
+    """ZOH discretisation of the FF inverse model (eq. 5–7)."""
+    return zoh(*feedforward_tf(nom), period_s)
+
+
+def discretise_estimator(nom: NominalModel, period_s: float) -> DiscreteSS:
+    """ZOH discretisation of the force estimator of eq. 9."""
+    return zoh(*estimator_tf(nom), period_s)
+
+
+class ForceController(Protocol):
+    """What the loop needs from a force controller."""
+
+    kind: ControllerKind
+    x_ff: float
+    x_fb: float
+    f_cmp: float
+    f_hat: float
+
+    def reset(self, x_p0: float, f0: float) -> None: ...
+
+    def step(self, f_cmd: float, f_res: float, x_p_res: float) -> float: ...
+
+
+class TwoDofController:
+    """2-DOF force controller; with `mec=True` it adds the modeling error compensator."""
+
+    def __init__(
+        self,
+        settings: ControllerSettings,
+        period_s: float,
+        x_min_m: float,
+        x_max_m: float,
+    ) -> None:
+        if not x_min_m < x_max_m:
+            raise ValueError("x_min_m must be below x_max_m")
+        self.kind = settings.kind
+        self.settings = settings
+        self.period_s = period_s
+        self.x_min = x_min_m
+        self.x_max = x_max_m
+        self.use_ff = settings.kind is not ControllerKind.FB
+        self.use_mec = settings.kind is ControllerKind.TWO_DOF_MEC
+        self.pi = PI(settings.gains.kp_m_per_n, settings.gains.ki_m_per_n_s, period_s)
+        self.ff = Filter2(discretise_feedforward(settings.nominal, period_s))
+        self.estimator = Filter2(discretise_estimator(settings.nominal, period_s))
+        self.x_p0 = 0.0
+        self.f0 = 0.0
+        self.x_ff = 0.0
+        self.x_fb = 0.0
+        self.f_cmp = 0.0
+        self.f_hat = 0.0
+
+    def reset(self, x_p0: float, f0: float) -> None:
+        """Start a test from rest at piezo position x_p0 [m] and force f0 [N]."""
+        self.x_p0 = x_p0
+        self.f0 = f0
+        self.pi.reset()
+        self.ff.reset()
+        self.estimator.reset()
+        self.x_ff = self.x_fb = self.f_cmp = self.f_hat = 0.0
+
+    def step(self, f_cmd: float, f_res: float, x_p_res: float) -> float:
+        """Piezo position command [m] for this tick."""
+        x_p0 = self.x_p0
+        if self.use_mec:
+            f_hat = self.estimator.step(x_p_res - x_p0)
+            f_cmp = f_hat - (f_res - self.f0)
+            self.f_hat = f_hat
+            self.f_cmp = f_cmp
+        else:
+            f_cmp = 0.0
+        x_ff = self.ff.step(f_cmd - self.f0 + f_cmp) if self.use_ff else 0.0
+        base = x_p0 + x_ff
+        x_fb = self.pi.step(f_cmd - f_res, self.x_min - base, self.x_max - base)
+        self.x_ff = x_ff
+        self.x_fb = x_fb
+        x = base + x_fb
+        # The PI clamp already keeps x in range unless x_ff alone leaves it.
+        if x > self.x_max:
+            return self.x_max
+        if x < self.x_min:
+            return self.x_min
+        return x
+
+
+def build_controller(
+    settings: ControllerSettings, period_s: float, x_min_m: float, x_max_m: float
+) -> TwoDofController:
+    """One of the three controllers, by `settings.kind`."""
+    return TwoDofController(settings, period_s, x_min_m, x_max_m)

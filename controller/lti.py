@@ -1,0 +1,104 @@
+"""Discrete linear filters for the control law, discretised once from continuous transfer functions.
+
+Every continuous filter of the law (the feed-forward inverse model of eq. 5–7 and the force
+estimator of eq. 9) is biproper and of order two. It is converted once, at construction, to a
+zero-order-hold (ZOH) state-space realisation; each tick then costs a handful of float
+operations. ZOH keeps the DC gain exactly and maps every continuous pole p to exp(p·Ts), which
+matters here: the nominal fibril's fast pole sits near −5000 rad/s, where Tustin would fold it
+to a ringing pole near z = −0.43 at 1 kHz.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import signal
+
+
+@dataclass(frozen=True)
+class DiscreteSS:
+    """A discrete state-space realisation x[k+1] = A x[k] + B u[k], y[k] = C x[k] + D u[k]."""
+
+    a: NDArray[np.float64]
+    b: NDArray[np.float64]
+    c: NDArray[np.float64]
+    d: float
+    period_s: float
+
+    @property
+    def poles(self) -> NDArray[np.complex128]:
+        """Eigenvalues of A (the z-plane poles)."""
+        return np.linalg.eigvals(self.a).astype(np.complex128)
+
+    @property
+    def dc_gain(self) -> float:
+        """Steady-state gain C (I − A)⁻¹ B + D."""
+        n = self.a.shape[0]
+        if n == 0:
+            return self.d
+        return float(self.c @ np.linalg.solve(np.eye(n) - self.a, self.b) + self.d)
+
+
+def zoh(num: Sequence[float], den: Sequence[float], period_s: float) -> DiscreteSS:
+    """ZOH-discretise the proper transfer function num(s)/den(s) (highest power first)."""
+    if period_s <= 0:
+        raise ValueError("period_s must be positive")
+    a, b, c, d = signal.tf2ss(np.asarray(num, float), np.asarray(den, float))
+    n = a.shape[0]
+    if n == 0:
+        return DiscreteSS(np.zeros((0, 0)), np.zeros(0), np.zeros(0), float(np.squeeze(d)), period_s)
+    ad, bd, cd, dd, _ = signal.cont2discrete((a, b, c, d), period_s, method="zoh")
+    return DiscreteSS(
+        np.asarray(ad, float), np.asarray(bd, float).ravel(), np.asarray(cd, float).ravel(),
+        float(np.squeeze(dd)), period_s,
+    )
+
+
+class Filter2:
+    """Runs a discrete realisation of order ≤ 2 on plain floats, keeping its state between ticks.
+
+    Plain float arithmetic rather than numpy: at two states a numpy matrix product costs more
+    in call overhead than the whole update.
+    """
+
+    __slots__ = ("_a11", "_a12", "_a21", "_a22", "_b1", "_b2", "_c1", "_c2", "_d", "_x1", "_x2", "ss")
+
+    def __init__(self, ss: DiscreteSS) -> None:
+        n = ss.a.shape[0]
+        if n > 2:
+            raise ValueError(f"Filter2 runs order ≤ 2, got {n}")
+        a = np.zeros((2, 2))
+        b = np.zeros(2)
+        c = np.zeros(2)
+        a[:n, :n] = ss.a
+        b[:n] = ss.b
+        c[:n] = ss.c
+        self.ss = ss
+        self._a11, self._a12, self._a21, self._a22 = (float(v) for v in a.ravel())
+        self._b1, self._b2 = float(b[0]), float(b[1])
+        self._c1, self._c2 = float(c[0]), float(c[1])
+        self._d = float(ss.d)
+        self._x1 = 0.0
+        self._x2 = 0.0
+
+    def reset(self, u0: float = 0.0) -> None:
+        """Put the filter in the steady state for a constant input u0."""
+        if u0 == 0.0 or self.ss.a.shape[0] == 0:
+            self._x1 = self._x2 = 0.0
+            return
+        n = self.ss.a.shape[0]
+        x = np.linalg.solve(np.eye(n) - self.ss.a, self.ss.b * u0)
+        self._x1 = float(x[0])
+        self._x2 = float(x[1]) if n > 1 else 0.0
+
+    def step(self, u: float) -> float:
+        """Output for input u at this tick, then advance the state one period."""
+        x1 = self._x1
+        x2 = self._x2
+        y = self._c1 * x1 + self._c2 * x2 + self._d * u
+        self._x1 = self._a11 * x1 + self._a12 * x2 + self._b1 * u
+        self._x2 = self._a21 * x1 + self._a22 * x2 + self._b2 * u
+        return y

@@ -1,0 +1,56 @@
+"""The `Rig` contract: what the console needs from any tensile rig, real or simulated.
+
+A rig reads the cantilever force and the piezo position, takes a piezo position command, and
+knows its limits. `open()` connects, `stop()` holds the piezo where it is (safe to call twice),
+`close()` disconnects; nothing happens in `__init__`. All values are SI (N, m, s).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class RigError(RuntimeError):
+    """A fault the rig reports (link lost, controller error, value out of range)."""
+
+
+class RigLimits(BaseModel):
+    """Hard limits of a rig."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    x_min_m: float = Field(0.0, description="lowest piezo position command [m]")
+    x_max_m: float = Field(100e-6, description="highest piezo position command [m]")
+    force_max_n: float = Field(20e-6, gt=0, description="largest force the sensor measures [N]")
+
+
+@runtime_checkable
+class Rig(Protocol):
+    """A tensile rig: piezo actuator plus cantilever force sensor."""
+
+    backend: str
+    limits: RigLimits
+    period_s: float
+    virtual_time: bool
+    """True when the rig's physics advance by one period per `command()` (the twin), so
+    lateness of the loop cannot corrupt the result."""
+
+    def open(self) -> None:
+        """Connect and get ready to be read and commanded."""
+
+    def read(self) -> tuple[float, float]:
+        """(force [N], piezo position [m]) measured now."""
+
+    def command(self, x_p_m: float) -> None:
+        """Command the piezo to a position [m] (clamped to the travel limits)."""
+
+    def stop(self) -> None:
+        """Hold the piezo where it is; idempotent."""
+
+    def close(self) -> None:
+        """Release the rig; idempotent."""
+
+    def describe(self) -> dict[str, Any]:
+        """What a run stores about the rig it ran on (backend, limits, model or calibration)."""

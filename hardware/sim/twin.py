@@ -1,0 +1,167 @@
+"""The simulated twin: a physical model of the rig behind the same `Rig` contract as hardware.
+
+Physics advance by exactly one period per `command()` (virtual time), so a late tick of the
+loop never corrupts a simulated result. The sensors add Gaussian noise and ADC quantisation;
+the piezo command is clamped to its travel. Deterministic for a given seed.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Protocol
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from ..rig import RigLimits
+from .paper_plant import LinearFibrilParams, PaperPlant, PiezoParams
+
+_NOISE_BLOCK = 1024
+
+
+class SensorParams(BaseModel):
+    """Force and position sensors: white Gaussian noise, then uniform ADC quantisation."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    force_noise_n: float = Field(3e-9, ge=0, le=1e-6, description="force noise standard deviation [N]")
+    force_lsb_n: float = Field(0.5e-9, ge=0, le=1e-6, description="force ADC step [N] (0 = none)")
+    position_noise_m: float = Field(0.3e-9, ge=0, le=1e-6, description="piezo position noise standard deviation [m]")
+    position_lsb_m: float = Field(100e-6 / 2**18, ge=0, le=1e-6, description="position ADC step [m] (0 = none)")
+
+
+class TwinParams(BaseModel):
+    """Everything that defines the twin (stored in each run's rig snapshot)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    period_s: float = Field(1e-3, gt=0, le=0.1, description="physics step = loop period [s]")
+    kc_n_per_m: float = Field(5.0, gt=0, le=1e3, description="true cantilever spring constant [N/m]")
+    piezo: PiezoParams = PiezoParams()
+    fibril: LinearFibrilParams = LinearFibrilParams()
+    model_error: float = Field(0.0, ge=-0.9, le=10.0, description="true fibril = fibril × (1 + model_error)")
+    sensors: SensorParams = SensorParams()
+    limits: RigLimits = RigLimits()
+    slack_position_m: float = Field(10e-6, ge=0, le=100e-6, description="piezo position where the fibril is just taut [m]")
+    seed: int = Field(0, ge=0, description="noise seed")
+
+
+class Plant(Protocol):
+    """True mechanical state of a simulated rig."""
+
+    @property
+    def x_p_m(self) -> float: ...
+
+    @property
+    def force_n(self) -> float: ...
+
+    def reset(self, x_p_m: float) -> None: ...
+
+    def advance(self, command_m: float) -> None: ...
+
+
+def _quantise(value: float, lsb: float) -> float:
+    return math.floor(value / lsb + 0.5) * lsb if lsb > 0 else value
+
+
+class SimulatedRig:
+    """The twin: paper plant (or another `Plant`), noisy quantised sensors, travel limits."""
+
+    backend = "sim"
+    virtual_time = True
+
+    def __init__(self, params: TwinParams | None = None, plant: Plant | None = None) -> None:
+        self.params = params or TwinParams()
+        self.limits = self.params.limits
+        self.period_s = self.params.period_s
+        self._plant_override = plant
+        self.plant: Plant | None = None
+        self._opened = False
+        self._held = False
+        self._last_command = 0.0
+        self.ticks = 0
+
+    # -- Rig contract ---------------------------------------------------------------------
+    def open(self) -> None:
+        """Build the plant at rest at the slack position and seed the noise."""
+        p = self.params
+        self.plant = self._plant_override or PaperPlant(
+            p.piezo, p.fibril.with_error(p.model_error), p.kc_n_per_m, p.period_s, p.slack_position_m
+        )
+        self.plant.reset(p.slack_position_m)
+        self._rng = np.random.default_rng(p.seed)
+        self._noise = np.empty((2, _NOISE_BLOCK))
+        self._refill()
+        self._last_command = self.plant.x_p_m
+        self._held = False
+        self._opened = True
+        self.ticks = 0
+
+    def _refill(self) -> None:
+        self._rng.standard_normal(out=self._noise)
+        s = self.params.sensors
+        self._fn = (self._noise[0] * s.force_noise_n).tolist()
+        self._xn = (self._noise[1] * s.position_noise_m).tolist()
+        self._ni = 0
+
+    def read(self) -> tuple[float, float]:
+        """Measured (force [N], piezo position [m]) of the present state."""
+        plant = self.plant
+        if plant is None:
+            raise RuntimeError("rig not open")
+        i = self._ni
+        if i >= _NOISE_BLOCK:
+            self._refill()
+            i = 0
+        self._ni = i + 1
+        s = self.params.sensors
+        f = _quantise(plant.force_n + self._fn[i], s.force_lsb_n)
+        x = _quantise(plant.x_p_m + self._xn[i], s.position_lsb_m)
+        return f, x
+
+    def command(self, x_p_m: float) -> None:
+        """Hold x_p_m (clamped to the travel; ignored while stopped) for one period."""
+        plant = self.plant
+        if plant is None:
+            raise RuntimeError("rig not open")
+        if self._held:
+            x_p_m = self._last_command
+        elif x_p_m != x_p_m:  # NaN never reaches the piezo
+            x_p_m = self._last_command
+        else:
+            lim = self.limits
+            x_p_m = lim.x_min_m if x_p_m < lim.x_min_m else lim.x_max_m if x_p_m > lim.x_max_m else x_p_m
+        self._last_command = x_p_m
+        plant.advance(x_p_m)
+        self.ticks += 1
+
+    def stop(self) -> None:
+        """Hold the piezo at its last command from now on (until `rearm()`)."""
+        self._held = True
+
+    def rearm(self) -> None:
+        """Accept commands again after `stop()`."""
+        self._held = False
+
+    @property
+    def held(self) -> bool:
+        return self._held
+
+    def close(self) -> None:
+        self._held = True
+        self._opened = False
+
+    def describe(self) -> dict[str, Any]:
+        return {"backend": self.backend, "twin": self.params.model_dump(mode="json")}
+
+    # -- twin extras ----------------------------------------------------------------------
+    @property
+    def true_force_n(self) -> float:
+        """Force without sensor noise (for tests and the 3D view)."""
+        assert self.plant is not None
+        return self.plant.force_n
+
+    @property
+    def true_position_m(self) -> float:
+        assert self.plant is not None
+        return self.plant.x_p_m
