@@ -1,0 +1,70 @@
+"""The console's settings: one class, read from `FIBRIL_*` environment variables, reached through `get_settings()`."""
+
+from __future__ import annotations
+
+import ipaddress
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class SettingsError(ValueError):
+    """Settings that are missing or unsafe; the console refuses to start."""
+
+
+def is_loopback(host: str) -> bool:
+    """True for localhost and loopback addresses."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class Settings(BaseSettings):
+    """Console settings (SI units)."""
+
+    model_config = SettingsConfigDict(env_prefix="FIBRIL_", extra="ignore")
+
+    host: str = Field("127.0.0.1", description="address the HTTP server binds")
+    port: int = Field(8000, ge=0, le=65535, description="HTTP port (0 = any free port)")
+    data_dir: Path = Field(Path("fibril-data"), description="directory for the SQLite database and exports")
+    database_url: str | None = Field(None, description="SQLAlchemy URL; default a SQLite file in data_dir")
+    rig_backend: Literal["sim", "gcs", "daq"] = Field("sim", description="rig backend")
+    loop_period_s: float = Field(1e-3, ge=2e-4, le=0.1, description="control loop period [s]")
+    api_token: str | None = Field(None, min_length=8, description="bearer token required for mutating requests and websockets")
+    ws_frame_hz: float = Field(25.0, ge=1, le=100, description="live websocket frames per second")
+    ws_client_queue: int = Field(64, ge=2, le=10_000, description="frames buffered per websocket client before it is skipped")
+    writer_interval_s: float = Field(0.1, gt=0, le=0.2, description="how often ticks are flushed to the database [s]")
+    ring_seconds: float = Field(120.0, ge=10, le=3600, description="ring buffer length [s of ticks]")
+    realtime_priority: bool = Field(True, description="ask for SCHED_FIFO for the loop thread")
+    viser_enabled: bool = Field(True, description="serve the live 3D rig view")
+    viser_host: str = Field("127.0.0.1", description="address the 3D view binds")
+    viser_port: int = Field(8081, ge=0, le=65535, description="port of the 3D view (0 = any free port)")
+    twin_seed: int = Field(0, ge=0, description="noise seed of the simulated twin")
+
+    @model_validator(mode="after")
+    def _safe_bind(self) -> Settings:
+        if not is_loopback(self.host) and not self.api_token:
+            raise SettingsError(
+                f"refusing to bind {self.host}: a non-loopback address needs FIBRIL_API_TOKEN set "
+                "(at least 8 characters), or bind 127.0.0.1"
+            )
+        return self
+
+    @property
+    def resolved_database_url(self) -> str:
+        """The database URL in force."""
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / 'fibril.sqlite').resolve()}"
+
+
+@lru_cache
+def get_settings() -> Settings:
+    """Settings from the environment (cached)."""
+    return Settings()

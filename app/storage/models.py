@@ -1,0 +1,131 @@
+"""SQLAlchemy 2 models of the sample database (SI units in every column).
+
+The schema is created and evolved by the Alembic revisions in `migrations/`, never by
+`create_all`; a test compares the two.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime, timezone
+from typing import Any
+
+from sqlalchemy import JSON, MetaData, DateTime, Float, ForeignKey, Index, Integer, LargeBinary, String, Text, UniqueConstraint
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+
+def utcnow() -> datetime:
+    """Timezone-aware now in UTC."""
+    return datetime.now(timezone.utc)
+
+
+class Base(DeclarativeBase):
+    """Declarative base with a naming convention so constraints have stable names on every backend."""
+
+    metadata = MetaData(naming_convention={
+        "ix": "ix_%(column_0_label)s",
+        "uq": "uq_%(table_name)s_%(column_0_name)s",
+        "ck": "ck_%(table_name)s_%(constraint_name)s",
+        "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+        "pk": "pk_%(table_name)s",
+    })
+
+
+class Sample(Base):
+    """A fibril specimen with its metadata and the length measured under the microscope."""
+
+    __tablename__ = "samples"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    label: Mapped[str] = mapped_column(String(200), unique=True)
+    species: Mapped[str | None] = mapped_column(String(200), index=True)
+    tissue: Mapped[str | None] = mapped_column(String(200), index=True)
+    donor_age: Mapped[str | None] = mapped_column(String(100))
+    diameter_m: Mapped[float | None] = mapped_column(Float)
+    length_m: Mapped[float | None] = mapped_column(Float)
+    notes: Mapped[str | None] = mapped_column(Text)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow, onupdate=utcnow)
+
+    runs: Mapped[list[Run]] = relationship(back_populates="sample", order_by="Run.id")
+
+
+class SavedProtocol(Base):
+    """A named protocol template (the validated document, as the API takes it)."""
+
+    __tablename__ = "protocols"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(200), unique=True)
+    kind: Mapped[str] = mapped_column(String(20))
+    document: Mapped[dict[str, Any]] = mapped_column(JSON)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow, onupdate=utcnow)
+
+
+class Run(Base):
+    """One test on one sample, with everything needed to reproduce it from the database alone."""
+
+    __tablename__ = "runs"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    sample_id: Mapped[int] = mapped_column(ForeignKey("samples.id", ondelete="RESTRICT"), index=True)
+    kind: Mapped[str] = mapped_column(String(20), index=True)
+    status: Mapped[str] = mapped_column(String(20), index=True)
+    outcome: Mapped[str | None] = mapped_column(String(40))
+    controller_kind: Mapped[str] = mapped_column(String(20))
+    protocol: Mapped[dict[str, Any]] = mapped_column(JSON)
+    controller: Mapped[dict[str, Any]] = mapped_column(JSON)
+    rig: Mapped[dict[str, Any]] = mapped_column(JSON)
+    sample_snapshot: Mapped[dict[str, Any]] = mapped_column(JSON)
+    columns: Mapped[list[str]] = mapped_column(JSON)
+    period_s: Mapped[float] = mapped_column(Float)
+    expected_ticks: Mapped[int] = mapped_column(Integer)
+    stored_ticks: Mapped[int] = mapped_column(Integer, default=0)
+    results: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    timing: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    failure_reason: Mapped[str | None] = mapped_column(Text)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    started_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    ended_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+
+    sample: Mapped[Sample] = relationship(back_populates="runs")
+    chunks: Mapped[list[RunChunk]] = relationship(
+        back_populates="run", order_by="RunChunk.seq0", cascade="all, delete-orphan", passive_deletes=True
+    )
+    events: Mapped[list[RunEvent]] = relationship(
+        back_populates="run", order_by="RunEvent.id", cascade="all, delete-orphan", passive_deletes=True
+    )
+
+
+class RunChunk(Base):
+    """A packed block of consecutive ticks of a run: rows from `seq0` to `seq0 + n − 1`."""
+
+    __tablename__ = "run_chunks"
+    __table_args__ = (UniqueConstraint("run_id", "seq0", name="uq_run_chunks_run_id_seq0"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
+    seq0: Mapped[int] = mapped_column(Integer)
+    n: Mapped[int] = mapped_column(Integer)
+    data: Mapped[bytes] = mapped_column(LargeBinary)
+
+    run: Mapped[Run] = relationship(back_populates="chunks")
+
+
+class RunEvent(Base):
+    """Something that happened during a run (start, end, limit hit, rupture, abort), at a tick."""
+
+    __tablename__ = "run_events"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    seq: Mapped[int | None] = mapped_column(Integer)
+    kind: Mapped[str] = mapped_column(String(40))
+    message: Mapped[str] = mapped_column(Text, default="")
+    data: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+    run: Mapped[Run] = relationship(back_populates="events")
+
+
+Index("ix_runs_sample_kind", Run.sample_id, Run.kind)
