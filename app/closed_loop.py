@@ -46,12 +46,14 @@ class ClosedLoop:
         self.k = 0
         self.x_p0 = 0.0
         self.f0 = 0.0
+        self.last_command = float("nan")
 
     def start(self) -> None:
         """Take the zero reference from the rig at rest and reset the controller to it."""
         f0, x0 = self.rig.read()
         self.f0, self.x_p0 = f0, x0
         self.controller.reset(x0, f0)
+        self.last_command = x0
         self._inv_kc = 1.0 / self.strain.kc_n_per_m
         self._inv_l0 = 1.0 / self.strain.length_m
         self._strain0 = x0 - f0 * self._inv_kc
@@ -70,6 +72,7 @@ class ClosedLoop:
         ctrl = self.controller
         u = ctrl.step(f_cmd, f, x)
         self.rig.command(u)
+        self.last_command = u
         ring = self.ring
         seq = ring.head
         base = (seq % ring.capacity) * NCOL

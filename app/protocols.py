@@ -1,0 +1,158 @@
+"""Test protocols as typed documents (display units at this edge, µN and s), turned into SI force programs.
+
+A protocol is a pydantic model discriminated by `kind`. Static bounds live on the fields; the
+bounds that depend on the rig (its force limit, the loop period) are checked by `check_for_rig`,
+which names the offending field the way FastAPI does.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, model_validator
+
+from controller import Program, commands
+
+UN = 1e-6
+MAX_DURATION_S = 24 * 3600.0
+
+
+class ProtocolError(ValueError):
+    """A protocol the rig cannot run; `loc` names the field."""
+
+    def __init__(self, loc: tuple[str | int, ...], message: str) -> None:
+        super().__init__(message)
+        self.loc = loc
+        self.message = message
+
+
+class _Base(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    force_limit_uN: float | None = Field(
+        None, gt=0, le=1000, description="tighter force limit for this run [µN] (default: the rig's)"
+    )
+
+
+class StepProtocol(_Base):
+    """The paper's experiment: hold a preload, then a force step, then hold."""
+
+    kind: Literal["step"] = "step"
+    preload_uN: float = Field(0.0, ge=0, le=1000, description="force held before the step [µN]")
+    step_uN: float = Field(0.5, ge=-1000, le=1000, description="size of the force step [µN]")
+    step_at_s: float = Field(2.0, ge=0, le=MAX_DURATION_S, description="time of the step from the start [s]")
+    duration_s: float = Field(4.0, gt=0, le=MAX_DURATION_S, description="length of the whole test [s]")
+
+    @model_validator(mode="after")
+    def _order(self) -> StepProtocol:
+        if self.step_at_s >= self.duration_s:
+            raise ValueError("step_at_s must be before duration_s")
+        if self.preload_uN + self.step_uN < 0:
+            raise ValueError("preload_uN + step_uN must not be negative (a fibril cannot be pushed)")
+        return self
+
+    def program(self) -> Program:
+        return commands.step(self.preload_uN * UN, self.step_uN * UN, self.step_at_s, self.duration_s)
+
+    def peak_force_uN(self) -> float:
+        return max(self.preload_uN, self.preload_uN + self.step_uN)
+
+
+class CreepProtocol(_Base):
+    """Preload, a fast ramp to the hold force, a long hold, then optionally release and recover."""
+
+    kind: Literal["creep"] = "creep"
+    preload_uN: float = Field(0.1, ge=0, le=1000, description="preload force [µN]")
+    preload_s: float = Field(1.0, ge=0, le=MAX_DURATION_S, description="time at the preload before loading [s]")
+    hold_uN: float = Field(1.0, gt=0, le=1000, description="creep hold force [µN]")
+    ramp_s: float = Field(0.05, ge=0, le=600, description="loading ramp time [s]")
+    hold_s: float = Field(60.0, gt=0, le=MAX_DURATION_S, description="hold time [s]")
+    recovery_s: float = Field(0.0, ge=0, le=MAX_DURATION_S, description="recovery time at the preload after release (0 = none) [s]")
+
+    def program(self) -> Program:
+        return commands.creep(self.preload_uN * UN, self.preload_s, self.hold_uN * UN, self.ramp_s,
+                              self.hold_s, self.recovery_s)
+
+    def peak_force_uN(self) -> float:
+        return max(self.preload_uN, self.hold_uN)
+
+
+class DmaProtocol(_Base):
+    """Sinusoidal force about a mean preload at one or several frequencies (dynamic mechanical analysis)."""
+
+    kind: Literal["dma"] = "dma"
+    mean_uN: float = Field(1.0, gt=0, le=1000, description="mean force [µN]")
+    amplitude_uN: float = Field(0.2, gt=0, le=1000, description="force amplitude [µN] (at most the mean, so the fibril stays taut)")
+    frequencies_hz: list[Annotated[float, Field(gt=0, le=500)]] = Field(
+        default_factory=lambda: [0.5, 1.0, 2.0], min_length=1, max_length=20, description="frequencies [Hz], in order"
+    )
+    cycles: int = Field(10, ge=4, le=10_000, description="cycles per frequency (the analysis discards the first 3)")
+    preload_s: float = Field(2.0, ge=0, le=MAX_DURATION_S, description="hold at the mean force before the first frequency [s]")
+    rest_s: float = Field(0.0, ge=0, le=3600, description="hold at the mean between frequencies [s]")
+
+    @model_validator(mode="after")
+    def _taut(self) -> DmaProtocol:
+        if self.amplitude_uN > self.mean_uN:
+            raise ValueError("amplitude_uN must not exceed mean_uN (the fibril would go slack)")
+        total = self.preload_s + sum(self.cycles / f for f in self.frequencies_hz) + self.rest_s * (len(self.frequencies_hz) - 1)
+        if total > MAX_DURATION_S:
+            raise ValueError(f"the test would last {total:.0f} s, more than {MAX_DURATION_S:.0f} s")
+        return self
+
+    def program(self) -> Program:
+        return commands.sine(self.mean_uN * UN, self.amplitude_uN * UN, self.frequencies_hz, self.cycles,
+                             self.preload_s, self.rest_s)
+
+    def peak_force_uN(self) -> float:
+        return self.mean_uN + self.amplitude_uN
+
+
+class RampProtocol(_Base):
+    """Hold a start force, then ramp at a constant rate to an end force (or until the fibril ruptures)."""
+
+    kind: Literal["ramp"] = "ramp"
+    start_uN: float = Field(0.0, ge=0, le=1000, description="start force [µN]")
+    preload_s: float = Field(1.0, ge=0, le=MAX_DURATION_S, description="hold at the start force [s]")
+    rate_uN_per_s: float = Field(0.1, gt=0, le=1000, description="loading rate [µN/s]")
+    end_uN: float = Field(2.0, gt=0, le=1000, description="end force (ceiling for a ramp to rupture) [µN]")
+
+    @model_validator(mode="after")
+    def _order(self) -> RampProtocol:
+        if self.end_uN <= self.start_uN:
+            raise ValueError("end_uN must be above start_uN")
+        if (self.end_uN - self.start_uN) / self.rate_uN_per_s + self.preload_s > MAX_DURATION_S:
+            raise ValueError("the ramp would last longer than 24 h")
+        return self
+
+    def program(self) -> Program:
+        return commands.ramp(self.start_uN * UN, self.rate_uN_per_s * UN, self.end_uN * UN, self.preload_s)
+
+    def peak_force_uN(self) -> float:
+        return self.end_uN
+
+
+Protocol = Annotated[StepProtocol | CreepProtocol | DmaProtocol | RampProtocol, Field(discriminator="kind")]
+protocol_adapter: TypeAdapter[StepProtocol | CreepProtocol | DmaProtocol | RampProtocol] = TypeAdapter(Protocol)
+
+AnyProtocol = StepProtocol | CreepProtocol | DmaProtocol | RampProtocol
+
+MIN_TICKS_PER_CYCLE = 20
+
+
+def check_for_rig(p: AnyProtocol, force_max_n: float, period_s: float, loc: tuple[str | int, ...] = ("protocol",)) -> None:
+    """Raise ProtocolError if the rig cannot run `p`: forces above its limit, frequencies it cannot sample."""
+    limit_uN = force_max_n / UN
+    if p.force_limit_uN is not None and p.force_limit_uN > limit_uN:
+        raise ProtocolError(loc + ("force_limit_uN",), f"force_limit_uN {p.force_limit_uN:g} is above the rig's limit of {limit_uN:g} µN")
+    cap = min(limit_uN, p.force_limit_uN or limit_uN)
+    if p.peak_force_uN() > cap:
+        field = {"step": "step_uN", "creep": "hold_uN", "dma": "amplitude_uN", "ramp": "end_uN"}[p.kind]
+        raise ProtocolError(loc + (field,), f"the protocol reaches {p.peak_force_uN():g} µN, above the force limit of {cap:g} µN")
+    if isinstance(p, DmaProtocol):
+        f_max = 1.0 / (MIN_TICKS_PER_CYCLE * period_s)
+        for i, f in enumerate(p.frequencies_hz):
+            if f > f_max:
+                raise ProtocolError(loc + ("frequencies_hz", i),
+                                    f"{f:g} Hz gives fewer than {MIN_TICKS_PER_CYCLE} ticks per cycle at a {period_s * 1e3:g} ms loop; use at most {f_max:g} Hz")
+    if isinstance(p, (StepProtocol,)) and p.duration_s < 10 * period_s:
+        raise ProtocolError(loc + ("duration_s",), "duration_s is shorter than 10 loop periods")

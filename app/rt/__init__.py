@@ -1,0 +1,1 @@
+"""Real-time side of the console: the loop thread, the recorder, the live broadcaster."""

@@ -1,0 +1,226 @@
+"""The real-time control loop thread.
+
+Runs at a fixed period with absolute deadlines (t0 + k·T, never re-anchored to the actual
+wake-up). Each tick: read the rig, step the active test's command generator and controller,
+command the rig, append the tick to the ring. When no test runs it keeps reading the rig and
+holding the piezo, so the live view shows the force at rest.
+
+The thread talks to the rest of the console only through two deques (append and popleft are
+atomic under the GIL, so nothing here takes a lock): `commands` in, `events` out. It never
+does I/O, never waits for another thread, and allocates only small tuples.
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+from hardware import Rig
+
+from ..closed_loop import ClosedLoop
+from ..ticks import Ring
+
+SPIN_NS = 200_000
+"""The last stretch before a deadline is spun, not slept: sleep wakes up too late by up to ~100 µs."""
+
+
+class RigState(str, Enum):
+    """What the rig is doing."""
+
+    IDLE = "idle"
+    RUNNING = "running"
+    ESTOPPED = "estopped"
+    FAULT = "fault"
+
+
+@dataclass(frozen=True)
+class StartRun:
+    """Start a prepared test (built off the loop thread)."""
+
+    run_id: int
+    loop: ClosedLoop
+
+
+@dataclass(frozen=True)
+class AbortRun:
+    """End the active run as aborted."""
+
+    run_id: int
+    reason: str
+
+
+@dataclass(frozen=True)
+class EStop:
+    """Hold the piezo where it is, end any run; stay stopped until re-armed."""
+
+    reason: str = "e-stop"
+
+
+@dataclass(frozen=True)
+class Rearm:
+    """Leave the e-stopped state."""
+
+
+Command = StartRun | AbortRun | EStop | Rearm
+
+
+@dataclass(frozen=True)
+class LoopEvent:
+    """Something the loop reports: a run started or ended (with the ring position), an e-stop."""
+
+    kind: str
+    run_id: int | None
+    ring_head: int
+    tick_ns: int
+    status: str | None = None
+    reason: str | None = None
+    data: dict[str, Any] = field(default_factory=dict)
+
+
+class LoopThread(threading.Thread):
+    """The dedicated control thread."""
+
+    def __init__(self, rig: Rig, ring: Ring, period_s: float, realtime_priority: bool = True) -> None:
+        super().__init__(name="fibril-loop", daemon=True)
+        self.rig = rig
+        self.ring = ring
+        self.period_s = period_s
+        self.realtime_priority = realtime_priority
+        self.commands: deque[Command] = deque()
+        self.events: deque[LoopEvent] = deque()
+        self.state = RigState.IDLE
+        self.active_run_id: int | None = None
+        self._active: ClosedLoop | None = None
+        self.latest: tuple[float, float] = (float("nan"), float("nan"))
+        self.heartbeat_ns = 0
+        self.ticks = 0
+        self.priority: dict[str, Any] = {"requested": realtime_priority, "granted": False, "detail": "not started"}
+        self._quit = False
+        self._hold_x = float("nan")
+        self._ready = threading.Event()
+
+    # -- control from other threads --------------------------------------------------------
+    def submit(self, command: Command) -> None:
+        """Queue a command; the loop takes it at its next tick."""
+        self.commands.append(command)
+
+    def shutdown(self, timeout: float = 2.0) -> None:
+        """Stop the thread (the rig is left holding)."""
+        self._quit = True
+        if self.is_alive():
+            self.join(timeout)
+
+    def wait_ready(self, timeout: float = 5.0) -> bool:
+        return self._ready.wait(timeout)
+
+    # -- the thread ------------------------------------------------------------------------
+    def _set_priority(self) -> None:
+        if not self.realtime_priority:
+            self.priority = {"requested": False, "granted": False, "detail": "not requested"}
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+            self.priority = {"requested": True, "granted": True, "detail": "SCHED_FIFO 10"}
+        except (PermissionError, OSError, AttributeError) as exc:
+            self.priority = {"requested": True, "granted": False, "detail": f"refused: {exc}"}
+
+    def run(self) -> None:
+        self._set_priority()
+        rig = self.rig
+        period_ns = int(round(self.period_s * 1e9))
+        clock = time.perf_counter_ns
+        sleep = time.sleep
+        _, x = rig.read()
+        self._hold_x = x
+        self._ready.set()
+        t0 = clock() + period_ns
+        k = 0
+        commands = self.commands
+        while not self._quit:
+            deadline = t0 + k * period_ns
+            now = clock()
+            remaining = deadline - now
+            if remaining > SPIN_NS:
+                sleep((remaining - SPIN_NS) * 1e-9)
+            while clock() < deadline:
+                pass
+            now = clock()
+            self.heartbeat_ns = now
+            if commands:
+                self._handle_commands(now)
+            active = self._active
+            if active is not None:
+                active.tick((now - deadline) * 1e-9)
+                if active.done:
+                    self._end_run("completed", None, now)
+            else:
+                f, x = rig.read()
+                rig.command(self._hold_x)
+                self.latest = (f, x)
+            k += 1
+            self.ticks = k
+
+    def _handle_commands(self, now: int) -> None:
+        commands = self.commands
+        while commands:
+            cmd = commands.popleft()
+            if isinstance(cmd, StartRun):
+                self._start_run(cmd, now)
+            elif isinstance(cmd, AbortRun):
+                if self.active_run_id == cmd.run_id:
+                    self._end_run("aborted", cmd.reason, now)
+            elif isinstance(cmd, EStop):
+                self._estop(cmd.reason, now)
+            elif isinstance(cmd, Rearm):
+                if self.state is RigState.ESTOPPED:
+                    rearm = getattr(self.rig, "rearm", None)
+                    if rearm is not None:
+                        rearm()
+                    self.state = RigState.IDLE
+                    self.events.append(LoopEvent("rearmed", None, self.ring.head, now))
+
+    def _start_run(self, cmd: StartRun, now: int) -> None:
+        if self.state is not RigState.IDLE or self._active is not None:
+            self.events.append(LoopEvent("rejected", cmd.run_id, self.ring.head, now, reason=f"rig is {self.state.value}"))
+            return
+        cmd.loop.start()
+        gc.freeze()
+        gc.disable()
+        self._active = cmd.loop
+        self.active_run_id = cmd.run_id
+        self.state = RigState.RUNNING
+        self.events.append(LoopEvent("started", cmd.run_id, self.ring.head, now,
+                                     data={"x_p0_m": cmd.loop.x_p0, "f0_n": cmd.loop.f0}))
+
+    def _end_run(self, status: str, reason: str | None, now: int, hold: bool = False) -> None:
+        run_id = self.active_run_id
+        active = self._active
+        self._active = None
+        self.active_run_id = None
+        if active is not None:
+            # Hold where the test left the piezo.
+            self._hold_x = self.rig.read()[1] if hold else active.last_command
+        if self.state is RigState.RUNNING:
+            self.state = RigState.IDLE
+        gc.enable()
+        self.events.append(LoopEvent("ended", run_id, self.ring.head, now, status=status, reason=reason))
+
+    def _estop(self, reason: str, now: int) -> None:
+        self.rig.stop()
+        if self._active is not None:
+            self.state = RigState.ESTOPPED
+            self._end_run("aborted", reason, now, hold=True)
+        self.state = RigState.ESTOPPED
+        self.events.append(LoopEvent("estop", None, self.ring.head, now, reason=reason))
+
+
+def configure_interpreter() -> None:
+    """Process-wide timing measures (DESIGN.md): a 100 µs GIL switch interval."""
+    sys.setswitchinterval(1e-4)

@@ -1,0 +1,1 @@
+"""Runs: their states, orchestration and results."""
