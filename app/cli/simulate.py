@@ -3,12 +3,144 @@
 from __future__ import annotations
 
 import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from pydantic import ValidationError
+
+from controller import ControllerKind
+
+from ..simulation import (
+    CONTROLLER_LABELS,
+    SimulationResult,
+    StepExperiment,
+    paper_cases,
+    run_document,
+    simulate_all,
+    write_csv,
+)
+
+_CHOICES = [k.value for k in ControllerKind] + ["all"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = sub.add_parser("simulate", help="simulate a force step on the twin with the paper's controllers")
+    p = sub.add_parser(
+        "simulate",
+        help="simulate a force step on the twin with the paper's controllers",
+        description="Simulate the paper's force step (Sec. IV) on the twin and report step-response metrics.",
+    )
+    p.add_argument("--controller", choices=_CHOICES, default=None, help="controller to run (default: all)")
+    p.add_argument("--model-error", type=float, default=None, help="true fibril = nominal × (1 + this) (default 0; Case 2 is 0.2)")
+    p.add_argument("--duration", type=float, default=4.0, help="test length [s] (default 4)")
+    p.add_argument("--step-at", type=float, default=2.0, help="time of the step [s] (default 2)")
+    p.add_argument("--step-uN", type=float, default=0.5, help="force step [µN] (default 0.5)")
+    p.add_argument("--preload-uN", type=float, default=0.0, help="force before the step; the twin starts at rest there [µN] (default 0)")
+    p.add_argument("--noise-nN", type=float, default=None, help="force sensor noise std [nN] (default: the twin's, 3)")
+    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    p.add_argument("--json", action="store_true", help="print one JSON document {\"runs\": [...]} instead of tables")
+    p.add_argument("--csv", metavar="FILE", type=Path, help="write every tick of every run to FILE")
+    p.add_argument("--plot", metavar="FILE", help="write the Fig. 7/8 pair as a PNG; with --paper a prefix: PREFIX-case1.png, PREFIX-case2.png")
+    p.add_argument("--paper", action="store_true", help="run the paper's Case 1 and Case 2 with all three controllers")
     p.set_defaults(func=run)
 
 
+def _experiment(args: argparse.Namespace, model_error: float) -> StepExperiment:
+    return StepExperiment(
+        model_error=model_error,
+        duration_s=args.duration,
+        step_at_s=args.step_at,
+        step_n=args.step_uN * 1e-6,
+        preload_n=args.preload_uN * 1e-6,
+        force_noise_n=None if args.noise_nN is None else args.noise_nN * 1e-9,
+        seed=args.seed,
+    )
+
+
+def _fmt(value: float | None, scale: float = 1.0, spec: str = ".3g") -> str:
+    if value is None or value != value:
+        return "—"
+    return format(float(value) * scale, spec)
+
+
+def _print_tables(title: str, results: Sequence[SimulationResult]) -> None:
+    """Table 3-style step figures and Table 2-style force errors, one row per controller."""
+    print(title)
+    head = f"  {'controller':<15}{'overshoot':>11}{'':>8}{'t to 90%':>10}{'rise':>9}{'settle 2%':>11}{'settle 5%':>11}{'ss error':>11}{'IAE':>11}"
+    units = f"  {'':<15}{'[µN]':>11}{'[%]':>8}{'[s]':>10}{'[s]':>9}{'[s]':>11}{'[s]':>11}{'[µN]':>11}{'[µN·s]':>11}"
+    print(head)
+    print(units)
+    for r in results:
+        m = r.metrics
+        print(
+            f"  {CONTROLLER_LABELS[r.experiment.controller]:<15}{_fmt(m.overshoot_n, 1e6):>11}{_fmt(m.overshoot_pct, 1, '.1f'):>8}"
+            f"{_fmt(m.time_to_90pct_s, 1, '.3f'):>10}{_fmt(m.rise_time_s, 1, '.3f'):>9}{_fmt(m.settling_time_2pct_s, 1, '.3f'):>11}"
+            f"{_fmt(m.settling_time_5pct_s, 1, '.3f'):>11}{_fmt(m.steady_state_error_n, 1e6):>11}{_fmt(m.iae_n_s, 1e6):>11}"
+        )
+    print(f"  {'force error':<15}{'transient |e|':>15}{'variance':>12}{'steady |e|':>14}{'variance':>12}")
+    print(f"  {'':<15}{'[µN]':>15}{'[µN²]':>12}{'[µN]':>14}{'[µN²]':>12}")
+    for r in results:
+        m = r.metrics
+        print(
+            f"  {CONTROLLER_LABELS[r.experiment.controller]:<15}{_fmt(m.transient.mean_abs_error_n, 1e6):>15}"
+            f"{_fmt(m.transient.variance_n2, 1e12):>12}{_fmt(m.steady.mean_abs_error_n, 1e6):>14}{_fmt(m.steady.variance_n2, 1e12):>12}"
+        )
+
+
+def _describe(exp: StepExperiment) -> str:
+    noise = exp.twin_params().sensors.force_noise_n
+    return (
+        f"step {exp.step_n * 1e6:g} µN at {exp.step_at_s:g} s from {exp.preload_n * 1e6:g} µN, "
+        f"{exp.duration_s:g} s, force noise {noise * 1e9:g} nN, seed {exp.seed}"
+    )
+
+
+def _paper_plot_paths(prefix: str) -> tuple[str, str]:
+    """PREFIX-case1.png and PREFIX-case2.png (a trailing .png on the prefix is dropped)."""
+    if prefix.lower().endswith(".png"):
+        prefix = prefix[:-4]
+    return f"{prefix}-case1.png", f"{prefix}-case2.png"
+
+
 def run(args: argparse.Namespace) -> int:
-    raise SystemExit("not built yet")
+    """Run the chosen experiments and print, export and plot them."""
+    if args.paper and (args.controller is not None or args.model_error is not None):
+        print("fibril simulate: --paper runs all three controllers at model error 0 and 0.2; "
+              "drop --controller and --model-error", file=sys.stderr)
+        return 2
+    try:
+        base = _experiment(args, 0.0 if args.model_error is None else args.model_error)
+    except ValidationError as exc:
+        msgs = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or 'settings'}: {e['msg']}" for e in exc.errors())
+        print(f"fibril simulate: invalid settings: {msgs}", file=sys.stderr)
+        return 2
+
+    if args.paper:
+        cases = paper_cases(base)
+    else:
+        kinds = list(ControllerKind) if args.controller in (None, "all") else [ControllerKind(args.controller)]
+        cases = [(f"model error {base.model_error:g}", simulate_all(base, kinds))]
+    results = [r for _, rs in cases for r in rs]
+
+    if args.csv is not None:
+        write_csv(results, args.csv)
+    if args.plot:
+        from ..sim_figures import plot_step_pair
+
+        if args.paper:
+            for (name, rs), path in zip(cases, _paper_plot_paths(args.plot)):
+                plot_step_pair(rs, path, f"{name}: model error {rs[0].experiment.model_error:.0%}")
+        else:
+            plot_step_pair(results, args.plot, f"model error {base.model_error:.0%}")
+
+    if args.json:
+        json.dump({"runs": [run_document(r) for r in results]}, sys.stdout, allow_nan=False)
+        sys.stdout.write("\n")
+        return 0
+    print(f"fibril simulate: {_describe(base)}")
+    for name, rs in cases:
+        me = rs[0].experiment.model_error
+        print()
+        _print_tables(f"{name} (model error {me:.0%})" if args.paper else f"model error {me:.0%}", rs)
+    return 0
