@@ -8,6 +8,7 @@ Calls to `value` with non-decreasing t (as the loop makes them) cost O(1).
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 from typing import Sequence
@@ -109,17 +110,16 @@ class Program:
             return seg.end_value()
         return seg.at(t_s - self.starts[i])
 
-    def phase(self, t_s: float) -> str:
-        """Name of the segment running at t_s ("done" once the program has ended)."""
-        if t_s >= self.duration_s:
-            return "done"
-        return self.segments[self._index(t_s)].name
-
     def phase_index(self, t_s: float) -> int:
-        """Index of the segment running at t_s (len(segments) once ended)."""
+        """Index of the segment running at t_s (len(segments) once ended); does not move the cursor."""
         if t_s >= self.duration_s:
             return len(self.segments)
-        return self._index(t_s)
+        return max(0, bisect.bisect_right(self.starts, t_s) - 1)
+
+    def phase(self, t_s: float) -> str:
+        """Name of the segment running at t_s ("done" once the program has ended); safe from any thread."""
+        i = self.phase_index(t_s)
+        return "done" if i >= len(self.segments) else self.segments[i].name
 
     def values(self, t_s: NDArray[np.float64]) -> NDArray[np.float64]:
         """Force command [N] on an array of times (any order)."""
