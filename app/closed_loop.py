@@ -74,10 +74,10 @@ class ClosedLoop:
         self.rig.command(u)
         self.last_command = u
         ring = self.ring
-        seq = ring.head
-        base = (seq % ring.capacity) * NCOL
+        head = ring.head
+        base = (head % ring.capacity) * NCOL
         d = ring.data
-        d[base] = seq
+        d[base] = k
         d[base + 1] = t
         d[base + 2] = f_cmd
         d[base + 3] = f
@@ -88,7 +88,7 @@ class ClosedLoop:
         d[base + 8] = ctrl.x_fb
         d[base + 9] = ctrl.f_cmp
         d[base + 10] = late_s
-        ring.head = seq + 1
+        ring.head = head + 1
         self.k = k + 1
 
 

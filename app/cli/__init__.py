@@ -10,6 +10,7 @@ from collections.abc import Sequence
 # Each module defines register(subparsers) that adds its subcommand and sets `func`.
 _COMMANDS = (
     "app.cli.simulate",
+    "app.cli.serve",
 )
 
 

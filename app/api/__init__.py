@@ -1,0 +1,62 @@
+"""The HTTP + websocket API: `create_app(settings)` builds the FastAPI app around a Console."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+from fastapi import FastAPI, Request, status
+from fastapi.responses import JSONResponse
+from fastapi.staticfiles import StaticFiles
+
+from ..console import Console
+from ..errors import Conflict, NotFound, Unprocessable
+from ..runs.state import IllegalTransition
+from ..settings import Settings
+from . import live, protocols, rig, runs, samples
+
+STATIC_DIR = Path(__file__).resolve().parents[2] / "static"
+
+
+def create_app(settings: Settings, console: Console | None = None) -> FastAPI:
+    """The console's app; the lifespan starts and stops the console behind it."""
+    console = console or Console(settings)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        console.start()
+        await console.hub.start()
+        try:
+            yield
+        finally:
+            await console.hub.stop()
+            console.stop()
+
+    app = FastAPI(title="Fibril console", version="0.1.0", lifespan=lifespan,
+                  description="Force-controlled tensile tests of single fibrils. Display units are in field names.")
+    app.state.console = console
+    app.state.settings = settings
+
+    @app.exception_handler(NotFound)
+    async def _not_found(_: Request, exc: NotFound) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status.HTTP_404_NOT_FOUND)
+
+    @app.exception_handler(Conflict)
+    async def _conflict(_: Request, exc: Conflict) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status.HTTP_409_CONFLICT)
+
+    @app.exception_handler(IllegalTransition)
+    async def _illegal(_: Request, exc: IllegalTransition) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status.HTTP_409_CONFLICT)
+
+    @app.exception_handler(Unprocessable)
+    async def _unprocessable(_: Request, exc: Unprocessable) -> JSONResponse:
+        return JSONResponse({"detail": [{"loc": list(exc.loc), "msg": exc.message, "type": "value_error"}]},
+                            status.HTTP_422_UNPROCESSABLE_CONTENT)
+
+    for r in (samples.router, protocols.router, runs.router, rig.router, live.router):
+        app.include_router(r)
+    if STATIC_DIR.is_dir():
+        app.mount("/", StaticFiles(directory=STATIC_DIR, html=True), name="static")
+    return app

@@ -1,0 +1,46 @@
+"""/api/protocols: saved protocol templates."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, HTTPException, status
+from sqlalchemy import select
+
+from ..storage.models import SavedProtocol
+from .deps import SessionDep
+from .schemas import ProtocolCreate, ProtocolRead
+
+router = APIRouter(prefix="/api/protocols", tags=["protocols"])
+
+
+@router.get("", response_model=list[ProtocolRead])
+def list_protocols(session: SessionDep) -> list[ProtocolRead]:
+    return [ProtocolRead.of(p) for p in session.scalars(select(SavedProtocol).order_by(SavedProtocol.id)).all()]
+
+
+@router.post("", response_model=ProtocolRead, status_code=status.HTTP_201_CREATED)
+def create_protocol(body: ProtocolCreate, session: SessionDep) -> ProtocolRead:
+    """Save a validated protocol under a new name."""
+    if session.scalar(select(SavedProtocol.id).where(SavedProtocol.name == body.name)) is not None:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"a protocol named {body.name!r} exists already")
+    p = SavedProtocol(name=body.name, kind=body.protocol.kind, document=body.protocol.model_dump(mode="json"))
+    session.add(p)
+    session.commit()
+    return ProtocolRead.of(p)
+
+
+@router.get("/{protocol_id}", response_model=ProtocolRead)
+def get_protocol(protocol_id: int, session: SessionDep) -> ProtocolRead:
+    p = session.get(SavedProtocol, protocol_id)
+    if p is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"protocol {protocol_id} does not exist")
+    return ProtocolRead.of(p)
+
+
+@router.delete("/{protocol_id}", status_code=status.HTTP_204_NO_CONTENT)
+def delete_protocol(protocol_id: int, session: SessionDep) -> None:
+    """Delete a template (runs keep their own snapshot of it)."""
+    p = session.get(SavedProtocol, protocol_id)
+    if p is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"protocol {protocol_id} does not exist")
+    session.delete(p)
+    session.commit()

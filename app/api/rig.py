@@ -1,0 +1,44 @@
+"""/api/rig: the rig's state, e-stop and re-arm; /api/health."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter
+
+from .deps import ConsoleDep, ManagerDep
+
+router = APIRouter(tags=["rig"])
+
+
+@router.get("/api/health")
+def health(console: ConsoleDep) -> dict[str, Any]:
+    """Answers as soon as the server takes requests."""
+    loop = console.loop
+    return {"status": "ok", "loop_alive": bool(loop and loop.is_alive()), "rig": console.rig.backend}
+
+
+@router.get("/api/rig")
+def rig_state(console: ConsoleDep) -> dict[str, Any]:
+    """Rig state, the latest reading (µN, µm), the active run and its progress."""
+    info = console.state()
+    info["rig"]["limits"] = {
+        "x_min_um": console.rig.limits.x_min_m * 1e6, "x_max_um": console.rig.limits.x_max_m * 1e6,
+        "force_max_uN": console.rig.limits.force_max_n * 1e6,
+    }
+    info["rig"]["period_s"] = console.rig.period_s
+    return info
+
+
+@router.post("/api/rig/estop")
+def estop(manager: ManagerDep, console: ConsoleDep) -> dict[str, Any]:
+    """Hold the piezo where it is at the next tick; a running run ends aborted. Re-arm to continue."""
+    manager.estop()
+    return {"accepted": True, **console.state()}
+
+
+@router.post("/api/rig/rearm")
+def rearm(manager: ManagerDep, console: ConsoleDep) -> dict[str, Any]:
+    """Leave the e-stopped state."""
+    manager.rearm()
+    return {"accepted": True, **console.state()}

@@ -1,0 +1,122 @@
+"""/api/runs: start (create), list, read, abort, export the data of runs."""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Iterator
+from typing import Annotated, Literal
+
+import numpy as np
+import orjson
+from fastapi import APIRouter, HTTPException, Query, status
+from fastapi.responses import Response, StreamingResponse
+from sqlalchemy import select
+from sqlalchemy.orm import selectinload
+
+from ..runs.manager import read_rows
+from ..storage.models import Run
+from ..ticks import COL
+from .deps import ConsoleDep, ManagerDep, SessionDep
+from .schemas import RunCreate, RunRead, run_read
+
+router = APIRouter(prefix="/api/runs", tags=["runs"])
+
+# Export columns: (name, stored column, scale from SI)
+EXPORT_COLUMNS: tuple[tuple[str, str, float], ...] = (
+    ("seq", "seq", 1.0),
+    ("t_s", "t_s", 1.0),
+    ("f_cmd_uN", "f_cmd_n", 1e6),
+    ("f_uN", "f_n", 1e6),
+    ("x_p_cmd_um", "x_p_cmd_m", 1e6),
+    ("x_p_um", "x_p_m", 1e6),
+    ("strain", "strain", 1.0),
+    ("x_ff_um", "x_ff_m", 1e6),
+    ("x_fb_um", "x_fb_m", 1e6),
+    ("f_cmp_uN", "f_cmp_n", 1e6),
+    ("late_us", "late_s", 1e6),
+)
+
+
+@router.post("", response_model=RunRead, status_code=status.HTTP_201_CREATED)
+def start_run(body: RunCreate, manager: ManagerDep, session: SessionDep) -> RunRead:
+    """Start a run at once if the rig is idle (409 otherwise)."""
+    run_id = manager.start(body.sample_id, body.protocol, body.protocol_id, body.controller)
+    run = session.get(Run, run_id)
+    assert run is not None
+    return run_read(run)
+
+
+@router.get("", response_model=list[RunRead])
+def list_runs(
+    session: SessionDep,
+    sample_id: Annotated[int | None, Query(ge=1, le=2**62)] = None,
+    kind: Annotated[str | None, Query(pattern="^(step|creep|dma|ramp)$")] = None,
+    status_: Annotated[str | None, Query(alias="status", pattern="^(pending|running|completed|aborted|failed|interrupted)$")] = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 200,
+    offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
+) -> list[RunRead]:
+    """Runs, newest first, filtered by sample, kind and status."""
+    q = select(Run)
+    if sample_id is not None:
+        q = q.where(Run.sample_id == sample_id)
+    if kind:
+        q = q.where(Run.kind == kind)
+    if status_:
+        q = q.where(Run.status == status_)
+    runs = session.scalars(q.order_by(Run.id.desc()).limit(limit).offset(offset)).all()
+    return [run_read(r, with_events=False) for r in runs]
+
+
+def _get(session: SessionDep, run_id: int) -> Run:
+    run = session.scalars(select(Run).where(Run.id == run_id).options(selectinload(Run.events))).first()
+    if run is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run_id} does not exist")
+    return run
+
+
+@router.get("/{run_id}", response_model=RunRead)
+def get_run(run_id: int, session: SessionDep) -> RunRead:
+    """A run with its snapshots, status, results, timing and events."""
+    return run_read(_get(session, run_id))
+
+
+@router.post("/{run_id}/abort", response_model=RunRead)
+def abort_run(run_id: int, manager: ManagerDep, session: SessionDep) -> RunRead:
+    """End the running run as aborted; the piezo holds and every tick so far is kept."""
+    manager.abort(run_id)
+    manager.wait_idle(2.0)
+    session.expire_all()
+    return run_read(_get(session, run_id))
+
+
+@router.get("/{run_id}/data", response_model=None)
+def run_data(
+    run_id: int,
+    console: ConsoleDep,
+    session: SessionDep,
+    format: Annotated[Literal["csv", "json"], Query(description="csv or json")] = "csv",
+) -> Response:
+    """Every stored tick of a run in display units: seq, t_s, f_cmd_uN, f_uN, x_p_cmd_um, x_p_um, strain, x_ff_um, x_fb_um, f_cmp_uN, late_us."""
+    run = _get(session, run_id)
+    assert console.sessions is not None
+    rows = read_rows(console.sessions, run.id)
+    names = [c[0] for c in EXPORT_COLUMNS]
+    table = np.column_stack([rows[:, COL[c]] * k for _, c, k in EXPORT_COLUMNS]) if rows.size else np.empty((0, len(names)))
+    if format == "json":
+        doc = {"run_id": run.id, "status": run.status, "n": int(rows.shape[0]), "columns": names,
+               "data": {n: table[:, i] for i, n in enumerate(names)}}
+        doc["data"]["seq"] = table[:, 0].astype(np.int64)
+        return Response(orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY), media_type="application/json")
+
+    def csv_lines() -> Iterator[bytes]:
+        yield (",".join(names) + "\n").encode()
+        for start in range(0, table.shape[0], 5000):
+            buf = io.StringIO()
+            block = table[start:start + 5000]
+            np.savetxt(buf, block[:, 1:], delimiter=",", fmt="%.9g")
+            lines = buf.getvalue().splitlines()
+            seqs = block[:, 0].astype(np.int64)
+            yield "".join(f"{s},{line}\n" for s, line in zip(seqs, lines)).encode()
+
+    return StreamingResponse(csv_lines(), media_type="text/csv",
+                             headers={"Content-Disposition": f'attachment; filename="run-{run.id}.csv"'})

@@ -1,0 +1,114 @@
+"""/api/samples: register fibril samples, query them, list their runs."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, HTTPException, Query, status
+from sqlalchemy import exists, func, select
+from sqlalchemy.exc import IntegrityError
+
+from ..storage.models import Run, Sample
+from .deps import SessionDep
+from .schemas import SampleCreate, SampleDetail, SampleRead, SampleUpdate, run_summary
+
+router = APIRouter(prefix="/api/samples", tags=["samples"])
+
+_NOT_FOUND = "sample {} does not exist"
+
+
+def _to_columns(data: dict[str, object]) -> dict[str, object]:
+    out = dict(data)
+    if "diameter_nm" in out:
+        v = out.pop("diameter_nm")
+        out["diameter_m"] = None if v is None else float(v) * 1e-9  # type: ignore[arg-type]
+    if "length_um" in out:
+        v = out.pop("length_um")
+        out["length_m"] = None if v is None else float(v) * 1e-6  # type: ignore[arg-type]
+    return out
+
+
+@router.get("", response_model=list[SampleRead])
+def list_samples(
+    session: SessionDep,
+    label: Annotated[str | None, Query(max_length=200, description="label contains (case-insensitive)")] = None,
+    species: Annotated[str | None, Query(max_length=200)] = None,
+    tissue: Annotated[str | None, Query(max_length=200)] = None,
+    diameter_min_nm: Annotated[float | None, Query(ge=0, le=1e6)] = None,
+    diameter_max_nm: Annotated[float | None, Query(ge=0, le=1e6)] = None,
+    has_run_kind: Annotated[str | None, Query(pattern="^(step|creep|dma|ramp)$", description="only samples with a run of this kind")] = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 200,
+    offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
+) -> list[SampleRead]:
+    """Samples matching every filter given."""
+    q = select(Sample)
+    if label:
+        q = q.where(func.lower(Sample.label).contains(label.lower(), autoescape=True))
+    if species:
+        q = q.where(func.lower(Sample.species) == species.lower())
+    if tissue:
+        q = q.where(func.lower(Sample.tissue) == tissue.lower())
+    if diameter_min_nm is not None:
+        q = q.where(Sample.diameter_m >= diameter_min_nm * 1e-9)
+    if diameter_max_nm is not None:
+        q = q.where(Sample.diameter_m <= diameter_max_nm * 1e-9)
+    if has_run_kind:
+        q = q.where(exists().where((Run.sample_id == Sample.id) & (Run.kind == has_run_kind)))
+    rows = session.scalars(q.order_by(Sample.id).limit(limit).offset(offset)).all()
+    counts = dict(session.execute(select(Run.sample_id, func.count()).where(Run.sample_id.in_([s.id for s in rows]))
+                                  .group_by(Run.sample_id)).tuples().all())
+    return [SampleRead.of(s, counts.get(s.id, 0)) for s in rows]
+
+
+@router.post("", response_model=SampleRead, status_code=status.HTTP_201_CREATED)
+def create_sample(body: SampleCreate, session: SessionDep) -> SampleRead:
+    """Register a sample (the label must be new)."""
+    if session.scalar(select(Sample.id).where(Sample.label == body.label)) is not None:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"a sample labelled {body.label!r} exists already")
+    s = Sample(**_to_columns(body.model_dump()))
+    session.add(s)
+    try:
+        session.commit()
+    except IntegrityError:
+        session.rollback()
+        raise HTTPException(status.HTTP_409_CONFLICT, f"a sample labelled {body.label!r} exists already") from None
+    return SampleRead.of(s)
+
+
+@router.get("/{sample_id}", response_model=SampleDetail)
+def get_sample(sample_id: int, session: SessionDep) -> SampleDetail:
+    """One sample with its runs and their key results."""
+    s = session.get(Sample, sample_id)
+    if s is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, _NOT_FOUND.format(sample_id))
+    base = SampleRead.of(s, len(s.runs))
+    return SampleDetail(**base.model_dump(), runs=[run_summary(r) for r in s.runs])
+
+
+@router.patch("/{sample_id}", response_model=SampleRead)
+def update_sample(sample_id: int, body: SampleUpdate, session: SessionDep) -> SampleRead:
+    """Change a sample's fields (those given)."""
+    s = session.get(Sample, sample_id)
+    if s is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, _NOT_FOUND.format(sample_id))
+    changes = _to_columns(body.model_dump(exclude_unset=True))
+    if "label" in changes and changes["label"] is None:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, "label cannot be removed")
+    if changes.get("label") not in (None, s.label) and session.scalar(select(Sample.id).where(Sample.label == changes["label"])):
+        raise HTTPException(status.HTTP_409_CONFLICT, f"a sample labelled {changes['label']!r} exists already")
+    for k, v in changes.items():
+        setattr(s, k, v)
+    session.commit()
+    return SampleRead.of(s, len(s.runs))
+
+
+@router.delete("/{sample_id}", status_code=status.HTTP_204_NO_CONTENT)
+def delete_sample(sample_id: int, session: SessionDep) -> None:
+    """Delete a sample that has no runs (runs are never deleted with their sample)."""
+    s = session.get(Sample, sample_id)
+    if s is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, _NOT_FOUND.format(sample_id))
+    if s.runs:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"sample {s.label!r} has {len(s.runs)} runs and cannot be deleted")
+    session.delete(s)
+    session.commit()

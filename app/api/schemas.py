@@ -1,0 +1,174 @@
+"""API schemas: display units at this edge (µm, nm, µN), named in every field."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from controller import ControllerSettings
+
+from ..protocols import Protocol
+from ..storage.models import Run, Sample, SavedProtocol
+
+_Label = Field(min_length=1, max_length=200, description="unique label of the fibril sample")
+
+
+def _display(v: float | None, scale: float) -> float | None:
+    """SI value in display units, rounded to 12 significant digits (no float noise like 200.00000000000003)."""
+    return None if v is None else float(f"{v * scale:.12g}")
+
+
+class SampleBase(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    species: str | None = Field(None, max_length=200, description="species, e.g. mouse")
+    tissue: str | None = Field(None, max_length=200, description="source tissue, e.g. tail tendon")
+    donor_age: str | None = Field(None, max_length=100, description="donor age as recorded, e.g. '14 months'")
+    diameter_nm: float | None = Field(None, gt=0, le=100_000, description="fibril diameter [nm]")
+    length_um: float | None = Field(None, gt=0, le=100_000, description="initial length measured under the microscope [µm]")
+    notes: str | None = Field(None, max_length=20_000, description="free notes")
+
+
+class SampleCreate(SampleBase):
+    label: str = _Label
+
+
+class SampleUpdate(SampleBase):
+    label: str | None = Field(None, min_length=1, max_length=200, description="new unique label")
+
+
+class RunSummary(BaseModel):
+    id: int
+    kind: str
+    status: str
+    outcome: str | None
+    controller_kind: str
+    created_at: datetime
+    ended_at: datetime | None
+    stored_ticks: int
+    key_results: dict[str, Any] = Field(description="headline figures in display units")
+
+
+class SampleRead(SampleBase):
+    id: int
+    label: str
+    created_at: datetime
+    updated_at: datetime
+    run_count: int = 0
+
+    @classmethod
+    def of(cls, s: Sample, run_count: int = 0) -> SampleRead:
+        return cls(
+            id=s.id, label=s.label, species=s.species, tissue=s.tissue, donor_age=s.donor_age,
+            diameter_nm=_display(s.diameter_m, 1e9), length_um=_display(s.length_m, 1e6),
+            notes=s.notes, created_at=s.created_at, updated_at=s.updated_at, run_count=run_count,
+        )
+
+
+class SampleDetail(SampleRead):
+    runs: list[RunSummary]
+
+
+class ProtocolCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(min_length=1, max_length=200, description="unique template name")
+    protocol: Protocol
+
+
+class ProtocolRead(BaseModel):
+    id: int
+    name: str
+    kind: str
+    protocol: dict[str, Any]
+    created_at: datetime
+
+    @classmethod
+    def of(cls, p: SavedProtocol) -> ProtocolRead:
+        return cls(id=p.id, name=p.name, kind=p.kind, protocol=p.document, created_at=p.created_at)
+
+
+class RunCreate(BaseModel):
+    """Start a run: a sample, a protocol (inline or saved) and a controller."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    sample_id: int = Field(ge=1, le=2**62)
+    protocol: Protocol | None = None
+    protocol_id: int | None = Field(None, ge=1, le=2**62)
+    controller: ControllerSettings = ControllerSettings()
+
+
+class RunEventRead(BaseModel):
+    seq: int | None
+    kind: str
+    message: str
+    data: dict[str, Any] | None
+    created_at: datetime
+
+
+class RunRead(BaseModel):
+    id: int
+    sample_id: int
+    kind: str
+    status: str
+    outcome: str | None
+    controller_kind: str
+    protocol: dict[str, Any]
+    controller: dict[str, Any]
+    rig: dict[str, Any]
+    sample: dict[str, Any] = Field(description="snapshot of the sample at the start (SI units)")
+    period_s: float
+    expected_ticks: int
+    stored_ticks: int
+    results: dict[str, Any] | None = Field(description="results in SI units (N, m, s)")
+    key_results: dict[str, Any] = Field(description="headline figures in display units")
+    timing: dict[str, Any] | None = Field(description="loop lateness over the run [s] and real-time priority")
+    failure_reason: str | None
+    created_at: datetime
+    started_at: datetime | None
+    ended_at: datetime | None
+    events: list[RunEventRead] = []
+
+
+def key_results(run: Run) -> dict[str, Any]:
+    """Headline figures of a run in display units."""
+    r = run.results or {}
+    out: dict[str, Any] = {}
+    if "max_force_n" in r:
+        out["max_force_uN"] = r["max_force_n"] * 1e6
+        out["max_strain_pct"] = r["max_strain"] * 100
+    step = r.get("step")
+    if step:
+        def um(v: float | None) -> float | None:
+            return None if v is None else v * 1e6
+        out.update({
+            "overshoot_uN": um(step.get("overshoot_n")), "overshoot_pct": step.get("overshoot_pct"),
+            "rise_time_s": step.get("rise_time_s"), "settling_time_2pct_s": step.get("settling_time_2pct_s"),
+            "steady_state_error_uN": um(step.get("steady_state_error_n")),
+        })
+    creep = r.get("creep")
+    if creep:
+        out["creep_strain_end_pct"] = creep["strain_hold_end"] * 100
+        out["hold_force_mean_uN"] = creep["hold_force_mean_n"] * 1e6
+    return out
+
+
+def run_summary(run: Run) -> RunSummary:
+    return RunSummary(id=run.id, kind=run.kind, status=run.status, outcome=run.outcome, controller_kind=run.controller_kind,
+                      created_at=run.created_at, ended_at=run.ended_at, stored_ticks=run.stored_ticks,
+                      key_results=key_results(run))
+
+
+def run_read(run: Run, with_events: bool = True) -> RunRead:
+    return RunRead(
+        id=run.id, sample_id=run.sample_id, kind=run.kind, status=run.status, outcome=run.outcome,
+        controller_kind=run.controller_kind, protocol=run.protocol, controller=run.controller, rig=run.rig,
+        sample=run.sample_snapshot, period_s=run.period_s, expected_ticks=run.expected_ticks,
+        stored_ticks=run.stored_ticks, results=run.results, key_results=key_results(run), timing=run.timing,
+        failure_reason=run.failure_reason, created_at=run.created_at, started_at=run.started_at, ended_at=run.ended_at,
+        events=[RunEventRead(seq=e.seq, kind=e.kind, message=e.message, data=e.data, created_at=e.created_at)
+                for e in run.events] if with_events else [],
+    )

@@ -1,0 +1,59 @@
+"""`fibril serve` and `fibril db upgrade`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from pydantic import ValidationError
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("serve", help="run the console (HTTP, websocket, control loop) on the configured rig")
+    p.add_argument("--host", help="bind address (default 127.0.0.1; FIBRIL_HOST)")
+    p.add_argument("--port", type=int, help="HTTP port (default 8000; FIBRIL_PORT)")
+    p.add_argument("--data-dir", type=Path, help="data directory (FIBRIL_DATA_DIR)")
+    p.set_defaults(func=serve)
+    db = sub.add_parser("db", help="database maintenance")
+    dbsub = db.add_subparsers(dest="db_command", required=True)
+    up = dbsub.add_parser("upgrade", help="migrate the database to the newest schema")
+    up.add_argument("--data-dir", type=Path)
+    up.set_defaults(func=db_upgrade)
+
+
+def _settings(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    from ..settings import Settings, SettingsError
+
+    overrides = {k: v for k, v in {"host": getattr(args, "host", None), "port": getattr(args, "port", None),
+                                    "data_dir": getattr(args, "data_dir", None)}.items() if v is not None}
+    try:
+        return Settings(**overrides)
+    except (ValidationError, SettingsError) as exc:
+        msg = str(exc)
+        if isinstance(exc, ValidationError):
+            msg = "; ".join(e["msg"].removeprefix("Value error, ") for e in exc.errors())
+        sys.exit(f"fibril: {msg}")
+
+
+def serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from ..api import create_app
+
+    settings = _settings(args)
+    app = create_app(settings)
+    print(f"fibril console on http://{settings.host}:{settings.port}/ (database {settings.resolved_database_url})", flush=True)
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level="info", ws="websockets-sansio")
+    return 0
+
+
+def db_upgrade(args: argparse.Namespace) -> int:
+    from ..storage.db import upgrade
+
+    settings = _settings(args)
+    if settings.resolved_database_url.startswith("sqlite"):
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+    upgrade(settings.resolved_database_url)
+    print(f"database at head: {settings.resolved_database_url}")
+    return 0

@@ -1,0 +1,97 @@
+"""The running console: composes storage, the rig, the loop thread, the recorder and the live hub."""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+from sqlalchemy import Engine
+from sqlalchemy.orm import Session, sessionmaker
+
+from hardware import Rig
+from hardware.sim import SimulatedRig, TwinParams
+
+from .live import Hub
+from .rt.loop import LoopThread, configure_interpreter
+from .runs.manager import RunManager
+from .settings import Settings
+from .storage.db import make_engine, make_session_factory, upgrade
+from .ticks import Ring
+
+log = logging.getLogger(__name__)
+
+
+def build_rig(settings: Settings) -> Rig:
+    """The rig backend the settings name."""
+    if settings.rig_backend == "sim":
+        return SimulatedRig(TwinParams(period_s=settings.loop_period_s, seed=settings.twin_seed))
+    raise NotImplementedError(f"rig backend {settings.rig_backend!r} is not wired into the console yet")
+
+
+class Console:
+    """Everything that runs behind the API, started and stopped by the app's lifespan."""
+
+    def __init__(self, settings: Settings, rig: Rig | None = None) -> None:
+        self.settings = settings
+        self.rig: Rig = rig or build_rig(settings)
+        self.engine: Engine | None = None
+        self.sessions: sessionmaker[Session] | None = None
+        capacity = int(settings.ring_seconds / settings.loop_period_s)
+        self.ring = Ring(capacity)
+        self.loop: LoopThread | None = None
+        self.manager: RunManager | None = None
+        self.hub = Hub(self.ring, self.state, settings.ws_frame_hz, settings.ws_client_queue)
+        self.interrupted_runs: list[int] = []
+
+    def start_storage(self) -> None:
+        url = self.settings.resolved_database_url
+        if url.startswith("sqlite"):
+            self.settings.data_dir.mkdir(parents=True, exist_ok=True)
+        upgrade(url)
+        self.engine = make_engine(url)
+        self.sessions = make_session_factory(self.engine)
+
+    def start(self) -> None:
+        """Migrate the database, open the rig, start the loop and the recorder."""
+        configure_interpreter()
+        self.start_storage()
+        assert self.sessions is not None
+        self.rig.open()
+        self.loop = LoopThread(self.rig, self.ring, self.settings.loop_period_s, self.settings.realtime_priority)
+        self.manager = RunManager(self.sessions, self.rig, self.loop, self.ring, self.hub.publish,
+                                  self.settings.writer_interval_s)
+        self.interrupted_runs = self.manager.recover()
+        self.loop.start()
+        self.loop.wait_ready()
+        self.manager.start_recorder()
+
+    def stop(self) -> None:
+        """End any run cleanly, stop the threads, hold and close the rig."""
+        if self.manager is not None:
+            self.manager.shutdown()
+        if self.loop is not None:
+            self.loop.shutdown()
+        self.rig.stop()
+        self.rig.close()
+        if self.engine is not None:
+            self.engine.dispose()
+
+    def state(self) -> dict[str, Any]:
+        """Rig and run state for the API and live clients (display units)."""
+        loop = self.loop
+        rig: dict[str, Any] = {"backend": self.rig.backend, "state": loop.state.value if loop else "offline"}
+        if loop is not None:
+            f, x = loop.latest
+            rig.update({"force_uN": _finite(f * 1e6), "x_p_um": _finite(x * 1e6), "ticks": loop.ticks,
+                        "realtime_priority": loop.priority.get("granted", False)})
+        run = None
+        active = loop._active if loop else None  # noqa: SLF001 — read-only peek for display
+        if loop is not None and active is not None and loop.active_run_id is not None:
+            t = active.k * active.period_s
+            run = {"id": loop.active_run_id, "elapsed_s": t, "total_s": active.n_ticks * active.period_s,
+                   "elapsed_ticks": active.k, "expected_ticks": active.n_ticks, "phase": active.program.phase(t)}
+        return {"rig": rig, "run": run}
+
+
+def _finite(v: float) -> float | None:
+    return v if v == v and abs(v) != float("inf") else None

@@ -1,0 +1,193 @@
+"""Live stream to websocket clients: batched tick frames and status events.
+
+Frames are JSON (orjson), text messages, one of:
+
+- `{"type": "state", "rig": {...}, "run": {...} | null}` — on connect, then about 5 times a second;
+- `{"type": "ticks", "run_id", "seq0", "n", "t_s": [...], "f_cmd_uN": [...], "f_uN": [...],
+  "x_p_cmd_um": [...], "x_p_um": [...], "strain": [...], "x_ff_um": [...], "x_fb_um": [...],
+  "f_cmp_uN": [...], "late_us": [...]}` — every tick since the previous frame, `seq` continuous
+  within a run (`seq0` is the first tick's sequence number in its run);
+- `{"type": "gap", "run_id", "from_seq", "to_seq"}` — this client fell behind and missed
+  ticks from_seq..to_seq−1 (its queue was full; other clients and the loop are unaffected);
+- `{"type": "run" | "rig", "event": ..., ...}` — run started/completed/aborted/failed, e-stop.
+
+Each client has a bounded queue; the broadcaster never waits for a client.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+import orjson
+from numpy.typing import NDArray
+
+from .ticks import COL, Ring
+
+# (column, display name, scale from SI)
+DISPLAY_COLUMNS: tuple[tuple[str, str, float], ...] = (
+    ("t_s", "t_s", 1.0),
+    ("f_cmd_n", "f_cmd_uN", 1e6),
+    ("f_n", "f_uN", 1e6),
+    ("x_p_cmd_m", "x_p_cmd_um", 1e6),
+    ("x_p_m", "x_p_um", 1e6),
+    ("strain", "strain", 1.0),
+    ("x_ff_m", "x_ff_um", 1e6),
+    ("x_fb_m", "x_fb_um", 1e6),
+    ("f_cmp_n", "f_cmp_uN", 1e6),
+    ("late_s", "late_us", 1e6),
+)
+MAX_TICKS_PER_FRAME = 5000
+
+
+def tick_frame(run_id: int, rows: NDArray[np.float64]) -> dict[str, Any]:
+    """A ticks frame in display units for consecutive rows of one run."""
+    frame: dict[str, Any] = {"type": "ticks", "run_id": run_id, "seq0": int(rows[0, COL["seq"]]), "n": int(rows.shape[0])}
+    for col, name, scale in DISPLAY_COLUMNS:
+        frame[name] = rows[:, COL[col]] * scale
+    return frame
+
+
+def encode(msg: dict[str, Any]) -> str:
+    return orjson.dumps(msg, option=orjson.OPT_SERIALIZE_NUMPY).decode()
+
+
+@dataclass
+class Client:
+    """One websocket client's bounded outbox."""
+
+    queue: asyncio.Queue[str]
+    missed: list[int] | None = None  # [run_id, from_seq, to_seq]
+    skipped_frames: int = 0
+    sent_frames: int = 0
+
+
+@dataclass
+class RunMark:
+    run_id: int
+    ring_start: int
+
+
+@dataclass
+class Hub:
+    """Fans the ring and the console's events out to websocket clients."""
+
+    ring: Ring
+    state: Callable[[], dict[str, Any]]
+    frame_hz: float = 25.0
+    client_queue: int = 64
+    clients: set[Client] = field(default_factory=set)
+    _events: deque[dict[str, Any]] = field(default_factory=deque)
+    _marks: deque[RunMark] = field(default_factory=deque)
+    _sent: int = 0
+    _task: asyncio.Task[None] | None = None
+
+    # -- producers (any thread) ------------------------------------------------------------
+    def publish(self, msg: dict[str, Any]) -> None:
+        """Queue an event for every client (thread-safe)."""
+        if msg.get("type") == "run" and msg.get("event") == "started":
+            self._marks.append(RunMark(int(msg["run_id"]), int(msg["ring_start"])))
+        self._events.append(msg)
+
+    # -- consumers -------------------------------------------------------------------------
+    def add_client(self) -> Client:
+        c = Client(asyncio.Queue(self.client_queue))
+        self.clients.add(c)
+        c.queue.put_nowait(encode({"type": "state", **self.state()}))
+        return c
+
+    def remove_client(self, c: Client) -> None:
+        self.clients.discard(c)
+
+    async def start(self) -> None:
+        self._sent = self.ring.head
+        self._task = asyncio.create_task(self._run(), name="live-broadcaster")
+
+    async def stop(self) -> None:
+        if self._task:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+
+    async def _run(self) -> None:
+        period = 1.0 / self.frame_hz
+        loop = asyncio.get_running_loop()
+        next_t = loop.time()
+        k = 0
+        while True:
+            next_t += period
+            await asyncio.sleep(max(0.0, next_t - loop.time()))
+            k += 1
+            self.broadcast_once(send_state=(k % max(1, int(self.frame_hz / 5)) == 0))
+
+    def broadcast_once(self, send_state: bool = False) -> None:
+        """Send what is new: ticks since the last frame (split at run boundaries), events, state."""
+        head = self.ring.head
+        start = self._sent
+        # Ticks the ring has already overwritten are lost to live clients only (the recorder keeps them).
+        start = max(start, head - self.ring.capacity)
+        while start < head:
+            mark = self._current_mark(start)
+            end = min(head, start + MAX_TICKS_PER_FRAME)
+            nxt = self._next_mark_start(start)
+            if nxt is not None:
+                end = min(end, nxt)
+            if mark is None:
+                start = end
+                continue
+            self._fanout_ticks(mark.run_id, self.ring.rows(start, end))
+            start = end
+        self._sent = head
+        while self._events:
+            self._fanout(encode(self._events.popleft()))
+        if send_state:
+            self._fanout(encode({"type": "state", **self.state()}))
+
+    def _current_mark(self, idx: int) -> RunMark | None:
+        marks = self._marks
+        while len(marks) > 1 and marks[1].ring_start <= idx:
+            marks.popleft()
+        if marks and marks[0].ring_start <= idx:
+            return marks[0]
+        return None
+
+    def _next_mark_start(self, idx: int) -> int | None:
+        for m in self._marks:
+            if m.ring_start > idx:
+                return m.ring_start
+        return None
+
+    def _fanout(self, text: str) -> None:
+        for c in list(self.clients):
+            if c.queue.full():
+                c.skipped_frames += 1
+                continue
+            c.queue.put_nowait(text)
+            c.sent_frames += 1
+
+    def _fanout_ticks(self, run_id: int, rows: NDArray[np.float64]) -> None:
+        if rows.shape[0] == 0:
+            return
+        seq0 = int(rows[0, COL["seq"]])
+        seq_end = seq0 + rows.shape[0]
+        text = encode(tick_frame(run_id, rows))
+        for c in list(self.clients):
+            q = c.queue
+            if c.missed is not None:
+                if q.maxsize - q.qsize() >= 2:
+                    rid, a, b = c.missed
+                    q.put_nowait(encode({"type": "gap", "run_id": rid, "from_seq": a, "to_seq": b}))
+                    c.missed = None
+            if c.missed is None and not q.full():
+                q.put_nowait(text)
+                c.sent_frames += 1
+                continue
+            c.skipped_frames += 1
+            if c.missed is None or c.missed[0] != run_id:
+                c.missed = [run_id, seq0, seq_end]
+            else:
+                c.missed[2] = seq_end

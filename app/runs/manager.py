@@ -1,0 +1,328 @@
+"""Run orchestration: start, abort and e-stop; the recorder thread that stores every tick.
+
+The API threads call `start`/`abort`/`estop`; they build the test (controller filters are
+discretised here, never on the loop thread) and hand it to the loop through its command queue.
+The recorder thread moves ticks from the ring to the database in chunks every
+`writer_interval_s` (≤ 200 ms, so a crash loses at most that much), turns the loop's events
+into run states, and computes each run's results when it ends.
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+from numpy.typing import NDArray
+from sqlalchemy import select, update
+from sqlalchemy.orm import Session, sessionmaker
+
+from controller import ControllerSettings, build_controller
+from hardware import Rig
+
+from ..closed_loop import ClosedLoop, StrainReference
+from ..errors import Conflict, NotFound, Unprocessable
+from ..protocols import AnyProtocol, ProtocolError, check_for_rig, protocol_adapter
+from ..rt.loop import AbortRun, EStop, LoopEvent, LoopThread, Rearm, RigState, StartRun
+from ..storage import chunks
+from ..storage.models import Run, RunChunk, RunEvent, Sample, SavedProtocol, utcnow
+from ..ticks import COLUMNS, NCOL, Ring
+from .results import run_results, timing_figures
+from .state import RunStatus, check_transition
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class _Active:
+    run_id: int
+    kind: str
+    protocol: dict[str, Any]
+    expected: int
+    ring_start: int | None = None
+    written: int = 0
+
+
+def sample_snapshot(s: Sample) -> dict[str, Any]:
+    """What a run keeps of its sample (SI)."""
+    return {
+        "id": s.id, "label": s.label, "species": s.species, "tissue": s.tissue, "donor_age": s.donor_age,
+        "diameter_m": s.diameter_m, "length_m": s.length_m, "notes": s.notes,
+    }
+
+
+class RunManager:
+    """Starts runs on the loop and records them."""
+
+    def __init__(
+        self,
+        sessions: sessionmaker[Session],
+        rig: Rig,
+        loop: LoopThread,
+        ring: Ring,
+        publish: Callable[[dict[str, Any]], None],
+        writer_interval_s: float = 0.1,
+    ) -> None:
+        self.sessions = sessions
+        self.rig = rig
+        self.loop = loop
+        self.ring = ring
+        self.publish = publish
+        self.writer_interval_s = writer_interval_s
+        self._lock = threading.Lock()
+        self._active: _Active | None = None
+        self._stop = threading.Event()
+        self._idle = threading.Condition()
+        self._thread = threading.Thread(target=self._record, name="fibril-recorder", daemon=True)
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def recover(self) -> list[int]:
+        """Mark runs left pending or running by an earlier process as interrupted; returns their ids."""
+        with self.sessions() as s:
+            stale = s.scalars(select(Run).where(Run.status.in_([RunStatus.PENDING.value, RunStatus.RUNNING.value]))).all()
+            for run in stale:
+                stored = s.scalars(select(RunChunk.n).where(RunChunk.run_id == run.id)).all()
+                run.stored_ticks = int(sum(stored))
+                run.status = RunStatus.INTERRUPTED.value
+                run.failure_reason = "the console stopped during the run; the ticks stored until then are kept"
+                run.ended_at = run.ended_at or utcnow()
+                s.add(RunEvent(run_id=run.id, seq=run.stored_ticks, kind="interrupted", message=run.failure_reason))
+            s.commit()
+            return [r.id for r in stale]
+
+    def start_recorder(self) -> None:
+        self._thread.start()
+
+    def shutdown(self, timeout_s: float = 5.0) -> None:
+        """End an active run cleanly (aborted, every tick flushed), then stop recording."""
+        active = self._active
+        if active is not None:
+            self.loop.submit(AbortRun(active.run_id, "the console was shut down"))
+            self.wait_idle(timeout_s)
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout_s)
+
+    def wait_idle(self, timeout_s: float) -> bool:
+        """Wait until no run is active."""
+        deadline = time.monotonic() + timeout_s
+        with self._idle:
+            while self._active is not None:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._idle.wait(left)
+        return True
+
+    @property
+    def active_run_id(self) -> int | None:
+        a = self._active
+        return a.run_id if a else None
+
+    # -- requests from the API -------------------------------------------------------------
+    def start(
+        self,
+        sample_id: int,
+        protocol: AnyProtocol | None,
+        protocol_id: int | None,
+        controller: ControllerSettings,
+    ) -> int:
+        """Create a run and start it on the rig; returns its id."""
+        with self._lock:
+            if self._active is not None:
+                raise Conflict(f"the rig is busy with run {self._active.run_id}; abort it or wait until it ends")
+            if self.loop.state is not RigState.IDLE:
+                raise Conflict(f"the rig is {self.loop.state.value}; re-arm it before starting a run")
+            with self.sessions() as s:
+                sample = s.get(Sample, sample_id)
+                if sample is None:
+                    raise NotFound(f"sample {sample_id} does not exist")
+                if not sample.length_m:
+                    raise Unprocessable(("body", "sample_id"),
+                                        f"sample {sample.label!r} has no measured length; set length_um before running a test")
+                if protocol is None:
+                    if protocol_id is None:
+                        raise Unprocessable(("body", "protocol"), "give a protocol or a protocol_id")
+                    saved = s.get(SavedProtocol, protocol_id)
+                    if saved is None:
+                        raise NotFound(f"protocol {protocol_id} does not exist")
+                    protocol = protocol_adapter.validate_python(saved.document)
+                try:
+                    check_for_rig(protocol, self.rig.limits.force_max_n, self.rig.period_s, ("body", "protocol"))
+                except ProtocolError as exc:
+                    raise Unprocessable(exc.loc, exc.message) from exc
+                program = protocol.program()
+                ctrl = build_controller(controller, self.rig.period_s, self.rig.limits.x_min_m, self.rig.limits.x_max_m)
+                rig_info = self.rig.describe()
+                kc = float(rig_info.get("kc_n_per_m", controller.nominal.kc_n_per_m))
+                closed = ClosedLoop(self.rig, ctrl, program, self.ring, StrainReference(sample.length_m, kc))
+                proto_doc = protocol.model_dump(mode="json")
+                run = Run(
+                    sample_id=sample.id, kind=protocol.kind, status=RunStatus.PENDING.value,
+                    controller_kind=controller.kind.value, protocol=proto_doc,
+                    controller=controller.model_dump(mode="json"), rig=rig_info, sample_snapshot=sample_snapshot(sample),
+                    columns=list(COLUMNS), period_s=self.rig.period_s, expected_ticks=closed.n_ticks, stored_ticks=0,
+                )
+                s.add(run)
+                s.commit()
+                run_id = run.id
+            self._active = _Active(run_id, protocol.kind, proto_doc, closed.n_ticks)
+            self.loop.submit(StartRun(run_id, closed))
+        return run_id
+
+    def abort(self, run_id: int, reason: str = "aborted by the operator") -> None:
+        """Ask the loop to end `run_id` as aborted (409 if it is not the active run)."""
+        with self.sessions() as s:
+            run = s.get(Run, run_id)
+            if run is None:
+                raise NotFound(f"run {run_id} does not exist")
+            status = RunStatus(run.status)
+        active = self._active
+        if active is None or active.run_id != run_id:
+            raise Conflict(f"run {run_id} is {status.value}, not running")
+        self.loop.submit(AbortRun(run_id, reason))
+
+    def estop(self, reason: str = "e-stop") -> None:
+        """Hold the piezo where it is within a tick; any run ends aborted."""
+        self.loop.submit(EStop(reason))
+
+    def rearm(self) -> None:
+        if self.loop.state is not RigState.ESTOPPED:
+            raise Conflict(f"the rig is {self.loop.state.value}, not e-stopped")
+        self.loop.submit(Rearm())
+
+    # -- the recorder thread ---------------------------------------------------------------
+    def _record(self) -> None:
+        while not self._stop.is_set():
+            t0 = time.monotonic()
+            try:
+                self._drain_events()
+                self._flush()
+            except Exception:  # noqa: BLE001 — the recorder must outlive a bad cycle
+                log.exception("recorder cycle failed")
+            if self._active is not None:
+                gc.collect(0)
+            self._stop.wait(max(0.0, self.writer_interval_s - (time.monotonic() - t0)))
+        self._drain_events()
+        self._flush()
+
+    def _drain_events(self) -> None:
+        events = self.loop.events
+        while events:
+            self._on_event(events.popleft())
+
+    def _on_event(self, ev: LoopEvent) -> None:
+        active = self._active
+        if ev.kind == "started" and active is not None and active.run_id == ev.run_id:
+            active.ring_start = ev.ring_head
+            self._set_status(ev.run_id, RunStatus.RUNNING, event=("started", 0, "", ev.data), started=True)
+            self.publish({"type": "run", "event": "started", "run_id": ev.run_id, "kind": active.kind,
+                          "expected_ticks": active.expected, "ring_start": ev.ring_head})
+        elif ev.kind == "ended" and active is not None and active.run_id == ev.run_id:
+            self._flush(until=ev.ring_head)
+            self._finish(active, RunStatus(ev.status or "completed"), ev.reason)
+        elif ev.kind == "rejected" and active is not None and active.run_id == ev.run_id:
+            self._set_status(ev.run_id, RunStatus.FAILED, reason=ev.reason, event=("rejected", 0, ev.reason or "", {}))
+            self._clear_active()
+            self.publish({"type": "run", "event": "failed", "run_id": ev.run_id, "reason": ev.reason})
+        elif ev.kind in ("estop", "rearmed"):
+            self.publish({"type": "rig", "event": ev.kind, "reason": ev.reason})
+
+    def _flush(self, until: int | None = None) -> None:
+        active = self._active
+        if active is None or active.ring_start is None:
+            return
+        head = self.ring.head if until is None else until
+        start = active.ring_start + active.written
+        if head <= start:
+            return
+        try:
+            rows = self.ring.rows(start, head)
+        except OverflowError as exc:
+            self.loop.submit(AbortRun(active.run_id, f"ticks lost: {exc}"))
+            raise
+        if until is not None:
+            rows = rows[: until - start]
+        self._store_chunk(active, rows)
+
+    def _store_chunk(self, active: _Active, rows: NDArray[np.float64]) -> None:
+        n = rows.shape[0]
+        blob = chunks.pack(rows)
+        with self.sessions() as s:
+            s.add(RunChunk(run_id=active.run_id, seq0=active.written, n=n, data=blob))
+            s.execute(update(Run).where(Run.id == active.run_id).values(stored_ticks=active.written + n))
+            s.commit()
+        active.written += n
+
+    def _finish(self, active: _Active, status: RunStatus, reason: str | None) -> None:
+        rows = read_rows(self.sessions, active.run_id)
+        results = run_results(active.kind, active.protocol, rows)
+        timing = timing_figures(rows, self.rig.period_s)
+        timing["priority"] = dict(self.loop.priority)
+        with self.sessions() as s:
+            run = s.get(Run, active.run_id)
+            assert run is not None
+            check_transition(RunStatus(run.status), status)
+            run.status = status.value
+            run.results = results
+            run.timing = timing
+            run.stored_ticks = int(rows.shape[0])
+            run.ended_at = utcnow()
+            if status is not RunStatus.COMPLETED:
+                run.failure_reason = reason
+            s.add(RunEvent(run_id=run.id, seq=int(rows.shape[0]), kind=status.value, message=reason or ""))
+            s.commit()
+        self._clear_active()
+        self.publish({"type": "run", "event": status.value, "run_id": active.run_id, "reason": reason,
+                      "stored_ticks": int(rows.shape[0])})
+
+    def _clear_active(self) -> None:
+        with self._idle:
+            self._active = None
+            self._idle.notify_all()
+
+    def _set_status(
+        self,
+        run_id: int,
+        status: RunStatus,
+        reason: str | None = None,
+        event: tuple[str, int, str, dict[str, Any]] | None = None,
+        started: bool = False,
+    ) -> None:
+        with self.sessions() as s:
+            run = s.get(Run, run_id)
+            assert run is not None
+            check_transition(RunStatus(run.status), status)
+            run.status = status.value
+            if reason:
+                run.failure_reason = reason
+            if started:
+                run.started_at = utcnow()
+            if status.finished:
+                run.ended_at = utcnow()
+            if event:
+                kind, seq, msg, data = event
+                s.add(RunEvent(run_id=run_id, seq=seq, kind=kind, message=msg, data=data or None))
+            s.commit()
+
+
+def read_rows(sessions: sessionmaker[Session], run_id: int) -> NDArray[np.float64]:
+    """Every stored tick of a run, in order; raises if the chunks leave a gap."""
+    with sessions() as s:
+        blobs = s.execute(select(RunChunk.seq0, RunChunk.n, RunChunk.data).where(RunChunk.run_id == run_id)
+                          .order_by(RunChunk.seq0)).all()
+    parts = []
+    expect = 0
+    for seq0, n, data in blobs:
+        if seq0 != expect:
+            raise RuntimeError(f"run {run_id}: stored ticks jump from {expect} to {seq0}")
+        part = chunks.unpack(data, NCOL)
+        if part.shape[0] != n:
+            raise RuntimeError(f"run {run_id}: chunk at {seq0} holds {part.shape[0]} ticks, not {n}")
+        parts.append(part)
+        expect += n
+    return np.concatenate(parts) if parts else np.empty((0, NCOL))

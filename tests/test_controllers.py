@@ -1,0 +1,164 @@
+"""PI with anti-windup (eq. 10) and the three controllers of the paper (eq. 4–10)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from app.simulation import StepExperiment, simulate
+from controller import ControllerKind, ControllerSettings, build_controller
+from controller.laws import estimator_tf, feedforward_tf
+from controller.pi import PI
+from hardware import RigLimits
+from hardware.sim import LinearFibrilParams, SensorParams, TwinParams
+
+TS = 1e-3
+WIDE = (-1.0, 1.0)
+
+
+def test_pi_is_backward_euler_kp_plus_ki_over_s() -> None:
+    pi = PI(kp=0.1, ki=4.0, period_s=TS)
+    errors = [1.0, 0.5, -0.25, 2.0]
+    out = [pi.step(e, *WIDE) for e in errors]
+    # u[k] = Kp e[k] + Ki Ts Σ_{j≤k} e[j]
+    expected = [0.1 * e + 4.0 * TS * s for e, s in zip(errors, np.cumsum(errors))]
+    np.testing.assert_allclose(out, expected, rtol=1e-14)
+
+
+def test_pi_integrator_does_not_wind_up_while_saturated() -> None:
+    pi = PI(kp=0.1, ki=4.0, period_s=TS)
+    hi = 1e-6
+    for _ in range(10_000):  # 10 s pushing against the limit
+        assert pi.step(1e-6, -hi, hi) == hi
+    # The integrator holds where it met the limit, instead of growing by Ki·Ts·e per tick (40 µm).
+    assert pi.integral <= hi
+    # Released: the first tick of a reversed error already leaves the limit.
+    assert pi.step(-1e-6, -hi, hi) < hi
+
+
+def test_pi_integrates_back_from_the_limit() -> None:
+    """While clamped, an error pulling back into the range is still integrated."""
+    pi = PI(kp=0.0, ki=1.0, period_s=1.0)
+    pi.reset(5.0)
+    assert pi.step(-1.0, -2.0, 2.0) == 2.0  # 4 is still above the limit
+    assert pi.integral == 4.0
+
+
+def _linear_twin(**kw: object) -> TwinParams:
+    quiet = SensorParams(force_noise_n=0.0, force_lsb_n=0.0, position_noise_m=0.0, position_lsb_m=0.0)
+    return TwinParams(sensors=quiet, fibril=LinearFibrilParams(ke_m_per_n_s=0.0), **kw)  # type: ignore[arg-type]
+
+
+def test_closed_loop_recovers_fast_after_the_travel_limit_releases() -> None:
+    """A command beyond the travel saturates the piezo for 2 s; once it is reachable again the force follows
+    within the PI's own time scale, which a wound-up integrator (8 µm of excess) could not."""
+    twin = _linear_twin(limits=RigLimits(x_max_m=11e-6))  # 1 µm of travel above the slack position
+    exp = StepExperiment(controller=ControllerKind.FB, twin=twin, duration_s=4.0, step_at_s=2.0, step_n=-1.8e-6,
+                         preload_n=0.2e-6 + 0.0)
+    # Preload 0.2 µN needs 0.64 µm: reachable. Before it, the program is replaced by a 2 µN demand.
+    from controller.commands import Hold, Program
+
+    loop_exp = exp.model_copy(update={"preload_n": 0.0})
+    from app.simulation import build_loop
+    from app.closed_loop import run_offline
+
+    loop = build_loop(loop_exp)
+    loop.program = Program([Hold(2e-6, 2.0, "beyond travel"), Hold(0.2e-6, 2.0, "reachable")])
+    rows = run_offline(loop)
+    t, f, x_cmd = rows[:, 1], rows[:, 3], rows[:, 4]
+    assert np.all(x_cmd <= 11e-6)
+    assert np.max(x_cmd[(t > 1.0) & (t < 2.0)]) == 11e-6  # saturated
+    pi = loop.controller.pi
+    assert abs(pi.integral) < 2e-6
+    # After the release the force gets within 5 % of 0.2 µN in far less than a wound-up PI would need.
+    after = t >= 2.0
+    ok = np.abs(f[after] - 0.2e-6) < 0.05 * 0.2e-6
+    first_ok = t[after][np.argmax(ok)] - 2.0
+    assert ok.any() and first_ok < 0.5
+    assert np.all(ok[int(1.0 / TS):])  # and it stays there
+
+
+def _ctrl(kind: ControllerKind):  # type: ignore[no-untyped-def]
+    return build_controller(ControllerSettings(kind=kind), TS, 0.0, 100e-6)
+
+
+def _inputs(n: int = 400) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(3)
+    f_cmd = 0.2e-6 + 0.5e-6 * (np.arange(n) >= 50)
+    f_res = 0.2e-6 + 0.4e-6 * rng.random(n)
+    x_res = 20e-6 + 2e-6 * rng.random(n)
+    return f_cmd, f_res, x_res
+
+
+def test_fb_only_is_the_pi_alone() -> None:
+    c = _ctrl(ControllerKind.FB)
+    c.reset(20e-6, 0.2e-6)
+    ref = PI(0.1, 4.0, TS)
+    for fc, fr, xr in zip(*_inputs()):
+        u = c.step(float(fc), float(fr), float(xr))
+        assert u == pytest.approx(20e-6 + ref.step(float(fc - fr), -1.0, 1.0), rel=1e-14)
+        assert c.x_ff == 0.0 and c.f_cmp == 0.0
+
+
+def _dlsim(tf: tuple[list[float], list[float]], u: np.ndarray) -> np.ndarray:
+    _, y = signal.dlsim(signal.cont2discrete(tf, TS, method="zoh"), u)
+    return np.ravel(y)
+
+
+def test_two_dof_adds_the_feedforward_of_the_command_deviation() -> None:
+    c = _ctrl(ControllerKind.TWO_DOF)
+    c.reset(20e-6, 0.2e-6)
+    f_cmd, f_res, x_res = _inputs()
+    x_ff = _dlsim(feedforward_tf(c.settings.nominal), f_cmd - 0.2e-6)
+    ref = PI(0.1, 4.0, TS)
+    for k in range(len(f_cmd)):
+        u = c.step(float(f_cmd[k]), float(f_res[k]), float(x_res[k]))
+        assert c.x_ff == pytest.approx(x_ff[k], rel=1e-9, abs=1e-20)
+        assert c.f_cmp == 0.0
+        assert u == pytest.approx(20e-6 + x_ff[k] + ref.step(float(f_cmd[k] - f_res[k]), -1.0, 1.0), rel=1e-9)
+
+
+def test_mec_compensation_is_estimate_minus_measured_deviation() -> None:
+    """f_cmp = f_hat − (f − f0) (eq. 8), f_hat = K_c/(1 + K_c G_f) (x_p − x_p0) (eq. 9), fed into the FF."""
+    c = _ctrl(ControllerKind.TWO_DOF_MEC)
+    c.reset(20e-6, 0.2e-6)
+    f_cmd, f_res, x_res = _inputs()
+    f_hat = _dlsim(estimator_tf(c.settings.nominal), x_res - 20e-6)
+    f_cmp = f_hat - (f_res - 0.2e-6)
+    x_ff = _dlsim(feedforward_tf(c.settings.nominal), f_cmd - 0.2e-6 + f_cmp)
+    for k in range(len(f_cmd)):
+        c.step(float(f_cmd[k]), float(f_res[k]), float(x_res[k]))
+        assert c.f_hat == pytest.approx(f_hat[k], rel=1e-9, abs=1e-20)
+        assert c.f_cmp == pytest.approx(f_cmp[k], rel=1e-8, abs=1e-20)
+        assert c.x_ff == pytest.approx(x_ff[k], rel=1e-8, abs=1e-20)
+
+
+@pytest.mark.parametrize("kind", list(ControllerKind))
+def test_at_rest_on_its_reference_the_command_stays_put(kind: ControllerKind) -> None:
+    c = _ctrl(kind)
+    c.reset(37e-6, 1.5e-6)
+    for _ in range(100):
+        assert c.step(1.5e-6, 1.5e-6, 37e-6) == 37e-6
+
+
+@pytest.mark.parametrize("kind", list(ControllerKind))
+def test_command_is_always_within_the_travel(kind: ControllerKind) -> None:
+    c = build_controller(ControllerSettings(kind=kind), TS, 5e-6, 15e-6)
+    c.reset(10e-6, 0.0)
+    rng = np.random.default_rng(0)
+    for _ in range(2000):
+        u = c.step(float(rng.normal(0, 5e-6)), float(rng.normal(0, 5e-6)), float(rng.uniform(0, 30e-6)))
+        assert 5e-6 <= u <= 15e-6
+
+
+def test_controller_rejects_an_empty_range() -> None:
+    with pytest.raises(ValueError):
+        build_controller(ControllerSettings(), TS, 1e-6, 1e-6)
+
+
+def test_simulated_fb_has_no_ff_and_no_compensation_columns() -> None:
+    res = simulate(StepExperiment(controller=ControllerKind.FB, duration_s=0.5, step_at_s=0.2))
+    assert np.all(res.column("x_ff_m") == 0.0) and np.all(res.column("f_cmp_n") == 0.0)
+    res2 = simulate(StepExperiment(controller=ControllerKind.TWO_DOF, duration_s=0.5, step_at_s=0.2))
+    assert np.any(res2.column("x_ff_m") != 0.0) and np.all(res2.column("f_cmp_n") == 0.0)
