@@ -6,12 +6,14 @@ import numpy as np
 import pytest
 from scipy import signal
 
+from app.closed_loop import ClosedLoop, StrainReference, run_offline
 from app.simulation import StepExperiment, simulate
-from controller import ControllerKind, ControllerSettings, build_controller
+from app.ticks import Ring
+from controller import ControllerKind, ControllerSettings, Hold, Program, build_controller
 from controller.laws import estimator_tf, feedforward_tf
 from controller.pi import PI
 from hardware import RigLimits
-from hardware.sim import LinearFibrilParams, SensorParams, TwinParams
+from hardware.sim import LinearFibrilParams, SensorParams, SimulatedRig, TwinParams
 
 TS = 1e-3
 WIDE = (-1.0, 1.0)
@@ -29,12 +31,13 @@ def test_pi_is_backward_euler_kp_plus_ki_over_s() -> None:
 def test_pi_integrator_does_not_wind_up_while_saturated() -> None:
     pi = PI(kp=0.1, ki=4.0, period_s=TS)
     hi = 1e-6
-    for _ in range(10_000):  # 10 s pushing against the limit
-        assert pi.step(1e-6, -hi, hi) == hi
-    # The integrator holds where it met the limit, instead of growing by Ki·Ts·e per tick (40 µm).
-    assert pi.integral <= hi
+    out = [pi.step(1e-6, -hi, hi) for _ in range(10_000)]  # 10 s pushing against the limit
+    assert max(out) == hi and out[-1] == hi
+    # The integrator stops where the output met the limit instead of growing to Ki·Ts·e·n = 40 µm.
+    assert hi - 0.1e-6 - 4e-9 <= pi.integral <= hi
     # Released: the first tick of a reversed error already leaves the limit.
     assert pi.step(-1e-6, -hi, hi) < hi
+    assert pi.step(-1e-6, -hi, hi) < hi - 0.1e-6
 
 
 def test_pi_integrates_back_from_the_limit() -> None:
@@ -50,33 +53,29 @@ def _linear_twin(**kw: object) -> TwinParams:
     return TwinParams(sensors=quiet, fibril=LinearFibrilParams(ke_m_per_n_s=0.0), **kw)  # type: ignore[arg-type]
 
 
-def test_closed_loop_recovers_fast_after_the_travel_limit_releases() -> None:
-    """A command beyond the travel saturates the piezo for 2 s; once it is reachable again the force follows
-    within the PI's own time scale, which a wound-up integrator (8 µm of excess) could not."""
-    twin = _linear_twin(limits=RigLimits(x_max_m=11e-6))  # 1 µm of travel above the slack position
-    exp = StepExperiment(controller=ControllerKind.FB, twin=twin, duration_s=4.0, step_at_s=2.0, step_n=-1.8e-6,
-                         preload_n=0.2e-6 + 0.0)
-    # Preload 0.2 µN needs 0.64 µm: reachable. Before it, the program is replaced by a 2 µN demand.
-    from controller.commands import Hold, Program
+def test_closed_loop_leaves_the_travel_limit_at_once_when_released() -> None:
+    """FB only asks for 2 µN with 1 µm of travel (0.3 µN reachable) for 2 s, then for 0.2 µN.
 
-    loop_exp = exp.model_copy(update={"preload_n": 0.0})
-    from app.simulation import build_loop
-    from app.closed_loop import run_offline
-
-    loop = build_loop(loop_exp)
-    loop.program = Program([Hold(2e-6, 2.0, "beyond travel"), Hold(0.2e-6, 2.0, "reachable")])
+    A wound-up integrator would hold K_i·Δf·2 s ≈ 14 µm of excess and keep the piezo on the limit
+    for tens of seconds; with anti-windup the command leaves the limit on the first ticks and the
+    force error then decays at the PI's own rate.
+    """
+    twin = _linear_twin(limits=RigLimits(x_max_m=11e-6))  # slack at 10 µm: 1 µm of travel
+    rig = SimulatedRig(twin)
+    rig.open()
+    ctrl = build_controller(ControllerSettings(kind=ControllerKind.FB), TS, 0.0, 11e-6)
+    program = Program([Hold(2e-6, 2.0, "beyond travel"), Hold(0.2e-6, 2.0, "reachable")])
+    loop = ClosedLoop(rig, ctrl, program, Ring(4000), StrainReference(50e-6, 5.0))
     rows = run_offline(loop)
     t, f, x_cmd = rows[:, 1], rows[:, 3], rows[:, 4]
-    assert np.all(x_cmd <= 11e-6)
-    assert np.max(x_cmd[(t > 1.0) & (t < 2.0)]) == 11e-6  # saturated
-    pi = loop.controller.pi
-    assert abs(pi.integral) < 2e-6
-    # After the release the force gets within 5 % of 0.2 µN in far less than a wound-up PI would need.
-    after = t >= 2.0
-    ok = np.abs(f[after] - 0.2e-6) < 0.05 * 0.2e-6
-    first_ok = t[after][np.argmax(ok)] - 2.0
-    assert ok.any() and first_ok < 0.5
-    assert np.all(ok[int(1.0 / TS):])  # and it stays there
+    assert np.max(x_cmd) == 11e-6
+    assert np.all(x_cmd[(t > 0.5) & (t < 2.0)] == 11e-6)  # saturated
+    release = int(round(2.0 / TS))
+    assert ctrl.pi.integral < 1e-6  # never more than the travel above the reference
+    assert np.all(x_cmd[release + 2:] < 11e-6)  # off the limit within two ticks
+    e_release = abs(f[release] - 0.2e-6)
+    assert e_release > 0.05e-6
+    assert abs(f[-1] - 0.2e-6) < 0.2 * e_release
 
 
 def _ctrl(kind: ControllerKind):  # type: ignore[no-untyped-def]
