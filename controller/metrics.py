@@ -17,8 +17,8 @@ rather than from zero):
 - IAE: Σ|f_cmd − f|·T_s from the step to the end.
 
 Overshoot, rise and settling use the response smoothed by a centred moving average of
-`smooth_s` (sensor noise would otherwise define the settling time); error statistics use the
-raw response. All inputs and outputs are SI (N, s).
+`smooth_s`, rounded to an odd number of ticks (sensor noise would otherwise define the settling
+time); error statistics use the raw response. All inputs and outputs are SI (N, s).
 """
 
 from __future__ import annotations
@@ -119,7 +119,8 @@ def step_metrics(
     post = t >= step_at_s
     if not pre.any() or post.sum() < 10:
         raise ValueError("the record needs samples before the step and at least 10 after it")
-    n_smooth = max(1, int(round(smooth_s / period)))
+    # An odd length keeps the moving average centred on its tick (an even one lags half a period).
+    n_smooth = max(1, int(round(smooth_s / period))) | 1
     y = _smooth(f, n_smooth)
     y_init = float(np.mean(f[pre]))
     tp, yp = t[post], y[post]
