@@ -56,7 +56,6 @@ class GcsRig:
         self.fault: str | None = None
         self.idn = ""
         self.controller_travel_m: tuple[float, float] | None = None
-        self.stale_error = 0
         self.analog_target = "not checked"
         self._dev: Any = None
         self._g: Any = None
@@ -99,7 +98,7 @@ class GcsRig:
         g = dev.gcsdevice
         self._g = g
         self.idn = g.qIDN().strip()
-        self.stale_error = int(g.qERR())  # the controller keeps one error; clear what an earlier session left
+        g.qERR()  # the controller keeps one error: clear what an earlier session left
         axes = g.qSAI()
         if s.axis not in axes:
             raise RigError(f"controller {self.idn!r} has no axis {s.axis!r} (it has {', '.join(axes)})")
@@ -261,7 +260,6 @@ class GcsRig:
             "controller_travel_m": list(self.controller_travel_m) if self.controller_travel_m else None,
             "limits": self.limits.model_dump(mode="json"),
             "analog_target": self.analog_target,
-            "stale_error_at_open": self.stale_error,
             "link_check": self.link_check.model_dump() if self.link_check else None,
             "link": stats.model_dump() if stats else None,
             "fault": self.fault,
