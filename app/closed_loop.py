@@ -12,6 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller import ForceController, Program
+from controller.safety import OK, RUPTURE, LimitMonitor, RuptureDetector
 from hardware import Rig
 
 from .ticks import COL, NCOL, Ring
@@ -35,8 +36,13 @@ class ClosedLoop:
         program: Program,
         ring: Ring,
         strain: StrainReference,
+        monitor: LimitMonitor | None = None,
+        rupture: RuptureDetector | None = None,
     ) -> None:
         self.rig = rig
+        self.monitor = monitor
+        self.rupture = rupture
+        self._mec = bool(getattr(controller, "use_mec", False))
         self.controller = controller
         self.program = program
         self.ring = ring
@@ -47,6 +53,8 @@ class ClosedLoop:
         self.x_p0 = 0.0
         self.f0 = 0.0
         self.last_command = float("nan")
+        self.stop_code = OK
+        """Why the test stopped early (a `controller.safety` code), OK while it runs."""
 
     def start(self) -> None:
         """Take the zero reference from the rig at rest and reset the controller to it."""
@@ -58,19 +66,44 @@ class ClosedLoop:
         self._inv_l0 = 1.0 / self.strain.length_m
         self._strain0 = x0 - f0 * self._inv_kc
         self.k = 0
+        self.stop_code = OK
+        if self.monitor is not None:
+            self.monitor.reset()
+        if self.rupture is not None:
+            self.rupture.reset()
 
     @property
     def done(self) -> bool:
         return self.k >= self.n_ticks
 
-    def tick(self, late_s: float = 0.0) -> None:
-        """One period of the test; appends its row to the ring."""
+    def tick(self, late_s: float = 0.0) -> int:
+        """One period of the test; appends its row to the ring. Returns a stop code (OK = 0 goes on).
+
+        On a limit or a rupture the piezo holds its last command in this very tick, and the
+        tick is still recorded.
+        """
         k = self.k
         t = k * self.period_s
         f, x = self.rig.read()
+        strain = (x - f * self._inv_kc - self._strain0) * self._inv_l0
         f_cmd = self.program.value(t)
         ctrl = self.controller
-        u = ctrl.step(f_cmd, f, x)
+        monitor = self.monitor
+        last = self.last_command
+        code = OK if monitor is None else monitor.check_reading(f, x, strain)
+        if code == OK:
+            u = ctrl.step(f_cmd, f, x)
+            rupture = self.rupture
+            if rupture is not None and rupture.update(f, f_cmd, ctrl.f_cmp if self._mec else None):
+                code = RUPTURE
+                u = last
+            elif monitor is not None:
+                u = monitor.limit_command(u, last)
+                code = monitor.check_command(u)
+                if code != OK:
+                    u = last
+        else:
+            u = last
         self.rig.command(u)
         self.last_command = u
         ring = self.ring
@@ -83,13 +116,16 @@ class ClosedLoop:
         d[base + 3] = f
         d[base + 4] = u
         d[base + 5] = x
-        d[base + 6] = (x - f * self._inv_kc - self._strain0) * self._inv_l0
+        d[base + 6] = strain
         d[base + 7] = ctrl.x_ff
         d[base + 8] = ctrl.x_fb
         d[base + 9] = ctrl.f_cmp
         d[base + 10] = late_s
         ring.head = head + 1
         self.k = k + 1
+        if code != OK:
+            self.stop_code = code
+        return code
 
 
 def run_offline(loop: ClosedLoop) -> NDArray[np.float64]:
@@ -98,7 +134,8 @@ def run_offline(loop: ClosedLoop) -> NDArray[np.float64]:
     first = loop.ring.head
     tick = loop.tick
     for _ in range(loop.n_ticks):
-        tick()
+        if tick():
+            break
     return loop.ring.rows(first, loop.ring.head)
 
 

@@ -13,7 +13,8 @@ from hardware.sim import SimulatedRig, TwinParams
 
 from .live import Hub
 from .rt.loop import LoopThread, configure_interpreter
-from .runs.manager import RunManager
+from .rt.watchdog import Watchdog
+from .runs.manager import RunManager, SafetyDefaults
 from .settings import Settings
 from .storage.db import make_engine, make_session_factory, upgrade
 from .ticks import Ring
@@ -39,6 +40,7 @@ class Console:
         capacity = int(settings.ring_seconds / settings.loop_period_s)
         self.ring = Ring(capacity)
         self.loop: LoopThread | None = None
+        self.watchdog: Watchdog | None = None
         self.manager: RunManager | None = None
         self.hub = Hub(self.ring, self.state, settings.ws_frame_hz, settings.ws_client_queue)
         self.interrupted_runs: list[int] = []
@@ -58,17 +60,24 @@ class Console:
         assert self.sessions is not None
         self.rig.open()
         self.loop = LoopThread(self.rig, self.ring, self.settings.loop_period_s, self.settings.realtime_priority)
+        st = self.settings
+        safety = SafetyDefaults(strain_max=st.strain_limit_pct / 100, slew_max_m_per_s=st.slew_max_um_per_s * 1e-6,
+                                retract_m_per_s=st.retract_um_per_s * 1e-6, stuck_ticks=st.stuck_ticks)
         self.manager = RunManager(self.sessions, self.rig, self.loop, self.ring, self.hub.publish,
-                                  self.settings.writer_interval_s)
+                                  st.writer_interval_s, safety)
         self.interrupted_runs = self.manager.recover()
         self.loop.start()
         self.loop.wait_ready()
+        self.watchdog = Watchdog(self.loop, st.watchdog_s)
+        self.watchdog.start()
         self.manager.start_recorder()
 
     def stop(self) -> None:
         """End any run cleanly, stop the threads, hold and close the rig."""
         if self.manager is not None:
             self.manager.shutdown()
+        if self.watchdog is not None:
+            self.watchdog.shutdown()
         if self.loop is not None:
             self.loop.shutdown()
         self.rig.stop()

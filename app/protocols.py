@@ -32,6 +32,12 @@ class _Base(BaseModel):
     force_limit_uN: float | None = Field(
         None, gt=0, le=1000, description="tighter force limit for this run [µN] (default: the rig's)"
     )
+    strain_limit_pct: float | None = Field(
+        None, gt=0, le=500, description="tighter strain limit for this run [%] (default: the console's)"
+    )
+    on_limit: Literal["hold", "retract"] = Field(
+        "hold", description="safe state after a limit: hold the piezo where it is, or retract it to the start position at a bounded rate"
+    )
 
 
 class StepProtocol(_Base):

@@ -46,6 +46,11 @@ class Settings(BaseSettings):
     viser_host: str = Field("127.0.0.1", description="address the 3D view binds")
     viser_port: int = Field(8081, ge=0, le=65535, description="port of the 3D view (0 = any free port)")
     twin_seed: int = Field(0, ge=0, description="noise seed of the simulated twin")
+    strain_limit_pct: float = Field(60.0, gt=0, le=500, description="strain limit of every run [%] (a protocol may tighten it)")
+    watchdog_s: float = Field(0.02, ge=0.002, le=5, description="a loop stalled this long during a run fails it and stops the rig [s]")
+    slew_max_um_per_s: float = Field(2000.0, gt=0, le=1e6, description="largest piezo command rate [µm/s]")
+    retract_um_per_s: float = Field(2.0, gt=0, le=1000, description="piezo speed of the 'retract' safe state [µm/s]")
+    stuck_ticks: int = Field(500, ge=0, le=1_000_000, description="identical readings in a row that count as a stuck sensor (0 = off)")
 
     @model_validator(mode="after")
     def _safe_bind(self) -> Settings:

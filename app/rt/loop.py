@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any
 
+from controller.safety import OK, REASONS, RUPTURE
 from hardware import Rig
 
 from ..closed_loop import ClosedLoop
@@ -36,16 +37,23 @@ class RigState(str, Enum):
 
     IDLE = "idle"
     RUNNING = "running"
+    RETRACTING = "retracting"
     ESTOPPED = "estopped"
     FAULT = "fault"
 
 
 @dataclass(frozen=True)
 class StartRun:
-    """Start a prepared test (built off the loop thread)."""
+    """Start a prepared test (built off the loop thread).
+
+    After a limit the rig holds (`on_limit="hold"`) or moves back to the test's start position
+    at `retract_m_per_s` (`"retract"`).
+    """
 
     run_id: int
     loop: ClosedLoop
+    on_limit: str = "hold"
+    retract_m_per_s: float = 2e-6
 
 
 @dataclass(frozen=True)
@@ -61,6 +69,7 @@ class EStop:
     """Hold the piezo where it is, end any run; stay stopped until re-armed."""
 
     reason: str = "e-stop"
+    submitted_ns: int = 0
 
 
 @dataclass(frozen=True)
@@ -98,6 +107,10 @@ class LoopThread(threading.Thread):
         self.state = RigState.IDLE
         self.active_run_id: int | None = None
         self._active: ClosedLoop | None = None
+        self._start: StartRun | None = None
+        self._retract_target = float("nan")
+        self._retract_step = 0.0
+        self._fault_reason: str | None = None
         self.latest: tuple[float, float] = (float("nan"), float("nan"))
         self.heartbeat_ns = 0
         self.ticks = 0
@@ -119,6 +132,10 @@ class LoopThread(threading.Thread):
 
     def wait_ready(self, timeout: float = 5.0) -> bool:
         return self._ready.wait(timeout)
+
+    def request_fault(self, reason: str) -> None:
+        """From the watchdog: the loop stalled; end any run as failed at the next tick and stay in FAULT."""
+        self._fault_reason = reason
 
     # -- the thread ------------------------------------------------------------------------
     def _set_priority(self) -> None:
@@ -155,17 +172,31 @@ class LoopThread(threading.Thread):
             self.heartbeat_ns = now
             if commands:
                 self._handle_commands(now)
+            if self._fault_reason is not None:
+                self._fault(now)
             active = self._active
             if active is not None:
-                active.tick((now - deadline) * 1e-9)
-                if active.done:
+                code = active.tick((now - deadline) * 1e-9)
+                if code != OK:
+                    self._stop_on_code(code, now)
+                elif active.done:
                     self._end_run("completed", None, now)
             else:
                 f, x = rig.read()
+                if self.state is RigState.RETRACTING:
+                    self._retract_tick()
                 rig.command(self._hold_x)
                 self.latest = (f, x)
             k += 1
             self.ticks = k
+
+    def _retract_tick(self) -> None:
+        x, target, step = self._hold_x, self._retract_target, self._retract_step
+        if abs(target - x) <= step:
+            self._hold_x = target
+            self.state = RigState.IDLE
+        else:
+            self._hold_x = x + step if target > x else x - step
 
     def _handle_commands(self, now: int) -> None:
         commands = self.commands
@@ -177,9 +208,9 @@ class LoopThread(threading.Thread):
                 if self.active_run_id == cmd.run_id:
                     self._end_run("aborted", cmd.reason, now)
             elif isinstance(cmd, EStop):
-                self._estop(cmd.reason, now)
+                self._estop(cmd, now)
             elif isinstance(cmd, Rearm):
-                if self.state is RigState.ESTOPPED:
+                if self.state in (RigState.ESTOPPED, RigState.FAULT):
                     rearm = getattr(self.rig, "rearm", None)
                     if rearm is not None:
                         rearm()
@@ -193,16 +224,39 @@ class LoopThread(threading.Thread):
         cmd.loop.start()
         gc.freeze()
         gc.disable()
+        self._start = cmd
         self._active = cmd.loop
         self.active_run_id = cmd.run_id
         self.state = RigState.RUNNING
         self.events.append(LoopEvent("started", cmd.run_id, self.ring.head, now,
                                      data={"x_p0_m": cmd.loop.x_p0, "f0_n": cmd.loop.f0}))
 
-    def _end_run(self, status: str, reason: str | None, now: int, hold: bool = False) -> None:
+    def _stop_on_code(self, code: int, now: int) -> None:
+        active = self._active
+        assert active is not None and self._start is not None
+        seq = active.k - 1
+        data = {"code": code, "seq": seq, "t_s": seq * active.period_s}
+        row = self.ring.rows(self.ring.head - 1, self.ring.head)
+        if row.shape[0]:
+            data.update({"force_n": float(row[0, 3]), "strain": float(row[0, 6]), "x_p_m": float(row[0, 5])})
+        if code == RUPTURE:
+            self._end_run("completed", REASONS[code], now, outcome="ruptured", data=data)
+            return
+        on_limit = self._start.on_limit
+        retract_to = active.x_p0
+        step = self._start.retract_m_per_s * self.period_s
+        self._end_run("aborted", REASONS[code], now, outcome="limit", data=data)
+        if on_limit == "retract" and self.state is RigState.IDLE:
+            self._retract_target = retract_to
+            self._retract_step = step
+            self.state = RigState.RETRACTING
+
+    def _end_run(self, status: str, reason: str | None, now: int, hold: bool = False,
+                 outcome: str | None = None, data: dict[str, Any] | None = None) -> None:
         run_id = self.active_run_id
         active = self._active
         self._active = None
+        self._start = None
         self.active_run_id = None
         if active is not None:
             # Hold where the test left the piezo.
@@ -210,15 +264,29 @@ class LoopThread(threading.Thread):
         if self.state is RigState.RUNNING:
             self.state = RigState.IDLE
         gc.enable()
-        self.events.append(LoopEvent("ended", run_id, self.ring.head, now, status=status, reason=reason))
+        payload = dict(data or {})
+        if outcome:
+            payload["outcome"] = outcome
+        self.events.append(LoopEvent("ended", run_id, self.ring.head, now, status=status, reason=reason, data=payload))
 
-    def _estop(self, reason: str, now: int) -> None:
+    def _estop(self, cmd: EStop, now: int) -> None:
         self.rig.stop()
+        latency = {"latency_ticks": (now - cmd.submitted_ns) / (self.period_s * 1e9)} if cmd.submitted_ns else {}
         if self._active is not None:
             self.state = RigState.ESTOPPED
-            self._end_run("aborted", reason, now, hold=True)
+            self._end_run("aborted", cmd.reason, now, hold=True, outcome="estop", data=latency)
         self.state = RigState.ESTOPPED
-        self.events.append(LoopEvent("estop", None, self.ring.head, now, reason=reason))
+        self.events.append(LoopEvent("estop", None, self.ring.head, now, reason=cmd.reason, data=latency))
+
+    def _fault(self, now: int) -> None:
+        reason = self._fault_reason or "fault"
+        self._fault_reason = None
+        self.rig.stop()
+        if self._active is not None:
+            self.state = RigState.FAULT
+            self._end_run("failed", reason, now, hold=True, outcome="fault")
+        self.state = RigState.FAULT
+        self.events.append(LoopEvent("fault", None, self.ring.head, now, reason=reason))
 
 
 def configure_interpreter() -> None:

@@ -22,6 +22,7 @@ from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from controller import ControllerSettings, build_controller
+from controller.safety import LimitMonitor, RuptureDetector, SafetyLimits
 from hardware import Rig
 
 from ..closed_loop import ClosedLoop, StrainReference
@@ -35,6 +36,16 @@ from .results import run_results, timing_figures
 from .state import RunStatus, check_transition
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SafetyDefaults:
+    """Console-wide safety settings (SI) that every run gets unless its protocol tightens them."""
+
+    strain_max: float = 0.6
+    slew_max_m_per_s: float = 2e-3
+    retract_m_per_s: float = 2e-6
+    stuck_ticks: int = 500
 
 
 @dataclass
@@ -66,7 +77,9 @@ class RunManager:
         ring: Ring,
         publish: Callable[[dict[str, Any]], None],
         writer_interval_s: float = 0.1,
+        safety: SafetyDefaults | None = None,
     ) -> None:
+        self.safety = safety or SafetyDefaults()
         self.sessions = sessions
         self.rig = rig
         self.loop = loop
@@ -159,7 +172,9 @@ class RunManager:
                 ctrl = build_controller(controller, self.rig.period_s, self.rig.limits.x_min_m, self.rig.limits.x_max_m)
                 rig_info = self.rig.describe()
                 kc = float(rig_info.get("kc_n_per_m", controller.nominal.kc_n_per_m))
-                closed = ClosedLoop(self.rig, ctrl, program, self.ring, StrainReference(sample.length_m, kc))
+                closed = ClosedLoop(self.rig, ctrl, program, self.ring, StrainReference(sample.length_m, kc),
+                                    monitor=LimitMonitor(self._limits(protocol), self.rig.period_s),
+                                    rupture=RuptureDetector())
                 proto_doc = protocol.model_dump(mode="json")
                 run = Run(
                     sample_id=sample.id, kind=protocol.kind, status=RunStatus.PENDING.value,
@@ -171,8 +186,18 @@ class RunManager:
                 s.commit()
                 run_id = run.id
             self._active = _Active(run_id, protocol.kind, proto_doc, closed.n_ticks)
-            self.loop.submit(StartRun(run_id, closed))
+            self.loop.submit(StartRun(run_id, closed, protocol.on_limit, self.safety.retract_m_per_s))
         return run_id
+
+    def _limits(self, protocol: AnyProtocol) -> SafetyLimits:
+        lim = self.rig.limits
+        force = lim.force_max_n if protocol.force_limit_uN is None else min(lim.force_max_n, protocol.force_limit_uN * 1e-6)
+        strain = self.safety.strain_max
+        if protocol.strain_limit_pct is not None:
+            strain = min(strain, protocol.strain_limit_pct / 100)
+        return SafetyLimits(force_max_n=force, x_min_m=lim.x_min_m, x_max_m=lim.x_max_m, strain_max=strain,
+                            sensor_range_n=lim.force_max_n * 1.5, slew_max_m_per_s=self.safety.slew_max_m_per_s,
+                            stuck_ticks=self.safety.stuck_ticks)
 
     def abort(self, run_id: int, reason: str = "aborted by the operator") -> None:
         """Ask the loop to end `run_id` as aborted (409 if it is not the active run)."""
@@ -188,11 +213,11 @@ class RunManager:
 
     def estop(self, reason: str = "e-stop") -> None:
         """Hold the piezo where it is within a tick; any run ends aborted."""
-        self.loop.submit(EStop(reason))
+        self.loop.submit(EStop(reason, time.perf_counter_ns()))
 
     def rearm(self) -> None:
-        if self.loop.state is not RigState.ESTOPPED:
-            raise Conflict(f"the rig is {self.loop.state.value}, not e-stopped")
+        if self.loop.state not in (RigState.ESTOPPED, RigState.FAULT):
+            raise Conflict(f"the rig is {self.loop.state.value}; only an e-stopped or faulted rig is re-armed")
         self.loop.submit(Rearm())
 
     # -- the recorder thread ---------------------------------------------------------------
@@ -224,13 +249,13 @@ class RunManager:
                           "expected_ticks": active.expected, "ring_start": ev.ring_head})
         elif ev.kind == "ended" and active is not None and active.run_id == ev.run_id:
             self._flush(until=ev.ring_head)
-            self._finish(active, RunStatus(ev.status or "completed"), ev.reason)
+            self._finish(active, RunStatus(ev.status or "completed"), ev.reason, ev.data)
         elif ev.kind == "rejected" and active is not None and active.run_id == ev.run_id:
             self._set_status(ev.run_id, RunStatus.FAILED, reason=ev.reason, event=("rejected", 0, ev.reason or "", {}))
             self._clear_active()
             self.publish({"type": "run", "event": "failed", "run_id": ev.run_id, "reason": ev.reason})
-        elif ev.kind in ("estop", "rearmed"):
-            self.publish({"type": "rig", "event": ev.kind, "reason": ev.reason})
+        elif ev.kind in ("estop", "rearmed", "fault"):
+            self.publish({"type": "rig", "event": ev.kind, "reason": ev.reason, **ev.data})
 
     def _flush(self, until: int | None = None) -> None:
         active = self._active
@@ -258,9 +283,15 @@ class RunManager:
             s.commit()
         active.written += n
 
-    def _finish(self, active: _Active, status: RunStatus, reason: str | None) -> None:
+    def _finish(self, active: _Active, status: RunStatus, reason: str | None, data: dict[str, Any] | None = None) -> None:
+        data = dict(data or {})
+        outcome = data.pop("outcome", None)
         rows = read_rows(self.sessions, active.run_id)
         results = run_results(active.kind, active.protocol, rows)
+        if outcome == "ruptured":
+            results["rupture"] = _rupture_results(rows, data)
+        elif outcome in ("limit", "estop", "fault"):
+            results["stop"] = data
         timing = timing_figures(rows, self.rig.period_s)
         timing["priority"] = dict(self.loop.priority)
         with self.sessions() as s:
@@ -268,17 +299,20 @@ class RunManager:
             assert run is not None
             check_transition(RunStatus(run.status), status)
             run.status = status.value
+            run.outcome = outcome
             run.results = results
             run.timing = timing
             run.stored_ticks = int(rows.shape[0])
             run.ended_at = utcnow()
             if status is not RunStatus.COMPLETED:
                 run.failure_reason = reason
+            if outcome:
+                s.add(RunEvent(run_id=run.id, seq=data.get("seq"), kind=outcome, message=reason or "", data=data or None))
             s.add(RunEvent(run_id=run.id, seq=int(rows.shape[0]), kind=status.value, message=reason or ""))
             s.commit()
         self._clear_active()
         self.publish({"type": "run", "event": status.value, "run_id": active.run_id, "reason": reason,
-                      "stored_ticks": int(rows.shape[0])})
+                      "outcome": outcome, "stored_ticks": int(rows.shape[0])})
 
     def _clear_active(self) -> None:
         with self._idle:
@@ -308,6 +342,22 @@ class RunManager:
                 kind, seq, msg, data = event
                 s.add(RunEvent(run_id=run_id, seq=seq, kind=kind, message=msg, data=data or None))
             s.commit()
+
+
+def _rupture_results(rows: NDArray[np.float64], data: dict[str, Any]) -> dict[str, Any]:
+    """Rupture force and strain: the peak force in the ticks before the drop was detected, and its strain."""
+    from ..ticks import COL
+
+    seq = int(data.get("seq", rows.shape[0] - 1))
+    lo = max(0, seq - 10)
+    window = rows[lo:seq + 1]
+    if window.shape[0] == 0:
+        return {"seq": seq}
+    j = int(np.argmax(window[:, COL["f_n"]]))
+    return {
+        "seq": seq, "t_s": float(window[j, COL["t_s"]]), "detected_t_s": float(rows[min(seq, rows.shape[0] - 1), COL["t_s"]]),
+        "force_n": float(window[j, COL["f_n"]]), "strain": float(window[j, COL["strain"]]),
+    }
 
 
 def read_rows(sessions: sessionmaker[Session], run_id: int) -> NDArray[np.float64]:

@@ -1,0 +1,44 @@
+"""Watchdog: if the loop stalls during a run, stop commanding the rig and fail the run."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from .loop import LoopThread, RigState
+
+
+class Watchdog(threading.Thread):
+    """Polls the loop's heartbeat; past `deadline_s` without a tick during a run it trips once.
+
+    Tripping calls `rig.stop()` from this thread (the piezo holds, whatever the loop is stuck
+    in) and asks the loop to end the run as failed; the rig then needs an explicit re-arm.
+    """
+
+    def __init__(self, loop: LoopThread, deadline_s: float = 0.02, poll_s: float = 0.002) -> None:
+        super().__init__(name="fibril-watchdog", daemon=True)
+        self.loop = loop
+        self.deadline_ns = int(deadline_s * 1e9)
+        self.poll_s = poll_s
+        self.trips = 0
+        self._stop_event = threading.Event()
+
+    def run(self) -> None:
+        loop = self.loop
+        armed = True
+        while not self._stop_event.wait(self.poll_s):
+            if loop.state is not RigState.RUNNING:
+                armed = True
+                continue
+            stalled_ns = time.perf_counter_ns() - loop.heartbeat_ns
+            if armed and loop.heartbeat_ns and stalled_ns > self.deadline_ns:
+                armed = False
+                self.trips += 1
+                loop.rig.stop()
+                loop.request_fault(f"watchdog: the control loop stalled for {stalled_ns / 1e6:.1f} ms "
+                                   f"(limit {self.deadline_ns / 1e6:.0f} ms); the rig stopped commanding")
+
+    def shutdown(self) -> None:
+        self._stop_event.set()
+        if self.is_alive():
+            self.join(1.0)
