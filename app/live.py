@@ -56,9 +56,9 @@ def encode(msg: dict[str, Any]) -> str:
     return orjson.dumps(msg, option=orjson.OPT_SERIALIZE_NUMPY).decode()
 
 
-@dataclass
+@dataclass(eq=False)
 class Client:
-    """One websocket client's bounded outbox."""
+    """One websocket client's bounded outbox (hashed by identity: the hub keeps a set of them)."""
 
     queue: asyncio.Queue[str]
     missed: list[int] | None = None  # [run_id, from_seq, to_seq]
@@ -132,16 +132,21 @@ class Hub:
         start = max(start, head - self.ring.capacity)
         while start < head:
             mark = self._current_mark(start)
+            if mark is None:
+                break  # only runs write the ring: these ticks are a run the recorder has not announced yet
             end = min(head, start + MAX_TICKS_PER_FRAME)
             nxt = self._next_mark_start(start)
             if nxt is not None:
                 end = min(end, nxt)
-            if mark is None:
-                start = end
-                continue
-            self._fanout_ticks(mark.run_id, self.ring.rows(start, end))
-            start = end
-        self._sent = head
+            rows = self.ring.rows(start, end)
+            # A run's rows count seq from 0 at its mark; rows that do not are the next run, not announced yet.
+            first = start - mark.ring_start
+            mine = int(np.count_nonzero(np.cumprod(rows[:, COL["seq"]] == np.arange(first, first + rows.shape[0]))))
+            self._fanout_ticks(mark.run_id, rows[:mine])
+            start += mine
+            if mine < rows.shape[0]:
+                break
+        self._sent = start
         while self._events:
             self._fanout(encode(self._events.popleft()))
         if send_state:
