@@ -104,7 +104,7 @@ def run_data(
     table = np.column_stack([rows[:, COL[c]] * k for _, c, k in EXPORT_COLUMNS]) if rows.size else np.empty((0, len(names)))
     if format == "json":
         doc = {"run_id": run.id, "status": run.status, "n": int(rows.shape[0]), "columns": names,
-               "data": {n: table[:, i] for i, n in enumerate(names)}}
+               "data": {n: np.ascontiguousarray(table[:, i]) for i, n in enumerate(names)}}
         doc["data"]["seq"] = table[:, 0].astype(np.int64)
         return Response(orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY), media_type="application/json")
 
