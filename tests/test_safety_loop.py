@@ -1,0 +1,227 @@
+"""Limits, faults, e-stop and watchdog on a running console (real loop thread, real SQLite file)."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.console import Console
+from app.protocols import StepProtocol
+from app.runs.manager import read_rows
+from app.runs.state import RunStatus
+from app.settings import Settings
+from app.storage.models import Run, RunEvent, Sample
+from app.ticks import COL
+from controller import ControllerKind, ControllerSettings
+from hardware import RigLimits
+from hardware.sim import SimulatedRig, TwinParams
+
+
+class FaultyTwin(SimulatedRig):
+    """The twin with a sensor failure from tick `at` on: NaN force, or a frozen reading."""
+
+    def __init__(self, params: TwinParams, at: int, mode: str) -> None:
+        super().__init__(params)
+        self.at = at
+        self.mode = mode
+        self.reads = 0
+        self._frozen: tuple[float, float] | None = None
+
+    def read(self) -> tuple[float, float]:
+        self.reads += 1
+        value = super().read()
+        if self.reads < self.at:
+            return value
+        if self.mode == "nan":
+            return math.nan, value[1]
+        self._frozen = self._frozen or value
+        return self._frozen
+
+
+class StallingTwin(SimulatedRig):
+    """The twin whose link hangs once for `stall_s` (like a stuck driver call)."""
+
+    def __init__(self, params: TwinParams, stall_after: int, stall_s: float) -> None:
+        super().__init__(params)
+        self.stall_after = stall_after
+        self.stall_s = stall_s
+        self.armed = False
+        self.count = 0
+
+    def read(self) -> tuple[float, float]:
+        if self.armed:
+            self.count += 1
+            if self.count == self.stall_after:
+                time.sleep(self.stall_s)
+        return super().read()
+
+
+def _console(tmp_path: Path, rig: SimulatedRig | None = None, **settings: object) -> Console:
+    s = Settings(data_dir=tmp_path, viser_enabled=False, **settings)  # type: ignore[arg-type]
+    c = Console(s, rig=rig)
+    c.start()
+    return c
+
+
+@pytest.fixture
+def make_console(tmp_path: Path) -> Iterator[object]:
+    made: list[Console] = []
+
+    def make(rig: SimulatedRig | None = None, **settings: object) -> Console:
+        c = _console(tmp_path / f"c{len(made)}", rig, **settings)
+        made.append(c)
+        return c
+
+    yield make
+    for c in made:
+        c.stop()
+
+
+def _sample(c: Console, length_um: float = 50.0) -> int:
+    assert c.sessions is not None
+    with c.sessions() as s:
+        sample = Sample(label=f"F-{time.monotonic_ns()}", length_m=length_um * 1e-6, diameter_m=200e-9)
+        s.add(sample)
+        s.commit()
+        return sample.id
+
+
+def _wait_end(c: Console, run_id: int, timeout: float = 20.0) -> Run:
+    assert c.manager is not None and c.sessions is not None
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with c.sessions() as s:
+            run = s.get(Run, run_id)
+            assert run is not None
+            if RunStatus(run.status).finished:
+                return run
+        time.sleep(0.02)
+    raise AssertionError(f"run {run_id} did not end")
+
+
+def _events(c: Console, run_id: int) -> list[RunEvent]:
+    assert c.sessions is not None
+    with c.sessions() as s:
+        return list(s.query(RunEvent).filter(RunEvent.run_id == run_id).order_by(RunEvent.id))
+
+
+def _assert_ticks_complete(c: Console, run: Run) -> np.ndarray:
+    assert c.sessions is not None
+    rows = read_rows(c.sessions, run.id)
+    assert rows.shape[0] == run.stored_ticks
+    np.testing.assert_array_equal(rows[:, COL["seq"]], np.arange(rows.shape[0]))
+    return rows
+
+
+def _start(c: Console, protocol: StepProtocol, kind: ControllerKind = ControllerKind.TWO_DOF_MEC) -> int:
+    assert c.manager is not None
+    return c.manager.start(_sample(c), protocol, None, ControllerSettings(kind=kind))
+
+
+def test_force_limit_aborts_the_run_holds_the_piezo_and_records_the_tick(make_console) -> None:  # type: ignore[no-untyped-def]
+    # The 2-DOF controller without MEC overshoots by ~20 % on a 20 % stiffer fibril; a 0.55 µN limit catches it.
+    rig = SimulatedRig(TwinParams(model_error=0.2))
+    c = make_console(rig)
+    run_id = _start(c, StepProtocol(step_uN=0.5, step_at_s=0.2, duration_s=1.5, force_limit_uN=0.55), ControllerKind.TWO_DOF)
+    run = _wait_end(c, run_id)
+    assert run.status == "aborted" and run.outcome == "limit"
+    assert run.failure_reason == "force limit exceeded"
+    rows = _assert_ticks_complete(c, run)
+    hit = [e for e in _events(c, run_id) if e.kind == "limit"]
+    assert len(hit) == 1 and hit[0].seq == rows.shape[0] - 1
+    assert rows[-1, COL["f_n"]] > 0.55e-6  # the tick that broke the limit is stored
+    assert rows.shape[0] < run.expected_ticks
+    # Safe state "hold": the piezo is not commanded anywhere else afterwards.
+    held = rows[-1, COL["x_p_cmd_m"]]
+    time.sleep(0.2)
+    assert c.loop is not None and c.loop.state.value == "idle"
+    assert rig.true_position_m == pytest.approx(held, abs=2e-9)
+
+
+def test_strain_limit_with_retract_moves_the_piezo_back_at_the_set_rate(make_console) -> None:  # type: ignore[no-untyped-def]
+    rig = SimulatedRig(TwinParams())
+    c = make_console(rig, retract_um_per_s=20.0)
+    # 0.5 µN stretches a 50 µm fibril by ~3 %; a 1 % limit stops the run during the step.
+    run_id = _start(c, StepProtocol(step_uN=0.5, step_at_s=0.2, duration_s=2.0, strain_limit_pct=1.0, on_limit="retract"))
+    run = _wait_end(c, run_id)
+    assert run.status == "aborted" and run.failure_reason == "strain limit exceeded"
+    rows = _assert_ticks_complete(c, run)
+    assert rows[-1, COL["strain"]] > 0.01
+    x_stop = rows[-1, COL["x_p_cmd_m"]]
+    x0 = rows[0, COL["x_p_m"]]
+    distance = x_stop - x0
+    assert distance > 0.3e-6
+    time.sleep(distance / 20e-6 + 0.5)
+    assert c.loop is not None and c.loop.state.value == "idle"
+    assert rig.true_position_m == pytest.approx(x0, abs=20e-9)
+
+
+def test_piezo_travel_limit_aborts(make_console) -> None:  # type: ignore[no-untyped-def]
+    # The piezo can go only 0.5 µm past the slack position: a 0.5 µN step needs about 1.6 µm.
+    rig = SimulatedRig(TwinParams(limits=RigLimits(x_min_m=0.0, x_max_m=10.5e-6)))
+    c = make_console(rig)
+    run = _wait_end(c, _start(c, StepProtocol(step_uN=0.5, step_at_s=0.2, duration_s=2.0)))
+    assert run.status == "aborted" and "travel" in (run.failure_reason or "")
+    rows = _assert_ticks_complete(c, run)
+    assert rows[:, COL["x_p_cmd_m"]].max() <= 10.5e-6
+
+
+@pytest.mark.parametrize("mode, reason", [("nan", "not a number"), ("stuck", "stuck")])
+def test_sensor_faults_abort_with_the_tick(make_console, mode: str, reason: str) -> None:  # type: ignore[no-untyped-def]
+    rig = FaultyTwin(TwinParams(), at=0, mode=mode)
+    c = make_console(rig, stuck_ticks=50)
+    assert c.loop is not None
+    rig.at = rig.reads + 700  # fail 0.7 s from now, during the run
+    run = _wait_end(c, _start(c, StepProtocol(step_uN=0.5, step_at_s=0.2, duration_s=3.0)))
+    assert run.status == "aborted" and reason in (run.failure_reason or "")
+    rows = _assert_ticks_complete(c, run)
+    assert 400 < rows.shape[0] < 1000
+    event = [e for e in _events(c, run.id) if e.kind == "limit"][0]
+    assert event.seq == rows.shape[0] - 1
+    # The controller was not fed the bad reading: its last command is the one before.
+    assert np.isfinite(rows[:, COL["x_p_cmd_m"]]).all()
+
+
+def test_estop_holds_within_two_ticks_needs_rearm_and_keeps_the_data(make_console) -> None:  # type: ignore[no-untyped-def]
+    rig = SimulatedRig(TwinParams())
+    c = make_console(rig)
+    assert c.manager is not None and c.loop is not None
+    run_id = _start(c, StepProtocol(step_uN=0.5, step_at_s=0.2, duration_s=5.0))
+    time.sleep(0.6)
+    c.manager.estop()
+    run = _wait_end(c, run_id)
+    assert run.status == "aborted" and run.outcome == "estop"
+    latency = [e.data for e in _events(c, run_id) if e.kind == "estop"][0]
+    assert latency is not None and latency["latency_ticks"] <= 2.0
+    rows = _assert_ticks_complete(c, run)
+    assert 300 < rows.shape[0] < 5000
+    assert c.loop.state.value == "estopped" and rig.held
+    from app.errors import Conflict
+    with pytest.raises(Conflict, match="re-arm"):
+        _start(c, StepProtocol(duration_s=1.0, step_at_s=0.5))
+    c.manager.rearm()
+    time.sleep(0.05)
+    assert c.loop.state.value == "idle" and not rig.held
+    again = _wait_end(c, _start(c, StepProtocol(duration_s=0.5, step_at_s=0.2)))
+    assert again.status == "completed"
+
+
+def test_watchdog_fails_a_stalled_run_and_stops_the_rig(make_console) -> None:  # type: ignore[no-untyped-def]
+    rig = StallingTwin(TwinParams(), stall_after=300, stall_s=0.08)
+    c = make_console(rig, watchdog_s=0.02)
+    assert c.loop is not None and c.manager is not None
+    rig.armed = True
+    run = _wait_end(c, _start(c, StepProtocol(step_uN=0.5, step_at_s=0.2, duration_s=3.0)))
+    assert run.status == "failed" and "watchdog" in (run.failure_reason or "")
+    assert c.loop.state.value == "fault" and rig.held
+    rows = _assert_ticks_complete(c, run)
+    assert rows.shape[0] < run.expected_ticks
+    assert c.watchdog is not None and c.watchdog.trips == 1
+    c.manager.rearm()
+    time.sleep(0.05)
+    assert c.loop.state.value == "idle"
