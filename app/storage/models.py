@@ -9,7 +9,7 @@ from __future__ import annotations
 from datetime import datetime, timezone
 from typing import Any
 
-from sqlalchemy import JSON, MetaData, DateTime, Float, ForeignKey, Index, Integer, LargeBinary, String, Text, UniqueConstraint
+from sqlalchemy import JSON, Boolean, MetaData, DateTime, Float, ForeignKey, Index, Integer, LargeBinary, String, Text, UniqueConstraint
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
 
@@ -126,6 +126,45 @@ class RunEvent(Base):
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
     run: Mapped[Run] = relationship(back_populates="events")
+
+
+class RunQueue(Base):
+    """An ordered list of runs the console starts one after the other when the rig is idle."""
+
+    __tablename__ = "queues"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str | None] = mapped_column(String(200))
+    status: Mapped[str] = mapped_column(String(20), index=True)
+    rest_s: Mapped[float] = mapped_column(Float, default=0.0)
+    stop_on_failure: Mapped[bool] = mapped_column(Boolean, default=True)
+    reason: Mapped[str | None] = mapped_column(Text)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    started_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    ended_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+
+    items: Mapped[list[QueueItem]] = relationship(
+        back_populates="queue", order_by="QueueItem.position", cascade="all, delete-orphan", passive_deletes=True
+    )
+
+
+class QueueItem(Base):
+    """One run of a queue: what to run, and the run it became."""
+
+    __tablename__ = "queue_items"
+    __table_args__ = (UniqueConstraint("queue_id", "position", name="uq_queue_items_queue_id_position"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    queue_id: Mapped[int] = mapped_column(ForeignKey("queues.id", ondelete="CASCADE"))
+    position: Mapped[int] = mapped_column(Integer)
+    sample_id: Mapped[int] = mapped_column(ForeignKey("samples.id", ondelete="RESTRICT"))
+    protocol: Mapped[dict[str, Any]] = mapped_column(JSON)
+    controller: Mapped[dict[str, Any]] = mapped_column(JSON)
+    status: Mapped[str] = mapped_column(String(20))
+    run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id", ondelete="SET NULL"))
+    error: Mapped[str | None] = mapped_column(Text)
+
+    queue: Mapped[RunQueue] = relationship(back_populates="items")
 
 
 Index("ix_runs_sample_kind", Run.sample_id, Run.kind)
