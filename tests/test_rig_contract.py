@@ -1,4 +1,8 @@
-"""The `Rig` contract, checked the same way on every backend: the twin and the GCS backend on a real socket."""
+"""The `Rig` contract, checked the same way on every backend.
+
+The twin; the GCS backend on a real socket to the GCS controller simulator; the DAQ backend on
+its fake NI-DAQmx seam (the driver itself is exercised only behind the `hardware` marker).
+"""
 
 from __future__ import annotations
 
@@ -9,10 +13,12 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 import pytest
+from daq_fake import FakeDaqIO
 from gcs_simulator import GcsSimulator
 
 from hardware import Rig
 from hardware.calibration import Calibration
+from hardware.daq import DaqRig, DaqSettings
 from hardware.gcs import GcsRig, GcsSettings
 from hardware.sim import SimulatedRig, TwinParams
 
@@ -29,17 +35,34 @@ CAL = Calibration(
 )
 
 
+CAL_DAQ = CAL.model_copy(
+    update={
+        "piezo_command_scale_m_per_v": 10e-6,
+        "piezo_command_offset_v": 0.2,
+        "piezo_monitor_scale_m_per_v": 10e-6,
+        "piezo_monitor_offset_v": 0.1,
+    }
+)
+
+
 @dataclass
 class Case:
     rig: Rig
     sim: GcsSimulator | None
     tolerance_m: float
+    daq_io: FakeDaqIO | None = None
 
 
-@pytest.fixture(params=["sim", "gcs"])
+@pytest.fixture(params=["sim", "gcs", "daq"])
 def case(request: pytest.FixtureRequest) -> Iterator[Case]:
     if request.param == "sim":
         yield Case(SimulatedRig(TwinParams(seed=3)), None, 20e-9)
+        return
+    if request.param == "daq":
+        io = FakeDaqIO(force_volts=lambda x: 0.05 + 1e5 * max(x - 10e-6, 0.0))
+        rig = DaqRig(DaqSettings(), CAL_DAQ, io)
+        yield Case(rig, None, 1e-12, io)
+        rig.close()
         return
     # A spring on the analog input: 0.1 V per µm beyond 10 µm.
     with GcsSimulator(tmn_um=0.0, tmx_um=90.0, analog_input=lambda x_um: 0.05 + 0.1 * max(x_um - 10.0, 0.0)) as sim:
@@ -64,6 +87,8 @@ def test_is_a_rig_and_does_no_io_before_open(case: Case) -> None:
     assert isinstance(case.rig.virtual_time, bool)
     if case.sim is not None:
         assert case.sim.received == []
+    if case.daq_io is not None:
+        assert case.daq_io.opens == 0
 
 
 def test_open_read_gives_finite_si_values_inside_the_travel(case: Case) -> None:
@@ -141,6 +166,7 @@ def test_describe_names_backend_and_model_or_calibration(case: Case) -> None:
     if rig.backend == "sim":
         assert d["twin"]["seed"] == 3
     else:
-        assert d["calibration"] == CAL.model_dump(mode="json")
+        cal = CAL_DAQ if rig.backend == "daq" else CAL
+        assert d["calibration"] == cal.model_dump(mode="json")
         assert d["limits"]["x_max_m"] == pytest.approx(80e-6)
     rig.close()

@@ -142,7 +142,7 @@ class GcsRig:
         try:
             answer = g.read(f"SPA? {s.axis} {param}")
             value = int(answer.split("=", 1)[1].strip(), 0)
-        except (*_gcs_errors(), ValueError, IndexError) as exc:
+        except _gcs_errors() + (ValueError, IndexError) as exc:
             self.analog_target = f"not readable ({exc})"
             self._flush()
             return
@@ -158,7 +158,7 @@ class GcsRig:
         try:
             self._g.dll.flush()
             self._g.qERR()
-        except (*_gcs_errors(), AttributeError):
+        except _gcs_errors() + (AttributeError,):
             pass
 
     def read(self) -> tuple[float, float]:
