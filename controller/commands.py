@@ -11,7 +11,7 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -90,6 +90,12 @@ class Program:
         self.starts = tuple(starts)
         self.duration_s = starts[-1]
         self._i = 0
+        # The loop's cursor for `value`: the running segment's [lo, hi), its `at` and, for a
+        # hold, its constant value. Empty until the first call.
+        self._lo = math.inf
+        self._hi = -math.inf
+        self._at: Callable[[float], float] = self.segments[0].at
+        self._const: float | None = None
 
     def _index(self, t: float) -> int:
         i = self._i
@@ -104,11 +110,24 @@ class Program:
 
     def value(self, t_s: float) -> float:
         """Force command [N] at time t_s since the start of the test."""
+        lo = self._lo
+        if lo <= t_s < self._hi:
+            c = self._const
+            return c if c is not None else self._at(t_s - lo)
+        return self._seek(t_s)
+
+    def _seek(self, t_s: float) -> float:
+        """`value` outside the cached segment: find the segment, cache it, evaluate."""
         i = self._index(t_s)
         seg = self.segments[i]
         if t_s >= self.duration_s:
-            return seg.end_value()
-        return seg.at(t_s - self.starts[i])
+            self._lo, self._hi, self._const = self.duration_s, math.inf, seg.end_value()
+            return self._const
+        lo = self.starts[i]
+        if t_s >= lo:
+            self._lo, self._hi, self._at = lo, self.starts[i + 1], seg.at
+            self._const = seg.force_n if isinstance(seg, Hold) else None
+        return seg.at(t_s - lo)
 
     def phase_index(self, t_s: float) -> int:
         """Index of the segment running at t_s (len(segments) once ended); does not move the cursor."""

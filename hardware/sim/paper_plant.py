@@ -103,10 +103,18 @@ class PaperPlant:
         a, b = continuous_matrices(piezo, fibril, kc_n_per_m)
         self.phi, self.gamma = discretise(a, b, period_s)
         p, g = self.phi, self.gamma
-        # Row coefficients as plain floats; the piezo rows do not depend on the fibril.
-        self._r0 = (float(p[0, 0]), float(p[0, 1]), float(g[0]))
-        self._r1 = (float(p[1, 0]), float(p[1, 1]), float(g[1]))
-        self._rows = tuple(tuple(float(v) for v in (*p[i], g[i])) for i in (2, 3, 4))
+        # Row coefficients as plain floats in one flat tuple (one unpack per tick); the piezo
+        # rows do not depend on the fibril, so they keep only their three terms.
+        coef = [float(p[0, 0]), float(p[0, 1]), float(g[0]), float(p[1, 0]), float(p[1, 1]), float(g[1])]
+        for i in (2, 3, 4):
+            coef.extend(float(v) for v in (*p[i], g[i]))
+        self._coef = tuple(coef)
+        # Outputs as plain attributes rather than properties (the twin reads both every tick),
+        # kept up to date by reset() and advance().
+        self.x_p_m = 0.0
+        """True piezo position [m]."""
+        self.force_n = 0.0
+        """True cantilever force [N]."""
         self.reset(slack_position_m)
 
     def reset(self, x_p_m: float) -> None:
@@ -114,16 +122,8 @@ class PaperPlant:
         q = x_p_m - self.s0
         self.q, self.qd = q, 0.0
         self.x_el, self.v_el, self.x_ext = q * self.kc / (self.kf + self.kc), 0.0, 0.0
-
-    @property
-    def x_p_m(self) -> float:
-        """True piezo position [m]."""
-        return self.q + self.s0
-
-    @property
-    def force_n(self) -> float:
-        """True cantilever force [N]."""
-        return self.kc * (self.q - self.x_el - self.x_ext)
+        self.x_p_m = q + self.s0
+        self.force_n = self.kc * (q - self.x_el - self.x_ext)
 
     @property
     def elongation_m(self) -> float:
@@ -134,10 +134,12 @@ class PaperPlant:
         """One period with the piezo command held at command_m."""
         v = command_m - self.s0
         q, qd, xe, ve, xx = self.q, self.qd, self.x_el, self.v_el, self.x_ext
-        r0, r1 = self._r0, self._r1
-        (a0, a1, a2, a3, a4, a5), (b0, b1, b2, b3, b4, b5), (c0, c1, c2, c3, c4, c5) = self._rows
-        self.q = r0[0] * q + r0[1] * qd + r0[2] * v
-        self.qd = r1[0] * q + r1[1] * qd + r1[2] * v
-        self.x_el = a0 * q + a1 * qd + a2 * xe + a3 * ve + a4 * xx + a5 * v
+        (p0, p1, p2, p3, p4, p5,
+         a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, c0, c1, c2, c3, c4, c5) = self._coef
+        self.q = q1 = p0 * q + p1 * qd + p2 * v
+        self.qd = p3 * q + p4 * qd + p5 * v
+        self.x_el = xe1 = a0 * q + a1 * qd + a2 * xe + a3 * ve + a4 * xx + a5 * v
         self.v_el = b0 * q + b1 * qd + b2 * xe + b3 * ve + b4 * xx + b5 * v
-        self.x_ext = c0 * q + c1 * qd + c2 * xe + c3 * ve + c4 * xx + c5 * v
+        self.x_ext = xx1 = c0 * q + c1 * qd + c2 * xe + c3 * ve + c4 * xx + c5 * v
+        self.x_p_m = q1 + self.s0
+        self.force_n = self.kc * (q1 - xe1 - xx1)
