@@ -15,6 +15,7 @@ from .live import Hub
 from .rt.loop import LoopThread, configure_interpreter
 from .rt.watchdog import Watchdog
 from .runs.manager import RunManager, SafetyDefaults
+from .runs.queue import QueueRunner
 from .settings import Settings
 from .storage.db import make_engine, make_session_factory, upgrade
 from .ticks import Ring
@@ -41,6 +42,7 @@ class Console:
         self.ring = Ring(capacity)
         self.loop: LoopThread | None = None
         self.watchdog: Watchdog | None = None
+        self.queue: QueueRunner | None = None
         self.manager: RunManager | None = None
         self.hub = Hub(self.ring, self.state, settings.ws_frame_hz, settings.ws_client_queue)
         self.interrupted_runs: list[int] = []
@@ -66,14 +68,19 @@ class Console:
         self.manager = RunManager(self.sessions, self.rig, self.loop, self.ring, self.hub.publish,
                                   st.writer_interval_s, safety)
         self.interrupted_runs = self.manager.recover()
+        self.queue = QueueRunner(self.sessions, self.manager, self.hub.publish, safety.retract_m_per_s)
+        self.queue.recover()
         self.loop.start()
         self.loop.wait_ready()
         self.watchdog = Watchdog(self.loop, st.watchdog_s)
         self.watchdog.start()
         self.manager.start_recorder()
+        self.queue.start()
 
     def stop(self) -> None:
         """End any run cleanly, stop the threads, hold and close the rig."""
+        if self.queue is not None:
+            self.queue.shutdown()
         if self.manager is not None:
             self.manager.shutdown()
         if self.watchdog is not None:
@@ -99,7 +106,8 @@ class Console:
             t = active.k * active.period_s
             run = {"id": loop.active_run_id, "elapsed_s": t, "total_s": active.n_ticks * active.period_s,
                    "elapsed_ticks": active.k, "expected_ticks": active.n_ticks, "phase": active.program.phase(t)}
-        return {"rig": rig, "run": run}
+        queue = self.queue.state() if self.queue else None
+        return {"rig": rig, "run": run, "queue": queue}
 
 
 def _finite(v: float) -> float | None:

@@ -77,7 +77,15 @@ class Rearm:
     """Leave the e-stopped state."""
 
 
-Command = StartRun | AbortRun | EStop | Rearm
+@dataclass(frozen=True)
+class Retract:
+    """While idle, move the piezo to `target_m` at `rate_m_per_s` (unloading between queued runs)."""
+
+    target_m: float
+    rate_m_per_s: float
+
+
+Command = StartRun | AbortRun | EStop | Rearm | Retract
 
 
 @dataclass(frozen=True)
@@ -209,6 +217,11 @@ class LoopThread(threading.Thread):
                     self._end_run("aborted", cmd.reason, now)
             elif isinstance(cmd, EStop):
                 self._estop(cmd, now)
+            elif isinstance(cmd, Retract):
+                if self.state is RigState.IDLE and self._active is None:
+                    self._retract_target = cmd.target_m
+                    self._retract_step = cmd.rate_m_per_s * self.period_s
+                    self.state = RigState.RETRACTING
             elif isinstance(cmd, Rearm):
                 if self.state in (RigState.ESTOPPED, RigState.FAULT):
                     rearm = getattr(self.rig, "rearm", None)

@@ -88,6 +88,9 @@ class RunManager:
         self.writer_interval_s = writer_interval_s
         self._lock = threading.Lock()
         self._active: _Active | None = None
+        self.held_by: int | None = None
+        """Id of the queue that holds the rig; starts from elsewhere get 409 while it is set."""
+        self.last_start_position_m: float | None = None
         self._stop = threading.Event()
         self._idle = threading.Condition()
         self._thread = threading.Thread(target=self._record, name="fibril-recorder", daemon=True)
@@ -143,9 +146,12 @@ class RunManager:
         protocol: AnyProtocol | None,
         protocol_id: int | None,
         controller: ControllerSettings,
+        queue_id: int | None = None,
     ) -> int:
         """Create a run and start it on the rig; returns its id."""
         with self._lock:
+            if self.held_by is not None and queue_id != self.held_by:
+                raise Conflict(f"the rig is held by queue {self.held_by}; pause or cancel it to start a run by hand")
             if self._active is not None:
                 raise Conflict(f"the rig is busy with run {self._active.run_id}; abort it or wait until it ends")
             if self.loop.state is not RigState.IDLE:
@@ -244,6 +250,7 @@ class RunManager:
         active = self._active
         if ev.kind == "started" and active is not None and active.run_id == ev.run_id:
             active.ring_start = ev.ring_head
+            self.last_start_position_m = ev.data.get("x_p0_m")
             self._set_status(ev.run_id, RunStatus.RUNNING, event=("started", 0, "", ev.data), started=True)
             self.publish({"type": "run", "event": "started", "run_id": ev.run_id, "kind": active.kind,
                           "expected_ticks": active.expected, "ring_start": ev.ring_head})

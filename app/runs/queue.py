@@ -1,0 +1,296 @@
+"""The run queue: starts queued runs one after the other whenever the rig is idle.
+
+A queue runs its items in order. Between two runs the piezo returns to the previous run's
+start position at the console's retract rate (unloading the fibril), then the queue rests
+`rest_s` before the next start. While a queue is running it holds the rig: a run started by
+hand gets 409. A paused queue lets its current run finish and starts nothing new (and holds
+nothing). On a restart of the console a queue that was running is paused, the run it had
+going becomes interrupted, and its pending items stay pending.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from enum import Enum
+from typing import Any, Callable
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session, sessionmaker
+
+from controller import ControllerSettings
+
+from ..errors import Conflict, NotFound, Unprocessable
+from ..protocols import ProtocolError, check_for_rig, protocol_adapter
+from ..rt.loop import Retract, RigState
+from ..sequences import QueueCreate
+from ..storage.models import QueueItem, Run, RunQueue, Sample, SavedProtocol, utcnow
+from .manager import RunManager
+from .state import RunStatus
+
+log = logging.getLogger(__name__)
+
+
+class QueueStatus(str, Enum):
+    """Lifecycle of a queue."""
+
+    PENDING = "pending"
+    RUNNING = "running"
+    PAUSED = "paused"
+    COMPLETED = "completed"
+    CANCELLED = "cancelled"
+    FAILED = "failed"
+
+
+_OPEN = (QueueStatus.PENDING.value, QueueStatus.RUNNING.value, QueueStatus.PAUSED.value)
+
+
+class QueueRunner:
+    """Owns the queues: creation, pause/resume/cancel, and the thread that starts their runs."""
+
+    def __init__(
+        self,
+        sessions: sessionmaker[Session],
+        manager: RunManager,
+        publish: Callable[[dict[str, Any]], None],
+        retract_m_per_s: float,
+        poll_s: float = 0.05,
+    ) -> None:
+        self.sessions = sessions
+        self.manager = manager
+        self.publish = publish
+        self.retract_m_per_s = retract_m_per_s
+        self.poll_s = poll_s
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._rest_until = 0.0
+        self._retract_sent = False
+        self._summary: dict[str, Any] | None = None
+        self._thread = threading.Thread(target=self._run, name="fibril-queue", daemon=True)
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def recover(self) -> None:
+        """After a restart: running queues pause; items left running take their run's status."""
+        with self.sessions() as s:
+            for q in s.scalars(select(RunQueue).where(RunQueue.status == QueueStatus.RUNNING.value)).all():
+                q.status = QueueStatus.PAUSED.value
+                q.reason = "the console restarted while the queue ran; resume it to go on"
+            for item in s.scalars(select(QueueItem).where(QueueItem.status == "running")).all():
+                run = s.get(Run, item.run_id) if item.run_id else None
+                item.status = run.status if run is not None else RunStatus.INTERRUPTED.value
+            s.commit()
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def shutdown(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(2.0)
+
+    # -- requests from the API -------------------------------------------------------------
+    def create(self, body: QueueCreate) -> int:
+        """Validate every item (sample, length, protocol against the rig) and store the queue."""
+        rig = self.manager.rig
+        with self.sessions() as s:
+            items = []
+            for i, it in enumerate(body.items):
+                loc: tuple[str | int, ...] = ("body", "items", i)
+                sample = s.get(Sample, it.sample_id)
+                if sample is None:
+                    raise NotFound(f"items[{i}]: sample {it.sample_id} does not exist")
+                if not sample.length_m:
+                    raise Unprocessable(loc + ("sample_id",), f"sample {sample.label!r} has no measured length; set length_um first")
+                protocol = it.protocol
+                if protocol is None:
+                    saved = s.get(SavedProtocol, it.protocol_id) if it.protocol_id else None
+                    if saved is None:
+                        raise Unprocessable(loc + ("protocol_id",), "give a protocol or the id of a saved protocol")
+                    protocol = protocol_adapter.validate_python(saved.document)
+                try:
+                    check_for_rig(protocol, rig.limits.force_max_n, rig.period_s, loc + ("protocol",))
+                except ProtocolError as exc:
+                    raise Unprocessable(exc.loc, exc.message) from exc
+                items.append(QueueItem(position=i, sample_id=sample.id, protocol=protocol.model_dump(mode="json"),
+                                       controller=it.controller.model_dump(mode="json"), status="pending"))
+            q = RunQueue(name=body.name, status=QueueStatus.PENDING.value, rest_s=body.rest_s,
+                         stop_on_failure=body.stop_on_failure, items=items)
+            s.add(q)
+            s.commit()
+            qid = q.id
+        self.publish({"type": "queue", "event": "created", "queue_id": qid})
+        return qid
+
+    def _get(self, s: Session, queue_id: int) -> RunQueue:
+        q = s.get(RunQueue, queue_id)
+        if q is None:
+            raise NotFound(f"queue {queue_id} does not exist")
+        return q
+
+    def pause(self, queue_id: int) -> None:
+        with self._lock, self.sessions() as s:
+            q = self._get(s, queue_id)
+            if q.status not in (QueueStatus.RUNNING.value, QueueStatus.PENDING.value):
+                raise Conflict(f"queue {queue_id} is {q.status}; only a pending or running queue can be paused")
+            q.status = QueueStatus.PAUSED.value
+            q.reason = "paused by the operator"
+            s.commit()
+            if self.manager.held_by == queue_id:
+                self.manager.held_by = None
+        self.publish({"type": "queue", "event": "paused", "queue_id": queue_id})
+
+    def resume(self, queue_id: int) -> None:
+        with self._lock, self.sessions() as s:
+            q = self._get(s, queue_id)
+            if q.status != QueueStatus.PAUSED.value:
+                raise Conflict(f"queue {queue_id} is {q.status}, not paused")
+            other = s.scalar(select(RunQueue.id).where(RunQueue.status == QueueStatus.RUNNING.value))
+            if other is not None:
+                raise Conflict(f"queue {other} is running; pause or cancel it first")
+            q.status = QueueStatus.RUNNING.value
+            q.reason = None
+            s.commit()
+        self.publish({"type": "queue", "event": "resumed", "queue_id": queue_id})
+
+    def cancel(self, queue_id: int) -> None:
+        """Cancel a queue: its running run is aborted, its pending items are cancelled."""
+        with self._lock, self.sessions() as s:
+            q = self._get(s, queue_id)
+            if q.status not in _OPEN:
+                raise Conflict(f"queue {queue_id} is {q.status} already")
+            running = [i for i in q.items if i.status == "running"]
+            for item in q.items:
+                if item.status == "pending":
+                    item.status = "cancelled"
+            q.status = QueueStatus.CANCELLED.value
+            q.reason = "cancelled by the operator"
+            q.ended_at = utcnow()
+            s.commit()
+            if self.manager.held_by == queue_id:
+                self.manager.held_by = None
+        for item in running:
+            if item.run_id is not None and self.manager.active_run_id == item.run_id:
+                try:
+                    self.manager.abort(item.run_id, f"queue {queue_id} was cancelled")
+                except Conflict:
+                    pass
+        self.publish({"type": "queue", "event": "cancelled", "queue_id": queue_id})
+
+    def state(self) -> dict[str, Any] | None:
+        """The open queue (pending, running or paused) as of the last cycle, for the live view."""
+        return self._summary
+
+    def _compute_summary(self) -> dict[str, Any] | None:
+        with self.sessions() as s:
+            q = s.scalars(select(RunQueue).where(RunQueue.status.in_(_OPEN)).order_by(RunQueue.id)).first()
+            if q is None:
+                return None
+            done = sum(1 for i in q.items if i.status not in ("pending", "running"))
+            current = next((i.position for i in q.items if i.status == "running"), None)
+            return {"id": q.id, "name": q.name, "status": q.status, "items": len(q.items), "done": done,
+                    "current_position": current}
+
+    # -- the thread ------------------------------------------------------------------------
+    def _run(self) -> None:
+        while not self._stop.wait(self.poll_s):
+            try:
+                with self._lock:
+                    self._step()
+                self._summary = self._compute_summary()
+            except Exception:  # noqa: BLE001 — the queue thread must outlive one bad cycle
+                log.exception("queue cycle failed")
+
+    def _step(self) -> None:
+        with self.sessions() as s:
+            q = s.scalars(select(RunQueue).where(RunQueue.status == QueueStatus.RUNNING.value).order_by(RunQueue.id)).first()
+            if q is None:
+                q = s.scalars(select(RunQueue).where(RunQueue.status == QueueStatus.PENDING.value).order_by(RunQueue.id)).first()
+                if q is None:
+                    self.manager.held_by = None
+                    return
+                q.status = QueueStatus.RUNNING.value
+                q.started_at = utcnow()
+                s.commit()
+                self._rest_until = 0.0
+                self.publish({"type": "queue", "event": "started", "queue_id": q.id})
+            self.manager.held_by = q.id
+            running = next((i for i in q.items if i.status == "running"), None)
+            if running is not None:
+                run = s.get(Run, running.run_id) if running.run_id else None
+                if run is None or not RunStatus(run.status).finished:
+                    return
+                running.status = run.status
+                s.commit()
+                self.publish({"type": "queue", "event": "item_ended", "queue_id": q.id, "position": running.position,
+                              "run_id": run.id, "status": run.status})
+                self._after_run(q, s, failed=run.status != RunStatus.COMPLETED.value)
+                return
+            if not self._ready_for_next(q):
+                return
+            nxt = next((i for i in q.items if i.status == "pending"), None)
+            if nxt is None:
+                self._close(q, s, QueueStatus.COMPLETED, None)
+                return
+            try:
+                run_id = self.manager.start(nxt.sample_id, protocol_adapter.validate_python(nxt.protocol), None,
+                                            ControllerSettings.model_validate(nxt.controller), queue_id=q.id)
+            except (NotFound, Unprocessable, Conflict) as exc:
+                if isinstance(exc, Conflict) and self.manager.active_run_id is not None:
+                    return  # the rig is still busy; try again next cycle
+                nxt.status = RunStatus.FAILED.value
+                nxt.error = str(exc) if not isinstance(exc, Unprocessable) else exc.message
+                s.commit()
+                self.publish({"type": "queue", "event": "item_ended", "queue_id": q.id, "position": nxt.position,
+                              "status": "failed", "error": nxt.error})
+                self._after_run(q, s, failed=True)
+                return
+            nxt.status = "running"
+            nxt.run_id = run_id
+            s.commit()
+            self._retract_sent = False
+            self.publish({"type": "queue", "event": "item_started", "queue_id": q.id, "position": nxt.position,
+                          "run_id": run_id})
+
+    def _after_run(self, q: RunQueue, s: Session, failed: bool) -> None:
+        if failed and q.stop_on_failure:
+            for item in q.items:
+                if item.status == "pending":
+                    item.status = "cancelled"
+            self._close(q, s, QueueStatus.FAILED, "a run did not complete and the queue stops on failure")
+            return
+        if not any(i.status == "pending" for i in q.items):
+            self._close(q, s, QueueStatus.COMPLETED, None)
+            return
+        self._rest_until = float("inf")  # set once the piezo is back at the start position
+        self._retract_sent = False
+
+    def _ready_for_next(self, q: RunQueue) -> bool:
+        loop = self.manager.loop
+        if self.manager.active_run_id is not None:
+            return False
+        if self._rest_until == 0.0:
+            return loop.state is RigState.IDLE
+        if not self._retract_sent:
+            target = self.manager.last_start_position_m
+            if target is not None and loop.state is RigState.IDLE:
+                loop.submit(Retract(target, self.retract_m_per_s))
+            self._retract_sent = True
+            return False
+        if loop.state is RigState.RETRACTING or loop.commands:
+            return False
+        if self._rest_until == float("inf"):
+            self._rest_until = time.monotonic() + q.rest_s
+        if time.monotonic() < self._rest_until or loop.state is not RigState.IDLE:
+            return False
+        self._rest_until = 0.0
+        return True
+
+    def _close(self, q: RunQueue, s: Session, status: QueueStatus, reason: str | None) -> None:
+        q.status = status.value
+        q.reason = reason
+        q.ended_at = utcnow()
+        s.commit()
+        self.manager.held_by = None
+        self._rest_until = 0.0
+        self.publish({"type": "queue", "event": status.value, "queue_id": q.id, "reason": reason})
