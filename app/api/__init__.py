@@ -6,21 +6,14 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
 
-from typing import Any
-
 from fastapi import FastAPI, Request, status
-from fastapi.exceptions import RequestValidationError
-from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
-from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ..console import Console
 from ..errors import Conflict, NotFound, Unprocessable
 from ..runs.state import IllegalTransition
 from ..settings import Settings
-from .auth import AccessMiddleware, BodyLimitMiddleware, document_access, install_log_redaction
-from .problems import http_error, validation_error
 from . import live, protocols, queue, rig, runs, samples
 
 STATIC_DIR = Path(__file__).resolve().parents[2] / "static"
@@ -32,7 +25,6 @@ def create_app(settings: Settings, console: Console | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        install_log_redaction()
         console.start()
         await console.hub.start()
         try:
@@ -45,15 +37,6 @@ def create_app(settings: Settings, console: Console | None = None) -> FastAPI:
                   description="Force-controlled tensile tests of single fibrils. Display units are in field names.")
     app.state.console = console
     app.state.settings = settings
-    # Outermost first: access (token, origin), then the body limit, then CORS for the explicit allow-list only.
-    if settings.allowed_origins:
-        app.add_middleware(CORSMiddleware, allow_origins=settings.allowed_origins, allow_credentials=False,
-                           allow_methods=["GET", "POST", "PUT", "PATCH", "DELETE"],
-                           allow_headers=["Authorization", "Content-Type"])
-    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
-    app.add_middleware(AccessMiddleware, settings=settings)
-    app.add_exception_handler(RequestValidationError, validation_error)  # type: ignore[arg-type]
-    app.add_exception_handler(StarletteHTTPException, http_error)  # type: ignore[arg-type]
 
     @app.exception_handler(NotFound)
     async def _not_found(_: Request, exc: NotFound) -> JSONResponse:
@@ -76,11 +59,4 @@ def create_app(settings: Settings, console: Console | None = None) -> FastAPI:
         app.include_router(r)
     if STATIC_DIR.is_dir():
         app.mount("/", StaticFiles(directory=STATIC_DIR, html=True), name="static")
-
-    def openapi() -> dict[str, Any]:
-        if app.openapi_schema is None:
-            app.openapi_schema = document_access(FastAPI.openapi(app), settings)
-        return app.openapi_schema
-
-    app.openapi = openapi  # type: ignore[method-assign]
     return app
