@@ -32,8 +32,17 @@ def _settings(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     except (ValidationError, SettingsError) as exc:
         msg = str(exc)
         if isinstance(exc, ValidationError):
-            msg = "; ".join(e["msg"].removeprefix("Value error, ") for e in exc.errors())
+            msg = "; ".join(_setting_name(e["loc"]) + e["msg"].removeprefix("Value error, ") for e in exc.errors())
         sys.exit(f"fibril: {msg}")
+
+
+def _setting_name(loc: tuple[int | str, ...]) -> str:
+    """'field (FIBRIL_FIELD): ' for an error message, so the person knows which setting to change."""
+    if not loc:
+        return ""
+    env = str(loc[0]).upper()
+    env = env if env.startswith("FIBRIL_") else f"FIBRIL_{env}"
+    return f"{str(loc[0]).lower().removeprefix('fibril_')} ({env}): "
 
 
 def serve(args: argparse.Namespace) -> int:
