@@ -13,14 +13,16 @@ from pathlib import Path
 import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
+from alembic.script import ScriptDirectory
 from sqlalchemy import Engine, inspect, text
 from sqlalchemy.exc import IntegrityError
 
-from app.storage.db import downgrade, make_engine, upgrade
+from app.storage.db import alembic_config, downgrade, make_engine, upgrade
 from app.storage.models import Base
 
 POSTGRES_ENV = "FIBRIL_TEST_POSTGRES_URL"
-MODEL_TABLES = {"samples", "protocols", "runs", "run_chunks", "run_events"}
+MODEL_TABLES = set(Base.metadata.tables)
+HEAD = ScriptDirectory.from_config(alembic_config("sqlite://")).get_current_head()
 
 
 def _urls() -> list[object]:
@@ -70,13 +72,18 @@ def _revision(engine: Engine) -> str | None:
         return MigrationContext.configure(conn).get_current_revision()
 
 
+def test_models_hold_the_core_tables() -> None:
+    assert {"samples", "protocols", "runs", "run_chunks", "run_events"} <= MODEL_TABLES
+    assert HEAD is not None
+
+
 def test_upgrade_gives_the_models_schema_and_downgrade_removes_it(db_url: str) -> None:
     upgrade(db_url)
     engine = make_engine(db_url)
     try:
         assert _tables(engine) == MODEL_TABLES | {"alembic_version"}
         assert _schema_diff(engine) == []
-        assert _revision(engine) == "0001"
+        assert _revision(engine) == HEAD
 
         upgrade(db_url)  # at head already: nothing to do, nothing breaks
         assert _schema_diff(engine) == []
