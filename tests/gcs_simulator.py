@@ -273,3 +273,21 @@ class GcsSimulator:
 class _Fail(Exception):
     def __init__(self, code: int) -> None:
         self.code = code
+
+
+def main() -> None:
+    """Serve a simulated controller for a bounded time: `python tests/gcs_simulator.py --seconds 60`."""
+    import argparse
+
+    p = argparse.ArgumentParser(description="GCS 2 controller simulator on 127.0.0.1")
+    p.add_argument("--seconds", type=float, default=60.0, help="serve this long, then stop (default 60)")
+    p.add_argument("--reply-delay-s", type=float, default=0.0, help="delay every answer by this much [s]")
+    args = p.parse_args()
+    with GcsSimulator(analog_input=lambda x_um: 0.05 + 0.1 * max(x_um - 10.0, 0.0)) as sim:
+        sim.reply_delay_s = args.reply_delay_s
+        print(sim.port, flush=True)
+        time.sleep(args.seconds)
+
+
+if __name__ == "__main__":
+    main()

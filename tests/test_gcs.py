@@ -189,7 +189,7 @@ def test_error_left_from_an_earlier_session_is_cleared_not_raised(sim: GcsSimula
 
 
 def test_link_check_measures_the_round_trip(sim: GcsSimulator) -> None:
-    rig = make(sim, check_link_on_open=True, check_ticks=30, period_s=0.1)
+    rig = make(sim, check_link_on_open=True, check_ticks=30, period_s=0.1, link_budget=1.0)
     rig.open()
     stats = rig.link_check
     assert stats is not None and stats.ticks == 30

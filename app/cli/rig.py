@@ -1,0 +1,175 @@
+"""`fibril rig check`: connect to a rig, read a few ticks, report link timing and calibration, disconnect."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+from hardware import Rig, RigError
+from hardware.calibration import Calibration
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("rig", help="rig utilities", description="Rig utilities.")
+    rsub = p.add_subparsers(dest="rig_command", required=True)
+    c = rsub.add_parser(
+        "check",
+        help="connect, read a few ticks, report link timing and calibration, disconnect",
+        description="Run before a test: connects to the rig, holds the piezo where it is for a few ticks, "
+        "reports the link's timing against the loop period and the calibration in use, and disconnects. "
+        "Exit code 0: ready; 1: the rig or its link is not fit for the loop; 2: bad arguments.",
+    )
+    c.add_argument("--backend", choices=["sim", "gcs", "daq"], default="sim", help="rig backend (default sim)")
+    c.add_argument("--calibration", type=Path, help="calibration record (JSON) for gcs and daq rigs")
+    c.add_argument("--settings", type=Path, help="backend settings (JSON of GcsSettings or DaqSettings)")
+    c.add_argument("--period-s", type=float, default=None, help="loop period to check against [s] (default: the backend's, 1 ms)")
+    c.add_argument("--ticks", type=int, default=200, help="ticks to time (default 200)")
+    c.add_argument("--host", help="gcs: controller address (TCP/IP)")
+    c.add_argument("--port", type=int, help="gcs: controller TCP port")
+    c.add_argument("--serial-port", help="gcs: serial device (RS-232 or USB virtual COM port)")
+    c.add_argument("--axis", help="gcs: piezo axis")
+    c.add_argument("--force-channel", type=int, help="gcs: input signal channel of the force sensor")
+    c.add_argument("--device", help="daq: NI-DAQmx device name")
+    c.add_argument("--json", action="store_true", help="print the report as JSON")
+    c.set_defaults(func=run)
+
+
+def _settings_doc(args: argparse.Namespace) -> dict[str, Any]:
+    doc: dict[str, Any] = json.loads(args.settings.read_text()) if args.settings else {}
+    flags = {
+        "host": args.host,
+        "port": args.port,
+        "serial_port": args.serial_port,
+        "axis": args.axis,
+        "force_channel": args.force_channel,
+        "device": args.device,
+    }
+    doc.update({k: v for k, v in flags.items() if v is not None})
+    if args.serial_port and "interface" not in doc:
+        doc["interface"] = "serial"
+    if args.period_s is not None:
+        doc["period_s"] = args.period_s
+    return doc
+
+
+def build_rig(args: argparse.Namespace) -> Rig:
+    """The rig the arguments name (not opened)."""
+    if args.backend == "sim":
+        from hardware.sim import SimulatedRig, TwinParams
+
+        return SimulatedRig(TwinParams(period_s=args.period_s or 1e-3))
+    if args.calibration is None:
+        raise SystemExit(f"fibril rig check: a {args.backend} rig needs --calibration FILE.json")
+    cal = Calibration.model_validate_json(args.calibration.read_text())
+    doc = _settings_doc(args)
+    if args.backend == "gcs":
+        from hardware.gcs import GcsRig, GcsSettings
+
+        doc["check_link_on_open"] = False  # timed below, after the first readings are shown
+        return GcsRig(GcsSettings.model_validate(doc), cal)
+    from hardware.daq import DaqRig, DaqSettings
+
+    doc.pop("host", None)
+    return DaqRig(DaqSettings.model_validate(doc), cal)
+
+
+def _time_ticks(rig: Rig, ticks: int) -> dict[str, float]:
+    """Per-tick read+command time of a rig without its own check (the twin) [s]."""
+    _, x = rig.read()
+    times = []
+    for _ in range(ticks):
+        t0 = time.perf_counter()
+        rig.read()
+        rig.command(x)
+        times.append(time.perf_counter() - t0)
+    times.sort()
+    return {
+        "ticks": ticks,
+        "median_s": times[len(times) // 2],
+        "p99_s": times[min(len(times) - 1, math.ceil(0.99 * len(times)) - 1)],
+        "max_s": times[-1],
+    }
+
+
+def check(rig: Rig, ticks: int, period_s: float | None) -> dict[str, Any]:
+    """Open, read, time, describe, close; the report (with 'ok' and 'problem')."""
+    period = period_s or rig.period_s
+    report: dict[str, Any] = {"backend": rig.backend, "period_s": period, "ok": False, "problem": None}
+    try:
+        rig.open()
+        try:
+            readings = []
+            for _ in range(5):
+                f, x = rig.read()
+                rig.command(x)
+                readings.append({"force_uN": f * 1e6, "position_um": x * 1e6})
+            report["readings"] = readings
+            check_link = getattr(rig, "check_link", None)
+            try:
+                if check_link is not None:
+                    report["link"] = check_link(period_s=period, ticks=ticks).model_dump()
+                else:
+                    report["link"] = _time_ticks(rig, ticks)
+                report["ok"] = True
+            except RigError as exc:
+                report["problem"] = str(exc)
+                stats = getattr(rig, "link_check", None)
+                report["link"] = stats.model_dump() if stats is not None else None
+            report["describe"] = rig.describe()
+        finally:
+            rig.stop()
+            rig.close()
+    except RigError as exc:
+        report["problem"] = str(exc)
+    return report
+
+
+def _print(report: dict[str, Any]) -> None:
+    d = report.get("describe", {})
+    print(f"backend: {report['backend']}")
+    for key in ("controller", "address"):
+        if d.get(key):
+            print(f"{key}: {d[key]}")
+    if "io" in d:
+        print(f"device: {d['io']}")
+        print(f"paced by the DAQ sample clock: {d.get('paced_by_hardware')}, late ticks: {d.get('late_ticks')}")
+    if "limits" in d:
+        lim = d["limits"]
+        print(f"travel: {lim['x_min_m'] * 1e6:.3f} .. {lim['x_max_m'] * 1e6:.3f} um")
+    if "calibration" in d:
+        print(f"calibration: {Calibration.model_validate(d['calibration']).summary()}")
+    elif report["backend"] == "sim":
+        print(f"calibration: simulated twin, Kc = {d['twin']['kc_n_per_m']} N/m")
+    for r in report.get("readings", []):
+        print(f"  force {r['force_uN']:+.4f} uN   position {r['position_um']:.4f} um")
+    link = report.get("link")
+    if link:
+        print(
+            f"link per tick: {link['median_s'] * 1e3:.3f} ms median, {link['p99_s'] * 1e3:.3f} ms p99, "
+            f"{link['max_s'] * 1e3:.3f} ms max over {link['ticks']} ticks (period {report['period_s'] * 1e3:.3f} ms)"
+        )
+    if report["ok"]:
+        print(f"ready for a {1.0 / report['period_s']:.0f} Hz loop")
+    else:
+        print(f"NOT READY: {report['problem']}")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        rig = build_rig(args)
+    except (ValidationError, ValueError, OSError) as exc:
+        print(f"fibril rig check: {exc}", file=sys.stderr)
+        return 2
+    report = check(rig, args.ticks, args.period_s)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        _print(report)
+    return 0 if report["ok"] else 1
