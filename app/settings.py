@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import ipaddress
+import re
 from functools import lru_cache
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import AliasChoices, Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -33,10 +34,21 @@ class Settings(BaseSettings):
     host: str = Field("127.0.0.1", description="address the HTTP server binds")
     port: int = Field(8000, ge=0, le=65535, description="HTTP port (0 = any free port)")
     data_dir: Path = Field(Path("fibril-data"), description="directory for the SQLite database and exports")
-    database_url: str | None = Field(None, description="SQLAlchemy URL; default a SQLite file in data_dir")
+    database_url: str | None = Field(
+        None, validation_alias=AliasChoices("FIBRIL_DATABASE_URL", "database_url"),
+        description="SQLAlchemy URL (FIBRIL_DATABASE_URL or DATABASE_URL; postgresql:// uses psycopg 3); default a SQLite file in data_dir",
+    )
     rig_backend: Literal["sim", "gcs", "daq"] = Field("sim", description="rig backend")
     loop_period_s: float = Field(1e-3, ge=2e-4, le=0.1, description="control loop period [s]")
     api_token: str | None = Field(None, min_length=8, description="bearer token required for mutating requests and websockets")
+    protect_reads: bool | None = Field(
+        None, description="require the token for GET /api/* too (default: only when bound off loopback)"
+    )
+    allowed_origins: list[str] = Field(
+        default_factory=list,
+        description="other browser origins (scheme://host:port) allowed to call the API (CORS); the console's own origin always is",
+    )
+    max_body_bytes: int = Field(1 << 20, ge=1024, le=64 << 20, description="largest request body accepted [bytes]")
     ws_frame_hz: float = Field(25.0, ge=1, le=100, description="live websocket frames per second")
     ws_client_queue: int = Field(64, ge=2, le=10_000, description="frames buffered per websocket client before it is skipped")
     writer_interval_s: float = Field(0.1, gt=0, le=0.2, description="how often ticks are flushed to the database [s]")
@@ -52,6 +64,14 @@ class Settings(BaseSettings):
     retract_um_per_s: float = Field(2.0, gt=0, le=1000, description="piezo speed of the 'retract' safe state [µm/s]")
     stuck_ticks: int = Field(500, ge=0, le=1_000_000, description="identical readings in a row that count as a stuck sensor (0 = off)")
 
+    @field_validator("allowed_origins")
+    @classmethod
+    def _explicit_origins(cls, v: list[str]) -> list[str]:
+        for origin in v:
+            if not re.fullmatch(r"https?://[^/\s*]+", origin):
+                raise ValueError(f"allowed origin {origin!r} must be scheme://host[:port] (no wildcard, no path)")
+        return v
+
     @model_validator(mode="after")
     def _safe_bind(self) -> Settings:
         if not is_loopback(self.host) and not self.api_token:
@@ -59,7 +79,19 @@ class Settings(BaseSettings):
                 f"refusing to bind {self.host}: a non-loopback address needs FIBRIL_API_TOKEN set "
                 "(at least 8 characters), or bind 127.0.0.1"
             )
+        if self.viser_enabled and not is_loopback(self.viser_host) and not self.api_token:
+            raise SettingsError(
+                f"refusing to serve the 3D view on {self.viser_host}: a non-loopback address needs FIBRIL_API_TOKEN set, "
+                "or keep FIBRIL_VISER_HOST=127.0.0.1"
+            )
         return self
+
+    @property
+    def reads_need_token(self) -> bool:
+        """True when GET /api/* needs the token as well as mutating requests and websockets."""
+        if not self.api_token:
+            return False
+        return self.protect_reads if self.protect_reads is not None else not is_loopback(self.host)
 
     @property
     def resolved_database_url(self) -> str:

@@ -18,7 +18,7 @@ class ControllerKind(str, Enum):
 class NominalModel(BaseModel):
     """Nominal cantilever and fibril model G_c^nom, G_f^nom (eq. 6–7)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     kc_n_per_m: float = Field(5.0, gt=0, le=1e3, description="cantilever spring constant K_c^nom [N/m]")
     kf_n_per_m: float = Field(0.33, gt=0, le=1e3, description="fibril spring coefficient K_f^nom [N/m]")
@@ -29,7 +29,7 @@ class NominalModel(BaseModel):
 class PIGains(BaseModel):
     """Feedback PI gains of C_FB = K_p + K_i/s (eq. 10), from force error [N] to position [m]."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     kp_m_per_n: float = Field(0.1, ge=0, le=1e3, description="proportional gain K_p [m/N]")
     ki_m_per_n_s: float = Field(4.0, ge=0, le=1e5, description="integral gain K_i [m/(N·s)]")
@@ -38,7 +38,7 @@ class PIGains(BaseModel):
 class ControllerSettings(BaseModel):
     """Everything needed to build one of the three controllers."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     kind: ControllerKind = ControllerKind.TWO_DOF_MEC
     gains: PIGains = PIGains()

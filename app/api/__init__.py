@@ -5,16 +5,22 @@ from __future__ import annotations
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
+from typing import Any
 
 from fastapi import FastAPI, Request, status
+from fastapi.exceptions import RequestValidationError
+from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ..console import Console
 from ..errors import Conflict, NotFound, Unprocessable
 from ..runs.state import IllegalTransition
 from ..settings import Settings
 from . import live, protocols, queue, rig, runs, samples
+from .auth import AccessMiddleware, BodyLimitMiddleware, document_access, install_log_redaction
+from .problems import http_error, validation_error
 
 STATIC_DIR = Path(__file__).resolve().parents[2] / "static"
 
@@ -25,6 +31,7 @@ def create_app(settings: Settings, console: Console | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        install_log_redaction()
         console.start()
         await console.hub.start()
         try:
@@ -37,6 +44,15 @@ def create_app(settings: Settings, console: Console | None = None) -> FastAPI:
                   description="Force-controlled tensile tests of single fibrils. Display units are in field names.")
     app.state.console = console
     app.state.settings = settings
+    # The last middleware added runs first: access (token, origin), then the body limit, then CORS (explicit list only).
+    if settings.allowed_origins:
+        app.add_middleware(CORSMiddleware, allow_origins=settings.allowed_origins, allow_credentials=False,
+                           allow_methods=["GET", "POST", "PUT", "PATCH", "DELETE"],
+                           allow_headers=["Authorization", "Content-Type"])
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(AccessMiddleware, settings=settings)
+    app.add_exception_handler(RequestValidationError, validation_error)  # type: ignore[arg-type]
+    app.add_exception_handler(StarletteHTTPException, http_error)  # type: ignore[arg-type]
 
     @app.exception_handler(NotFound)
     async def _not_found(_: Request, exc: NotFound) -> JSONResponse:
@@ -59,4 +75,11 @@ def create_app(settings: Settings, console: Console | None = None) -> FastAPI:
         app.include_router(r)
     if STATIC_DIR.is_dir():
         app.mount("/", StaticFiles(directory=STATIC_DIR, html=True), name="static")
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            app.openapi_schema = document_access(FastAPI.openapi(app), settings)
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
     return app

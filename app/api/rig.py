@@ -7,6 +7,7 @@ from typing import Any
 from fastapi import APIRouter
 
 from .deps import ConsoleDep, ManagerDep
+from .problems import responses
 
 router = APIRouter(tags=["rig"])
 
@@ -37,7 +38,7 @@ def estop(manager: ManagerDep, console: ConsoleDep) -> dict[str, Any]:
     return {"accepted": True, **console.state()}
 
 
-@router.post("/api/rig/rearm")
+@router.post("/api/rig/rearm", responses=responses(409))
 def rearm(manager: ManagerDep, console: ConsoleDep) -> dict[str, Any]:
     """Leave the e-stopped state."""
     manager.rearm()

@@ -8,7 +8,7 @@ from typing import Annotated, Literal
 
 import numpy as np
 import orjson
-from fastapi import APIRouter, HTTPException, Query, status
+from fastapi import APIRouter, HTTPException, Path, Query, status
 from fastapi.responses import Response, StreamingResponse
 from sqlalchemy import select
 from sqlalchemy.orm import selectinload
@@ -17,9 +17,12 @@ from ..runs.manager import read_rows
 from ..storage.models import Run
 from ..ticks import COL
 from .deps import ConsoleDep, ManagerDep, SessionDep
+from .problems import DB_ID_MAX, responses
 from .schemas import RunCreate, RunRead, run_read
 
 router = APIRouter(prefix="/api/runs", tags=["runs"])
+
+RunId = Annotated[int, Path(ge=1, le=DB_ID_MAX, description="run id")]
 
 # Export columns: (name, stored column, scale from SI)
 EXPORT_COLUMNS: tuple[tuple[str, str, float], ...] = (
@@ -37,7 +40,7 @@ EXPORT_COLUMNS: tuple[tuple[str, str, float], ...] = (
 )
 
 
-@router.post("", response_model=RunRead, status_code=status.HTTP_201_CREATED)
+@router.post("", response_model=RunRead, status_code=status.HTTP_201_CREATED, responses=responses(404, 409))
 def start_run(body: RunCreate, manager: ManagerDep, session: SessionDep) -> RunRead:
     """Start a run at once if the rig is idle (409 otherwise)."""
     run_id = manager.start(body.sample_id, body.protocol, body.protocol_id, body.controller)
@@ -49,7 +52,7 @@ def start_run(body: RunCreate, manager: ManagerDep, session: SessionDep) -> RunR
 @router.get("", response_model=list[RunRead])
 def list_runs(
     session: SessionDep,
-    sample_id: Annotated[int | None, Query(ge=1, le=2**62)] = None,
+    sample_id: Annotated[int | None, Query(ge=1, le=DB_ID_MAX)] = None,
     kind: Annotated[str | None, Query(pattern="^(step|creep|dma|ramp)$")] = None,
     status_: Annotated[str | None, Query(alias="status", pattern="^(pending|running|completed|aborted|failed|interrupted)$")] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 200,
@@ -74,14 +77,14 @@ def _get(session: SessionDep, run_id: int) -> Run:
     return run
 
 
-@router.get("/{run_id}", response_model=RunRead)
-def get_run(run_id: int, session: SessionDep) -> RunRead:
+@router.get("/{run_id}", response_model=RunRead, responses=responses(404))
+def get_run(run_id: RunId, session: SessionDep) -> RunRead:
     """A run with its snapshots, status, results, timing and events."""
     return run_read(_get(session, run_id))
 
 
-@router.post("/{run_id}/abort", response_model=RunRead)
-def abort_run(run_id: int, manager: ManagerDep, session: SessionDep) -> RunRead:
+@router.post("/{run_id}/abort", response_model=RunRead, responses=responses(404, 409))
+def abort_run(run_id: RunId, manager: ManagerDep, session: SessionDep) -> RunRead:
     """End the running run as aborted; the piezo holds and every tick so far is kept."""
     manager.abort(run_id)
     manager.wait_idle(2.0)
@@ -89,9 +92,14 @@ def abort_run(run_id: int, manager: ManagerDep, session: SessionDep) -> RunRead:
     return run_read(_get(session, run_id))
 
 
-@router.get("/{run_id}/data", response_model=None)
+@router.get("/{run_id}/data", response_model=None, responses={
+    **responses(404),
+    200: {"description": "the ticks as CSV (default) or JSON columns",
+          "content": {"text/csv": {"schema": {"type": "string"}},
+                      "application/json": {"schema": {"type": "object"}}}},
+})
 def run_data(
-    run_id: int,
+    run_id: RunId,
     console: ConsoleDep,
     session: SessionDep,
     format: Annotated[Literal["csv", "json"], Query(description="csv or json")] = "csv",

@@ -4,17 +4,21 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, HTTPException, Query, status
+from fastapi import APIRouter, HTTPException, Path, Query, status
+from pydantic import AfterValidator
 from sqlalchemy import exists, func, select
 from sqlalchemy.exc import IntegrityError
 
 from ..storage.models import Run, Sample
 from .deps import SessionDep
-from .schemas import SampleCreate, SampleDetail, SampleRead, SampleUpdate, run_summary
+from .problems import DB_ID_MAX, responses
+from .schemas import SampleCreate, SampleDetail, SampleRead, SampleUpdate, run_summary, single_line
 
 router = APIRouter(prefix="/api/samples", tags=["samples"])
 
 _NOT_FOUND = "sample {} does not exist"
+
+SampleId = Annotated[int, Path(ge=1, le=DB_ID_MAX, description="sample id")]
 
 
 def _to_columns(data: dict[str, object]) -> dict[str, object]:
@@ -31,11 +35,12 @@ def _to_columns(data: dict[str, object]) -> dict[str, object]:
 @router.get("", response_model=list[SampleRead])
 def list_samples(
     session: SessionDep,
-    label: Annotated[str | None, Query(max_length=200, description="label contains (case-insensitive)")] = None,
-    species: Annotated[str | None, Query(max_length=200)] = None,
-    tissue: Annotated[str | None, Query(max_length=200)] = None,
-    diameter_min_nm: Annotated[float | None, Query(ge=0, le=1e6)] = None,
-    diameter_max_nm: Annotated[float | None, Query(ge=0, le=1e6)] = None,
+    label: Annotated[str | None, Query(max_length=200, description="label contains (case-insensitive)"),
+                     AfterValidator(single_line)] = None,
+    species: Annotated[str | None, Query(max_length=200), AfterValidator(single_line)] = None,
+    tissue: Annotated[str | None, Query(max_length=200), AfterValidator(single_line)] = None,
+    diameter_min_nm: Annotated[float | None, Query(ge=0, le=1e6, allow_inf_nan=False)] = None,
+    diameter_max_nm: Annotated[float | None, Query(ge=0, le=1e6, allow_inf_nan=False)] = None,
     has_run_kind: Annotated[str | None, Query(pattern="^(step|creep|dma|ramp)$", description="only samples with a run of this kind")] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 200,
     offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
@@ -60,7 +65,7 @@ def list_samples(
     return [SampleRead.of(s, counts.get(s.id, 0)) for s in rows]
 
 
-@router.post("", response_model=SampleRead, status_code=status.HTTP_201_CREATED)
+@router.post("", response_model=SampleRead, status_code=status.HTTP_201_CREATED, responses=responses(409))
 def create_sample(body: SampleCreate, session: SessionDep) -> SampleRead:
     """Register a sample (the label must be new)."""
     if session.scalar(select(Sample.id).where(Sample.label == body.label)) is not None:
@@ -75,8 +80,8 @@ def create_sample(body: SampleCreate, session: SessionDep) -> SampleRead:
     return SampleRead.of(s)
 
 
-@router.get("/{sample_id}", response_model=SampleDetail)
-def get_sample(sample_id: int, session: SessionDep) -> SampleDetail:
+@router.get("/{sample_id}", response_model=SampleDetail, responses=responses(404))
+def get_sample(sample_id: SampleId, session: SessionDep) -> SampleDetail:
     """One sample with its runs and their key results."""
     s = session.get(Sample, sample_id)
     if s is None:
@@ -85,25 +90,31 @@ def get_sample(sample_id: int, session: SessionDep) -> SampleDetail:
     return SampleDetail(**base.model_dump(), runs=[run_summary(r) for r in s.runs])
 
 
-@router.patch("/{sample_id}", response_model=SampleRead)
-def update_sample(sample_id: int, body: SampleUpdate, session: SessionDep) -> SampleRead:
+@router.patch("/{sample_id}", response_model=SampleRead, responses=responses(404, 409))
+def update_sample(sample_id: SampleId, body: SampleUpdate, session: SessionDep) -> SampleRead:
     """Change a sample's fields (those given)."""
     s = session.get(Sample, sample_id)
     if s is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, _NOT_FOUND.format(sample_id))
     changes = _to_columns(body.model_dump(exclude_unset=True))
     if "label" in changes and changes["label"] is None:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, "label cannot be removed")
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
+                            [{"loc": ["body", "label"], "msg": "label cannot be removed; give a new label or leave it out",
+                              "type": "value_error"}])
     if changes.get("label") not in (None, s.label) and session.scalar(select(Sample.id).where(Sample.label == changes["label"])):
         raise HTTPException(status.HTTP_409_CONFLICT, f"a sample labelled {changes['label']!r} exists already")
     for k, v in changes.items():
         setattr(s, k, v)
-    session.commit()
+    try:
+        session.commit()
+    except IntegrityError:
+        session.rollback()
+        raise HTTPException(status.HTTP_409_CONFLICT, f"a sample labelled {changes['label']!r} exists already") from None
     return SampleRead.of(s, len(s.runs))
 
 
-@router.delete("/{sample_id}", status_code=status.HTTP_204_NO_CONTENT)
-def delete_sample(sample_id: int, session: SessionDep) -> None:
+@router.delete("/{sample_id}", status_code=status.HTTP_204_NO_CONTENT, responses=responses(404, 409))
+def delete_sample(sample_id: SampleId, session: SessionDep) -> None:
     """Delete a sample that has no runs (runs are never deleted with their sample)."""
     s = session.get(Sample, sample_id)
     if s is None:

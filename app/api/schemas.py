@@ -2,15 +2,47 @@
 
 from __future__ import annotations
 
-from datetime import datetime
-from typing import Any
+import unicodedata
+from datetime import datetime, timezone
+from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from controller import ControllerSettings
 
 from ..protocols import Protocol
 from ..storage.models import Run, Sample, SavedProtocol
+from .problems import DB_ID_MAX
+
+
+def _no_controls(v: str, allowed: str = "") -> str:
+    for ch in v:
+        if ch not in allowed and unicodedata.category(ch) == "Cc":
+            raise ValueError(f"must not contain control characters (found U+{ord(ch):04X})")
+    return v
+
+
+def single_line(v: str) -> str:
+    """A name or label: any Unicode text without control characters, not blank."""
+    _no_controls(v)
+    if not v.strip():
+        raise ValueError("must not be blank")
+    return v
+
+
+def free_text(v: str) -> str:
+    """Notes: any Unicode text; tabs and line breaks are kept, other control characters refused."""
+    return _no_controls(v, "\t\n\r")
+
+
+def _utc(v: datetime) -> datetime:
+    # SQLite hands back naive datetimes; every stored time is UTC.
+    return v if v.tzinfo is not None else v.replace(tzinfo=timezone.utc)
+
+
+Line = Annotated[str, AfterValidator(single_line)]
+UtcDatetime = Annotated[datetime, AfterValidator(_utc)]
+DbId = Annotated[int, Field(ge=1, le=DB_ID_MAX)]
 
 _Label = Field(min_length=1, max_length=200, description="unique label of the fibril sample")
 
@@ -23,20 +55,20 @@ def _display(v: float | None, scale: float) -> float | None:
 class SampleBase(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
-    species: str | None = Field(None, max_length=200, description="species, e.g. mouse")
-    tissue: str | None = Field(None, max_length=200, description="source tissue, e.g. tail tendon")
-    donor_age: str | None = Field(None, max_length=100, description="donor age as recorded, e.g. '14 months'")
-    diameter_nm: float | None = Field(None, gt=0, le=100_000, description="fibril diameter [nm]")
-    length_um: float | None = Field(None, gt=0, le=100_000, description="initial length measured under the microscope [µm]")
-    notes: str | None = Field(None, max_length=20_000, description="free notes")
+    species: Line | None = Field(None, max_length=200, description="species, e.g. mouse")
+    tissue: Line | None = Field(None, max_length=200, description="source tissue, e.g. tail tendon")
+    donor_age: Line | None = Field(None, max_length=100, description="donor age as recorded, e.g. '14 months'")
+    diameter_nm: float | None = Field(None, ge=1, le=100_000, description="fibril diameter [nm] (1 nm to 100 µm)")
+    length_um: float | None = Field(None, ge=1, le=100_000, description="initial length measured under the microscope [µm] (1 µm to 10 cm)")
+    notes: Annotated[str, AfterValidator(free_text)] | None = Field(None, max_length=20_000, description="free notes")
 
 
 class SampleCreate(SampleBase):
-    label: str = _Label
+    label: Line = _Label
 
 
 class SampleUpdate(SampleBase):
-    label: str | None = Field(None, min_length=1, max_length=200, description="new unique label")
+    label: Line | None = Field(None, min_length=1, max_length=200, description="new unique label")
 
 
 class RunSummary(BaseModel):
@@ -45,17 +77,25 @@ class RunSummary(BaseModel):
     status: str
     outcome: str | None
     controller_kind: str
-    created_at: datetime
-    ended_at: datetime | None
+    created_at: UtcDatetime
+    ended_at: UtcDatetime | None
     stored_ticks: int
     key_results: dict[str, Any] = Field(description="headline figures in display units")
 
 
-class SampleRead(SampleBase):
+class SampleRead(BaseModel):
+    """A stored sample as it is (no input bounds: the database may hold what older versions or other rigs wrote)."""
+
     id: int
     label: str
-    created_at: datetime
-    updated_at: datetime
+    species: str | None = Field(None, description="species, e.g. mouse")
+    tissue: str | None = Field(None, description="source tissue, e.g. tail tendon")
+    donor_age: str | None = Field(None, description="donor age as recorded")
+    diameter_nm: float | None = Field(None, description="fibril diameter [nm]")
+    length_um: float | None = Field(None, description="initial length measured under the microscope [µm]")
+    notes: str | None = Field(None, description="free notes")
+    created_at: UtcDatetime
+    updated_at: UtcDatetime
     run_count: int = 0
 
     @classmethod
@@ -74,7 +114,7 @@ class SampleDetail(SampleRead):
 class ProtocolCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    name: str = Field(min_length=1, max_length=200, description="unique template name")
+    name: Line = Field(min_length=1, max_length=200, description="unique template name")
     protocol: Protocol
 
 
@@ -83,7 +123,7 @@ class ProtocolRead(BaseModel):
     name: str
     kind: str
     protocol: dict[str, Any]
-    created_at: datetime
+    created_at: UtcDatetime
 
     @classmethod
     def of(cls, p: SavedProtocol) -> ProtocolRead:
@@ -95,9 +135,9 @@ class RunCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    sample_id: int = Field(ge=1, le=2**62)
+    sample_id: DbId
     protocol: Protocol | None = None
-    protocol_id: int | None = Field(None, ge=1, le=2**62)
+    protocol_id: DbId | None = None
     controller: ControllerSettings = ControllerSettings()
 
 
@@ -106,7 +146,7 @@ class RunEventRead(BaseModel):
     kind: str
     message: str
     data: dict[str, Any] | None
-    created_at: datetime
+    created_at: UtcDatetime
 
 
 class RunRead(BaseModel):
@@ -127,9 +167,9 @@ class RunRead(BaseModel):
     key_results: dict[str, Any] = Field(description="headline figures in display units")
     timing: dict[str, Any] | None = Field(description="loop lateness over the run [s] and real-time priority")
     failure_reason: str | None
-    created_at: datetime
-    started_at: datetime | None
-    ended_at: datetime | None
+    created_at: UtcDatetime
+    started_at: UtcDatetime | None
+    ended_at: UtcDatetime | None
     events: list[RunEventRead] = []
 
 

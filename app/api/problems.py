@@ -1,0 +1,69 @@
+"""Error answers of the API: the `Message` body, the `responses=` declarations, a safe 422 renderer."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from fastapi import Request, status
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+DB_ID_MAX = 2**31 - 1
+"""Largest id a client may name: ids are 32-bit integers on PostgreSQL (SQLite takes 64 bits)."""
+
+
+class Message(BaseModel):
+    """An error a person can act on."""
+
+    detail: str
+
+
+_DESCRIPTIONS = {
+    400: "the body could not be read",
+    404: "the resource does not exist",
+    409: "the request conflicts with the present state (rig busy, name taken, run not running)",
+    413: "request body larger than the limit",
+}
+
+
+def responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """`responses=` entries for error answers with a `Message` body."""
+    return {code: {"model": Message, "description": _DESCRIPTIONS.get(code, "error")} for code in codes}
+
+
+def _safe(value: Any) -> Any:
+    """JSON-safe copy: non-finite floats as strings, lone surrogates escaped (clients send both)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else str(value)
+    if isinstance(value, str):
+        return value.encode("utf-8", "backslashreplace").decode("utf-8")
+    if isinstance(value, dict):
+        return {_safe(k): _safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_safe(v) for v in value]
+    return value
+
+
+async def validation_error(_: Request, exc: RequestValidationError) -> JSONResponse:
+    """422 with pydantic's field errors, renderable whatever the client sent (NaN, inf, lone surrogates)."""
+    errors = []
+    for e in exc.errors():
+        e = dict(e)
+        ctx = e.get("ctx")
+        if isinstance(ctx, dict) and isinstance(ctx.get("error"), BaseException):
+            e["ctx"] = {**ctx, "error": str(ctx["error"])}
+        errors.append(e)
+    return JSONResponse({"detail": _safe(jsonable_encoder(errors))}, status.HTTP_422_UNPROCESSABLE_CONTENT)
+
+
+async def http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+    """HTTP errors as `{"detail": ...}`, with a clearer word for bodies FastAPI could not parse."""
+    detail: Any = exc.detail
+    if exc.status_code == 400 and detail == "There was an error parsing the body":
+        detail = ("the request body could not be parsed: send UTF-8 JSON with Content-Type application/json "
+                  "(numbers of at most 4300 digits)")
+    return JSONResponse({"detail": _safe(detail)}, exc.status_code, headers=getattr(exc, "headers", None))
