@@ -15,7 +15,10 @@ from controller import ForceController, Program
 from controller.safety import OK, RUPTURE, LimitMonitor, RuptureDetector
 from hardware import Rig
 
-from .ticks import COL, NCOL, Ring
+from .ticks import COL, NCOL, Ring, pack_row
+
+
+_ROW_BYTES = 8 * NCOL
 
 
 @dataclass(frozen=True)
@@ -65,6 +68,11 @@ class ClosedLoop:
         self._inv_kc = 1.0 / self.strain.kc_n_per_m
         self._inv_l0 = 1.0 / self.strain.length_m
         self._strain0 = x0 - f0 * self._inv_kc
+        # Bound once for the tick.
+        self._read = self.rig.read
+        self._command = self.rig.command
+        self._value = self.program.value
+        self._step = self.controller.step
         self.k = 0
         self.stop_code = OK
         if self.monitor is not None:
@@ -84,15 +92,15 @@ class ClosedLoop:
         """
         k = self.k
         t = k * self.period_s
-        f, x = self.rig.read()
+        f, x = self._read()
         strain = (x - f * self._inv_kc - self._strain0) * self._inv_l0
-        f_cmd = self.program.value(t)
+        f_cmd = self._value(t)
         ctrl = self.controller
         monitor = self.monitor
         last = self.last_command
         code = OK if monitor is None else monitor.check_reading(f, x, strain)
         if code == OK:
-            u = ctrl.step(f_cmd, f, x)
+            u = self._step(f_cmd, f, x)
             rupture = self.rupture
             if rupture is not None and rupture.update(f, f_cmd, ctrl.f_cmp if self._mec else None):
                 code = RUPTURE
@@ -104,23 +112,12 @@ class ClosedLoop:
                     u = last
         else:
             u = last
-        self.rig.command(u)
+        self._command(u)
         self.last_command = u
         ring = self.ring
         head = ring.head
-        base = (head % ring.capacity) * NCOL
-        d = ring.data
-        d[base] = k
-        d[base + 1] = t
-        d[base + 2] = f_cmd
-        d[base + 3] = f
-        d[base + 4] = u
-        d[base + 5] = x
-        d[base + 6] = strain
-        d[base + 7] = ctrl.x_ff
-        d[base + 8] = ctrl.x_fb
-        d[base + 9] = ctrl.f_cmp
-        d[base + 10] = late_s
+        pack_row(ring.data, (head % ring.capacity) * _ROW_BYTES,
+                 k, t, f_cmd, f, u, x, strain, ctrl.x_ff, ctrl.x_fb, ctrl.f_cmp, late_s)
         ring.head = head + 1
         self.k = k + 1
         if code != OK:

@@ -1,13 +1,14 @@
 """The per-tick record and the preallocated ring buffer the loop writes it into.
 
 Each tick is one row of float64 columns (SI units). The ring is a flat `array('d')` written by
-exactly one thread (the loop) with plain item assignments, no allocation; readers take numpy
+exactly one thread (the loop), one row per `pack_row` call, no allocation; readers take numpy
 views of it by sequence number. The writer publishes `head` (ticks written) after the row is
 complete, so a reader never sees a half-written row.
 """
 
 from __future__ import annotations
 
+import struct
 from array import array
 
 import numpy as np
@@ -20,6 +21,9 @@ COLUMNS: tuple[str, ...] = (
 
 NCOL = len(COLUMNS)
 COL = {name: i for i, name in enumerate(COLUMNS)}
+
+pack_row = struct.Struct(f"{NCOL}d").pack_into
+"""pack_row(ring.data, byte_offset, *row): write one row in a single call (native float64, as `array('d')`)."""
 
 
 class Ring:

@@ -65,6 +65,11 @@ class ForceController(Protocol):
 class TwoDofController:
     """2-DOF force controller; with `mec=True` it adds the modeling error compensator."""
 
+    __slots__ = (
+        "kind", "settings", "period_s", "x_min", "x_max", "use_ff", "use_mec", "pi", "ff", "estimator",
+        "x_p0", "f0", "x_ff", "x_fb", "f_cmp", "f_hat", "_feedforward", "_estimate", "_feedback",
+    )
+
     def __init__(
         self,
         settings: ControllerSettings,
@@ -84,6 +89,10 @@ class TwoDofController:
         self.pi = PI(settings.gains.kp_m_per_n, settings.gains.ki_m_per_n_s, period_s)
         self.ff = Filter2(discretise_feedforward(settings.nominal, period_s))
         self.estimator = Filter2(discretise_estimator(settings.nominal, period_s))
+        # Bound once: the loop calls these every tick.
+        self._feedforward = self.ff.step
+        self._estimate = self.estimator.step
+        self._feedback = self.pi.step
         self.x_p0 = 0.0
         self.f0 = 0.0
         self.x_ff = 0.0
@@ -104,23 +113,25 @@ class TwoDofController:
         """Piezo position command [m] for this tick."""
         x_p0 = self.x_p0
         if self.use_mec:
-            f_hat = self.estimator.step(x_p_res - x_p0)
-            f_cmp = f_hat - (f_res - self.f0)
-            self.f_hat = f_hat
-            self.f_cmp = f_cmp
+            f0 = self.f0
+            self.f_hat = f_hat = self._estimate(x_p_res - x_p0)
+            self.f_cmp = f_cmp = f_hat - (f_res - f0)
+            x_ff = self._feedforward(f_cmd - f0 + f_cmp)
+        elif self.use_ff:
+            x_ff = self._feedforward(f_cmd - self.f0)
         else:
-            f_cmp = 0.0
-        x_ff = self.ff.step(f_cmd - self.f0 + f_cmp) if self.use_ff else 0.0
+            x_ff = 0.0
         base = x_p0 + x_ff
-        x_fb = self.pi.step(f_cmd - f_res, self.x_min - base, self.x_max - base)
+        x_min = self.x_min
+        x_max = self.x_max
+        self.x_fb = x_fb = self._feedback(f_cmd - f_res, x_min - base, x_max - base)
         self.x_ff = x_ff
-        self.x_fb = x_fb
         x = base + x_fb
         # The PI clamp already keeps x in range unless x_ff alone leaves it.
-        if x > self.x_max:
-            return self.x_max
-        if x < self.x_min:
-            return self.x_min
+        if x > x_max:
+            return x_max
+        if x < x_min:
+            return x_min
         return x
 
 
