@@ -12,6 +12,7 @@ _COMMANDS = (
     "app.cli.simulate",
     "app.cli.serve",
     "app.cli.rig",
+    "app.cli.schema",
 )
 
 
