@@ -19,6 +19,7 @@ from .runs.queue import QueueRunner
 from .settings import Settings
 from .storage.db import make_engine, make_session_factory, upgrade
 from .ticks import Ring
+from .view3d import RigView, start_view
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +47,7 @@ class Console:
         self.manager: RunManager | None = None
         self.hub = Hub(self.ring, self.state, settings.ws_frame_hz, settings.ws_client_queue)
         self.interrupted_runs: list[int] = []
+        self.view: RigView | None = None
 
     def start_storage(self) -> None:
         url = self.settings.resolved_database_url
@@ -76,9 +78,13 @@ class Console:
         self.watchdog.start()
         self.manager.start_recorder()
         self.queue.start()
+        if st.viser_enabled:
+            self.view = start_view(self)
 
     def stop(self) -> None:
         """End any run cleanly, stop the threads, hold and close the rig."""
+        if self.view is not None:
+            self.view.stop()
         if self.queue is not None:
             self.queue.shutdown()
         if self.manager is not None:
@@ -107,7 +113,7 @@ class Console:
             run = {"id": loop.active_run_id, "elapsed_s": t, "total_s": active.n_ticks * active.period_s,
                    "elapsed_ticks": active.k, "expected_ticks": active.n_ticks, "phase": active.program.phase(t)}
         queue = self.queue.state() if self.queue else None
-        return {"rig": rig, "run": run, "queue": queue}
+        return {"rig": rig, "run": run, "queue": queue, "view": self.view.info() if self.view else None}
 
 
 def _finite(v: float) -> float | None:
