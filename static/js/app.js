@@ -1,0 +1,114 @@
+// Console shell: hash routes, the status badges, the always-visible E-stop and its shortcut.
+
+import { api } from "./api.js";
+import { live } from "./live.js";
+import { banner } from "./ui.js";
+import { liveView } from "./views/live.js";
+import { runView } from "./views/run.js";
+import { sampleView, samplesView } from "./views/samples.js";
+
+const ROUTES = [
+  [/^#\/live$/, () => liveView()],
+  [/^#\/samples$/, () => samplesView()],
+  [/^#\/samples\/(\d+)$/, (m) => sampleView(Number(m[1]))],
+  [/^#\/runs\/(\d+)$/, (m) => runView(Number(m[1]))],
+];
+
+let current = null;
+
+function route() {
+  const hash = location.hash || "#/live";
+  for (const [re, make] of ROUTES) {
+    const m = hash.match(re);
+    if (m) {
+      if (current && current.destroy) current.destroy();
+      const main = document.getElementById("view");
+      main.replaceChildren();
+      current = make(m);
+      main.append(current.root);
+      if (current.mounted) current.mounted();
+      const section = hash.split("/")[1];
+      for (const a of document.querySelectorAll("nav a")) a.classList.toggle("active", a.dataset.nav === (section === "runs" ? "samples" : section));
+      return;
+    }
+  }
+  location.hash = "#/live";
+}
+
+async function estop() {
+  const btn = document.getElementById("estop-btn");
+  btn.classList.add("pressed");
+  try {
+    await api("/api/rig/estop", { method: "POST" });
+    banner("E-stop: the piezo holds where it is; any run was aborted. Re-arm to continue.", "warn");
+  } catch (e) {
+    banner(`E-stop request failed: ${e.message}`);
+  } finally {
+    setTimeout(() => btn.classList.remove("pressed"), 300);
+  }
+  live.loadRig().catch(() => {});
+}
+
+async function rearm() {
+  try {
+    await api("/api/rig/rearm", { method: "POST" });
+    banner("");
+  } catch (e) {
+    banner(`Re-arm failed: ${e.message}`);
+  }
+  live.loadRig().catch(() => {});
+}
+
+function renderBadges() {
+  const s = live.state || {};
+  const rig = s.rig || {};
+  const rb = document.getElementById("rig-badge");
+  rb.textContent = `rig: ${rig.state || "–"}`;
+  rb.dataset.state = rig.state || "";
+  document.getElementById("rearm-btn").hidden = !(rig.state === "estopped" || rig.state === "fault");
+  const run = document.getElementById("run-badge");
+  if (s.run) {
+    run.textContent = `run ${s.run.id} · running`;
+    run.dataset.state = "running";
+  } else if (live.lastEvent && live.lastEvent.event !== "started") {
+    run.textContent = `run ${live.lastEvent.run_id} · ${live.lastEvent.event}`;
+    run.dataset.state = live.lastEvent.event;
+  } else {
+    run.textContent = "no run";
+    run.dataset.state = "";
+  }
+}
+
+function renderConn(connected) {
+  const b = document.getElementById("conn-badge");
+  b.textContent = connected ? "live" : "offline – reconnecting";
+  b.dataset.state = connected ? "ok" : "down";
+}
+
+function keydown(ev) {
+  // Ctrl+Space: quick, works while a field has focus, and typing never produces it.
+  if (ev.ctrlKey && (ev.code === "Space" || ev.key === " ") && !ev.repeat) {
+    ev.preventDefault();
+    estop();
+  }
+}
+
+function main() {
+  document.getElementById("estop-btn").addEventListener("click", estop);
+  document.getElementById("rearm-btn").addEventListener("click", rearm);
+  document.addEventListener("keydown", keydown, true);
+  live.addEventListener("state", renderBadges);
+  live.addEventListener("run", renderBadges);
+  live.addEventListener("rig", (ev) => {
+    if (ev.detail.event === "estop") banner(`E-stop (${ev.detail.reason || "e-stop"}): the piezo holds; re-arm to continue.`, "warn");
+    if (ev.detail.event === "rearmed") banner("");
+    live.loadRig().catch(() => {});
+  });
+  live.addEventListener("connection", (ev) => renderConn(ev.detail.connected));
+  window.addEventListener("hashchange", route);
+  live.connect();
+  live.loadRig().catch((e) => banner(`Cannot reach the console: ${e.message}`));
+  route();
+}
+
+main();

@@ -1,0 +1,122 @@
+// uPlot charts with units on every axis and in every legend entry; sized to their container.
+
+/* global uPlot */
+
+export const COLORS = {
+  cmd: "#6b7a99",
+  force: "#d9480f",
+  strain: "#1971c2",
+  loop: "#7048e8",
+  ff: "#2b8a3e",
+  fb: "#c2255c",
+  cmp: "#e67700",
+  late: "#868e96",
+};
+
+function fmtTick() {
+  return (u, vals) => vals.map((v) => (v == null ? "" : `${+v.toPrecision(6)}`));
+}
+
+/**
+ * A time chart: x = t [s], one or two y scales.
+ * series: [{label, unit, color, dash, scale: "y" | "y2", width}]
+ */
+export function timeChart(el, { title, series, yLabel, y2Label }) {
+  const scales = { x: { time: false }, y: { auto: true } };
+  const axes = [
+    { label: "t [s]", size: 36, labelSize: 16, values: fmtTick() },
+    { label: yLabel, size: 64, labelSize: 16, scale: "y", values: fmtTick() },
+  ];
+  if (y2Label) {
+    scales.y2 = { auto: true };
+    axes.push({ label: y2Label, side: 1, size: 64, labelSize: 16, scale: "y2", grid: { show: false }, values: fmtTick() });
+  }
+  const opts = {
+    title,
+    width: 400,
+    height: 200,
+    scales,
+    axes,
+    cursor: { drag: { x: true, y: false } },
+    legend: { live: true },
+    series: [
+      { label: "t [s]", value: (u, v) => (v == null ? "–" : v.toFixed(3)) },
+      ...series.map((s) => ({
+        label: s.unit ? `${s.label} [${s.unit}]` : s.label,
+        stroke: s.color,
+        width: s.width || 1.25,
+        dash: s.dash,
+        scale: s.scale || "y",
+        points: { show: false },
+        show: s.show !== false,
+        value: (u, v) => (v == null ? "–" : (+v.toPrecision(5)).toString()),
+      })),
+    ],
+  };
+  return wrap(el, opts, series.length + 1);
+}
+
+/** An x–y chart drawn in data order (uPlot mode 2), e.g. force vs strain. */
+export function xyChart(el, { title, xLabel, yLabel, label, color }) {
+  const opts = {
+    title,
+    mode: 2,
+    width: 400,
+    height: 200,
+    scales: { x: { time: false, auto: true }, y: { auto: true } },
+    axes: [
+      { label: xLabel, size: 36, labelSize: 16, values: fmtTick() },
+      { label: yLabel, size: 64, labelSize: 16, values: fmtTick() },
+    ],
+    cursor: { drag: { x: false, y: false }, points: { show: false } },
+    legend: { show: false },
+    series: [{}, { label, stroke: color, width: 1.25, paths: uPlot.paths.linear(), points: { show: false } }],
+  };
+  return wrap(el, opts, 0, true);
+}
+
+function wrap(el, opts, ncols, xy = false) {
+  el.classList.add("chart");
+  const empty = xy ? [null, [[], []]] : Array.from({ length: ncols }, () => []);
+  const u = new uPlot(opts, empty, el);
+  const chart = {
+    u,
+    el,
+    points: 0,
+    setData(data) {
+      chart.points = xy ? data[1][0].length : data[0].length;
+      el.dataset.points = String(chart.points);
+      u.setData(data);
+    },
+    resize() {
+      if (!el.isConnected || el.clientWidth === 0) return;
+      const w = Math.max(200, el.clientWidth);
+      const h = Math.max(120, el.clientHeight);
+      const legend = el.querySelector(".u-legend");
+      const title = el.querySelector(".u-title");
+      const lh = (legend ? legend.offsetHeight : 0) + (title ? title.offsetHeight : 0);
+      u.setSize({ width: w, height: Math.max(100, h - lh - 4) });
+    },
+    destroy() {
+      ro.disconnect();
+      u.destroy();
+    },
+  };
+  let pending = false;
+  let last = "";
+  // Resize on the next frame, and only when the box really changed (no observer feedback loop).
+  const ro = new ResizeObserver(() => {
+    if (pending) return;
+    pending = true;
+    requestAnimationFrame(() => {
+      pending = false;
+      const key = `${el.clientWidth}x${el.clientHeight}`;
+      if (key !== last) {
+        last = key;
+        chart.resize();
+      }
+    });
+  });
+  ro.observe(el);
+  return chart;
+}

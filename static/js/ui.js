@@ -1,0 +1,74 @@
+// Small DOM and formatting helpers shared by the views.
+
+/** Create an element: el("div", {class: "x", text: "…"}, child, …). */
+export function el(tag, attrs = {}, ...children) {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs || {})) {
+    if (v === undefined || v === null || v === false) continue;
+    if (k === "class") e.className = v;
+    else if (k === "text") e.textContent = v;
+    else if (k.startsWith("on") && typeof v === "function") e.addEventListener(k.slice(2), v);
+    else e.setAttribute(k, v === true ? "" : v);
+  }
+  e.append(...children.flat().filter((c) => c !== null && c !== undefined && c !== false));
+  return e;
+}
+
+/** A number with `sig` significant digits and its unit, or "–". */
+export function fmt(v, unit = "", sig = 4) {
+  if (v === null || v === undefined || Number.isNaN(v)) return "–";
+  if (typeof v !== "number") return `${v}${unit ? ` ${unit}` : ""}`;
+  let s;
+  if (v === 0) s = "0";
+  else if (Math.abs(v) >= 1e6 || Math.abs(v) < 1e-4) s = v.toExponential(sig - 1);
+  else s = String(+v.toPrecision(sig));
+  return unit ? `${s} ${unit}` : s;
+}
+
+export function fmtTime(iso) {
+  if (!iso) return "–";
+  const d = new Date(/[zZ]|[+-]\d\d:\d\d$/.test(iso) ? iso : `${iso}Z`);
+  return d.toLocaleString(undefined, { dateStyle: "medium", timeStyle: "medium" });
+}
+
+export function banner(text, kind = "error") {
+  const b = document.getElementById("banner");
+  b.textContent = text || "";
+  b.className = `banner ${kind}`;
+  b.hidden = !text;
+}
+
+/** Headline results of a run (display units) as [label, text] rows. */
+export function keyResultRows(k) {
+  const rows = [
+    ["max force", fmt(k.max_force_uN, "µN")],
+    ["max strain", fmt(k.max_strain_pct, "%")],
+    ["overshoot", k.overshoot_uN !== undefined ? `${fmt(k.overshoot_uN, "µN")} (${fmt(k.overshoot_pct, "%", 3)})` : undefined],
+    ["rise time", k.rise_time_s !== undefined ? fmt(k.rise_time_s * 1e3, "ms") : undefined],
+    ["settling time (2 %)", k.settling_time_2pct_s !== undefined ? fmt(k.settling_time_2pct_s * 1e3, "ms") : undefined],
+    ["steady-state error", k.steady_state_error_uN !== undefined ? fmt(k.steady_state_error_uN * 1e3, "nN") : undefined],
+    ["creep strain at hold end", k.creep_strain_end_pct !== undefined ? fmt(k.creep_strain_end_pct, "%") : undefined],
+    ["mean hold force", k.hold_force_mean_uN !== undefined ? fmt(k.hold_force_mean_uN, "µN") : undefined],
+  ];
+  return rows.filter(([, v]) => v !== undefined && (k.max_force_uN !== undefined || v !== "–"));
+}
+
+/** Loop timing of a run (server figures in s) as [label, text] rows. */
+export function timingRows(t) {
+  if (!t || !t.ticks) return [];
+  const us = (v) => fmt(v * 1e6, "µs", 3);
+  return [
+    ["lateness p50", us(t.lateness_p50_s)],
+    ["lateness p99", us(t.lateness_p99_s)],
+    ["lateness max", us(t.lateness_max_s)],
+    ["ticks later than one period", String(t.ticks_late_over_period)],
+    ["real-time priority", t.priority ? (t.priority.granted ? t.priority.detail : `no (${t.priority.detail})`) : "–"],
+  ];
+}
+
+export function table(rows, cls = "kv") {
+  return el("table", { class: cls }, el("tbody", {}, rows.map(([k, v]) => el("tr", {}, el("th", { text: k }), el("td", { text: v })))));
+}
+
+export const CONTROLLER_LABELS = { fb: "FB only", "2dof": "2-DOF", "2dof-mec": "2-DOF + MEC" };
+export const KIND_LABELS = { step: "Step", creep: "Creep", dma: "DMA (sinusoidal)", ramp: "Ramp" };
