@@ -93,6 +93,16 @@ class GcsSimulator:
     def __exit__(self, *exc: Any) -> None:
         self.stop()
 
+    def wait_until(self, predicate: Callable[[], bool], timeout_s: float = 2.0) -> bool:
+        """Wait (bounded) until the lines sent so far have been handled and `predicate()` holds."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            with self.lock:
+                if predicate():
+                    return True
+            time.sleep(1e-3)
+        return False
+
     def drop_clients(self) -> None:
         """Close every open connection, as a controller that lost power would."""
         for c in list(self._clients):

@@ -72,6 +72,7 @@ def test_one_tick_is_mov_pos_and_force_query_with_err_on_schedule(sim: GcsSimula
     for k in range(10):
         rig.read()
         rig.command(20e-6 + k * 1e-7)
+    assert sim.wait_until(lambda: len(sim.moves_um) == 10)  # MOV has no answer to wait for
     assert sim.received.count("POS? 1") == 10
     assert sim.received.count("TSP? 2") == 10
     assert sum(line.startswith("MOV 1 ") for line in sim.received) == 10
@@ -136,10 +137,11 @@ def test_controller_error_becomes_a_rig_fault_with_its_code_and_text(sim: GcsSim
     assert rig.fault is not None and "73" in rig.fault
     moves = len(sim.moves_um)
     rig.command(50e-6)  # a faulted rig holds
+    rig.read()  # answered after anything sent before it
     assert len(sim.moves_um) == moves
     rig.rearm()  # ERR? has reset the controller's error
     rig.command(50e-6)
-    assert sim.moves_um[-1] == pytest.approx(50.0)
+    assert sim.wait_until(lambda: sim.moves_um[-1] == 50.0)
     rig.close()
 
 

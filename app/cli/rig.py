@@ -16,7 +16,7 @@ from hardware import Rig, RigError
 from hardware.calibration import Calibration
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("rig", help="rig utilities", description="Rig utilities.")
     rsub = p.add_subparsers(dest="rig_command", required=True)
     c = rsub.add_parser(

@@ -205,9 +205,13 @@ class GcsRig:
         g = self._g
         if g is None or self._servo_released or not self.settings.servo_off_on_stop:
             return
+        axis = self.settings.axis
         try:
-            g.SVO(self.settings.axis, False)
-            self._servo_released = True
+            g.SVO(axis, False)
+            if g.qSVO(axis)[axis]:  # SVO has no answer: ask, which also waits for the controller
+                self.fault = self.fault or f"servo of axis {axis} did not switch off in stop()"
+            else:
+                self._servo_released = True
         except _gcs_errors() as exc:  # stop() is the safety path: record, never raise
             self.fault = self.fault or f"servo off failed in stop(): {exc}"
 
