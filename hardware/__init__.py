@@ -3,6 +3,8 @@
 Nothing here knows about HTTP, the database or the control law.
 """
 
+from .calibration import Calibration, CalibrationError
+from .link_timing import LinkStats
 from .rig import Rig, RigError, RigLimits
 
-__all__ = ["Rig", "RigError", "RigLimits"]
+__all__ = ["Calibration", "CalibrationError", "LinkStats", "Rig", "RigError", "RigLimits"]
