@@ -60,8 +60,7 @@ class Plant(Protocol):
     def advance(self, command_m: float) -> None: ...
 
 
-def _quantise(value: float, lsb: float) -> float:
-    return math.floor(value / lsb + 0.5) * lsb if lsb > 0 else value
+_floor = math.floor
 
 
 class SimulatedRig:
@@ -92,6 +91,11 @@ class SimulatedRig:
         self._rng = np.random.default_rng(p.seed)
         self._noise = np.empty((2, _NOISE_BLOCK))
         self._refill()
+        # Plain floats for the per-tick path (pydantic attribute access costs more).
+        self._force_lsb = p.sensors.force_lsb_n
+        self._position_lsb = p.sensors.position_lsb_m
+        self._x_min = self.limits.x_min_m
+        self._x_max = self.limits.x_max_m
         self._last_command = self.plant.x_p_m
         self._held = False
         self._opened = True
@@ -114,9 +118,15 @@ class SimulatedRig:
             self._refill()
             i = 0
         self._ni = i + 1
-        s = self.params.sensors
-        f = _quantise(plant.force_n + self._fn[i], s.force_lsb_n)
-        x = _quantise(plant.x_p_m + self._xn[i], s.position_lsb_m)
+        # Noise, then ADC quantisation: round to the nearest step (none when the step is 0).
+        f = plant.force_n + self._fn[i]
+        lsb = self._force_lsb
+        if lsb > 0:
+            f = _floor(f / lsb + 0.5) * lsb
+        x = plant.x_p_m + self._xn[i]
+        lsb = self._position_lsb
+        if lsb > 0:
+            x = _floor(x / lsb + 0.5) * lsb
         return f, x
 
     def command(self, x_p_m: float) -> None:
@@ -124,13 +134,12 @@ class SimulatedRig:
         plant = self.plant
         if plant is None:
             raise RuntimeError("rig not open")
-        if self._held:
+        if self._held or x_p_m != x_p_m:  # NaN never reaches the piezo
             x_p_m = self._last_command
-        elif x_p_m != x_p_m:  # NaN never reaches the piezo
-            x_p_m = self._last_command
-        else:
-            lim = self.limits
-            x_p_m = lim.x_min_m if x_p_m < lim.x_min_m else lim.x_max_m if x_p_m > lim.x_max_m else x_p_m
+        elif x_p_m < self._x_min:
+            x_p_m = self._x_min
+        elif x_p_m > self._x_max:
+            x_p_m = self._x_max
         self._last_command = x_p_m
         plant.advance(x_p_m)
         self.ticks += 1
