@@ -8,9 +8,12 @@ import socket
 import subprocess
 import sys
 import time
+import uuid
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from urllib.parse import urlsplit, urlunsplit
 
 import httpx
 import pytest
@@ -63,6 +66,8 @@ def start_server(data_dir: Path, extra_env: dict[str, str] | None = None, port: 
     port = port or free_port()
     env = {**os.environ, "FIBRIL_DATA_DIR": str(data_dir), "FIBRIL_PORT": str(port), "FIBRIL_HOST": "127.0.0.1",
            "FIBRIL_VISER_PORT": str(free_port()), **(extra_env or {})}
+    if "DATABASE_URL" not in (extra_env or {}):
+        env.pop("DATABASE_URL", None)  # a developer's own DATABASE_URL must not reach test servers
     data_dir.mkdir(parents=True, exist_ok=True)
     log_path = data_dir / f"server-{port}.log"
     with open(log_path, "wb") as log:
@@ -83,10 +88,57 @@ def start_server(data_dir: Path, extra_env: dict[str, str] | None = None, port: 
     raise RuntimeError(f"server did not answer in time:\n{log_path.read_text(errors='replace')}")
 
 
+POSTGRES_ENV = "FIBRIL_TEST_POSTGRES_URL"
+POSTGRES_URL = os.environ.get(POSTGRES_ENV)
+"""A PostgreSQL server for the tests: any database on it whose role may CREATE DATABASE."""
+
+BACKENDS = ["sqlite", pytest.param("postgresql", marks=pytest.mark.postgres)] if POSTGRES_URL else None
+"""Fixture params: SQLite, and PostgreSQL too when FIBRIL_TEST_POSTGRES_URL is set (None: SQLite only, ids unchanged)."""
+
+
+@contextmanager
+def fresh_database(backend: str, directory: Path) -> Iterator[str]:
+    """URL of a new empty database on `backend` (a SQLite file in `directory`, or a PostgreSQL database dropped after)."""
+    if backend == "sqlite":
+        directory.mkdir(parents=True, exist_ok=True)
+        yield f"sqlite:///{(directory / 'fibril.sqlite').resolve()}"
+        return
+    import psycopg
+
+    assert POSTGRES_URL, f"{POSTGRES_ENV} is not set"
+    admin = POSTGRES_URL.replace("postgresql+psycopg://", "postgresql://", 1)
+    name = f"fibril_test_{uuid.uuid4().hex[:12]}"
+    with psycopg.connect(admin, autocommit=True) as conn:
+        conn.execute(f'CREATE DATABASE "{name}"')
+    parts = urlsplit(admin)
+    try:
+        yield urlunsplit(parts._replace(path=f"/{name}"))
+    finally:
+        with psycopg.connect(admin, autocommit=True) as conn:
+            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+@pytest.fixture(params=BACKENDS)
+def database_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
+    """A fresh empty database: SQLite (tmp_path/data/fibril.sqlite), and PostgreSQL as a second parameter when configured."""
+    with fresh_database(getattr(request, "param", "sqlite"), tmp_path / "data") as url:
+        yield url
+
+
 @pytest.fixture
 def server(tmp_path: Path) -> Iterator[ServerProcess]:
     """A fresh console on the twin with an empty SQLite database."""
     srv = start_server(tmp_path / "data")
+    try:
+        yield srv
+    finally:
+        srv.stop()
+
+
+@pytest.fixture
+def db_server(tmp_path: Path, database_url: str) -> Iterator[ServerProcess]:
+    """A fresh console on each database backend: SQLite, and PostgreSQL too when FIBRIL_TEST_POSTGRES_URL is set."""
+    srv = start_server(tmp_path / "data", {"FIBRIL_DATABASE_URL": database_url})
     try:
         yield srv
     finally:
