@@ -201,8 +201,36 @@ class QueueRunner:
             except Exception:  # noqa: BLE001 — the queue thread must outlive one bad cycle
                 log.exception("queue cycle failed")
 
+    def _sync_items(self, s: Session) -> None:
+        """Runs of paused or cancelled queues still end: record how (a paused queue also stops on failure)."""
+        items = s.scalars(select(QueueItem).join(RunQueue).where(
+            QueueItem.status == "running", RunQueue.status != QueueStatus.RUNNING.value)).all()
+        for q in {item.queue for item in items}:
+            for item in q.items:
+                if item.status != "running":
+                    continue
+                run = s.get(Run, item.run_id) if item.run_id else None
+                if run is None or not RunStatus(run.status).finished:
+                    continue
+                item.status = run.status
+                s.commit()
+                self.publish({"type": "queue", "event": "item_ended", "queue_id": q.id, "position": item.position,
+                              "run_id": run.id, "status": run.status})
+                failed = run.status != RunStatus.COMPLETED.value
+                if q.status != QueueStatus.PAUSED.value:
+                    continue
+                if failed and q.stop_on_failure:
+                    for other in q.items:
+                        if other.status == "pending":
+                            other.status = "cancelled"
+                    self._close(q, s, QueueStatus.FAILED, "a run did not complete and the queue stops on failure")
+                else:
+                    self._rest_until = float("inf")
+                    self._retract_sent = False
+
     def _step(self) -> None:
         with self.sessions() as s:
+            self._sync_items(s)
             q = s.scalars(select(RunQueue).where(RunQueue.status == QueueStatus.RUNNING.value).order_by(RunQueue.id)).first()
             if q is None:
                 q = s.scalars(select(RunQueue).where(RunQueue.status == QueueStatus.PENDING.value).order_by(RunQueue.id)).first()
