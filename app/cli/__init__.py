@@ -13,6 +13,9 @@ _COMMANDS = (
     "app.cli.serve",
     "app.cli.rig",
     "app.cli.schema",
+    "app.cli.run",
+    "app.cli.samples",
+    "app.cli.runs",
 )
 
 
