@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from controller import ControllerKind, ControllerSettings, Program, StepMetrics, build_controller, step, step_metrics
-from hardware.sim import SimulatedRig, TwinParams
+from hardware.sim import PaperPlant, SimulatedRig, TwinParams
 
 from .closed_loop import ClosedLoop, StrainReference, run_offline
 from .ticks import COL, Ring
@@ -47,7 +47,7 @@ class StepExperiment(BaseModel):
     duration_s: float = Field(4.0, gt=0, le=3600, description="length of the test [s]")
     step_at_s: float = Field(2.0, gt=0, description="time of the force step [s]")
     step_n: float = Field(0.5e-6, ge=-20e-6, le=20e-6, description="size of the force step [N]")
-    preload_n: float = Field(0.0, ge=0, le=20e-6, description="force held before the step; the twin starts at rest there [N]")
+    preload_n: float = Field(0.0, ge=0, le=20e-6, description="force held before the step; the paper's twin starts at rest there [N]")
     force_noise_n: float | None = Field(None, ge=0, le=1e-6, description="force sensor noise std [N]; None keeps the twin's default")
     seed: int = Field(0, ge=0, description="noise seed")
     twin: TwinParams = Field(TwinParams(), description="base twin; model_error, seed and force_noise_n above override it")
@@ -101,8 +101,9 @@ def build_loop(exp: StepExperiment) -> ClosedLoop:
     twin = exp.twin_params()
     rig = SimulatedRig(twin)
     rig.open()
-    if exp.preload_n > 0:
-        assert rig.plant is not None
+    # The paper's plant starts at rest at the preload; another fibril model starts slack and the
+    # program's preload hold brings it there.
+    if exp.preload_n > 0 and isinstance(rig.plant, PaperPlant):
         rig.plant.reset(rest_position_m(twin, exp.preload_n))
     lim = twin.limits
     ctrl = build_controller(exp.controller_settings(), twin.period_s, lim.x_min_m, lim.x_max_m)

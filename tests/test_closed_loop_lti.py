@@ -176,3 +176,27 @@ def test_model_error_leaves_a_compensation_offset() -> None:
     expected_cmp = dx * kc * kf / (kc + kf) - f
     assert res.column("f_cmp_n")[-1] == pytest.approx(expected_cmp, rel=1e-6)
     assert res.column("x_p_m")[-1] == pytest.approx(rest_position_m(twin, f), rel=1e-9)
+
+
+@pytest.mark.parametrize("kind", [ControllerKind.FB, ControllerKind.TWO_DOF])
+def test_plastic_creep_leaves_the_pi_a_ramp_error(kind: ControllerKind) -> None:
+    """With eq. 19 the fibril creeps at K_e f, so the piezo must ramp at that rate: K_i e = K_e (r − e),
+    e = K_e r / (K_i + K_e) once settled, for FB only and 2-DOF alike (the FF is constant then)."""
+    twin = TwinParams(sensors=QUIET)
+    exp = StepExperiment(controller=kind, twin=twin, duration_s=30.0, step_at_s=1.0)
+    res = simulate(exp)
+    ke, ki = twin.fibril.ke_m_per_n_s, exp.settings.gains.ki_m_per_n_s
+    e = res.column("f_cmd_n")[-1] - res.column("f_n")[-1]
+    assert e == pytest.approx(ke * exp.step_n / (ki + ke), rel=1e-4)
+
+
+def test_mec_removes_the_creep_error() -> None:
+    """The MEC sees the creep as a model error (x_p grows, f does not) and its FF path supplies the ramp."""
+    twin = TwinParams(sensors=QUIET)
+    res = simulate(StepExperiment(controller=ControllerKind.TWO_DOF_MEC, twin=twin, duration_s=30.0, step_at_s=1.0))
+    e = res.column("f_cmd_n")[-1] - res.column("f_n")[-1]
+    fb_error = twin.fibril.ke_m_per_n_s * 0.5e-6 / (4.0 + twin.fibril.ke_m_per_n_s)
+    assert abs(e) < 1e-3 * fb_error
+    # ...while the piezo keeps moving to follow the creep.
+    x = res.column("x_p_m")
+    assert x[-1] - x[-1001] == pytest.approx(twin.fibril.ke_m_per_n_s * res.column("f_n")[-1] * 1.0, rel=1e-3)
