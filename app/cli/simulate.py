@@ -11,6 +11,7 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from controller import ControllerKind
+from hardware.sim import SensorParams
 
 from ..simulation import (
     CONTROLLER_LABELS,
@@ -32,13 +33,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         description="Simulate the paper's force step (Sec. IV) on the twin and report step-response metrics.",
     )
     p.add_argument("--controller", choices=_CHOICES, default=None, help="controller to run (default: all)")
-    p.add_argument("--model-error", type=float, default=None, help="true fibril = nominal × (1 + this) (default 0; Case 2 is 0.2)")
-    p.add_argument("--duration", type=float, default=4.0, help="test length [s] (default 4)")
-    p.add_argument("--step-at", type=float, default=2.0, help="time of the step [s] (default 2)")
-    p.add_argument("--step-uN", type=float, default=0.5, help="force step [µN] (default 0.5)")
-    p.add_argument("--preload-uN", type=float, default=0.0, help="force before the step; the twin starts at rest there [µN] (default 0)")
-    p.add_argument("--noise-nN", type=float, default=None, help="force sensor noise std [nN] (default: the twin's, 3)")
-    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    p.add_argument("--model-error", type=float, default=None, metavar="E", help="true fibril = nominal × (1 + this) (default 0; Case 2 is 0.2)")
+    p.add_argument("--duration", type=float, default=4.0, metavar="S", help="test length [s] (default 4)")
+    p.add_argument("--step-at", type=float, default=2.0, metavar="S", help="time of the step [s] (default 2)")
+    p.add_argument("--step-uN", type=float, default=0.5, metavar="F", help="force step [µN] (default 0.5)")
+    p.add_argument("--preload-uN", type=float, default=0.0, metavar="F", help="force before the step; the twin starts at rest there [µN] (default 0)")
+    p.add_argument("--noise-nN", type=float, default=None, metavar="N",
+                   help=f"force sensor noise std [nN] (default: the twin's, {SensorParams().force_noise_n * 1e9:g})")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="noise seed (default 0)")
     p.add_argument("--json", action="store_true", help="print one JSON document {\"runs\": [...]} instead of tables")
     p.add_argument("--csv", metavar="FILE", type=Path, help="write every tick of every run to FILE")
     p.add_argument("--plot", metavar="FILE", help="write the Fig. 7/8 pair as a PNG; with --paper a prefix: PREFIX-case1.png, PREFIX-case2.png")
