@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import json
 import logging
 from typing import Any
 
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
-from hardware import Rig
+from hardware import Calibration, Rig
 from hardware.sim import SimulatedRig, TwinParams
 
+from . import calibrations
 from .live import Hub
 from .rt.loop import LoopThread, configure_interpreter
 from .rt.watchdog import Watchdog
@@ -24,11 +26,29 @@ from .view3d import RigView, start_view
 log = logging.getLogger(__name__)
 
 
-def build_rig(settings: Settings) -> Rig:
-    """The rig backend the settings name."""
+class RigSetupError(RuntimeError):
+    """The configured rig cannot be built (missing calibration or connection settings)."""
+
+
+def build_rig(settings: Settings, calibration: Calibration | None = None) -> Rig:
+    """The rig backend the settings name; hardware backends need a calibration and their connection settings."""
     if settings.rig_backend == "sim":
         return SimulatedRig(TwinParams(period_s=settings.loop_period_s, seed=settings.twin_seed))
-    raise NotImplementedError(f"rig backend {settings.rig_backend!r} is not wired into the console yet")
+    if calibration is None:
+        raise RigSetupError(
+            f"rig {settings.rig_name!r} ({settings.rig_backend}) has no selected calibration record: "
+            "add one with POST /api/calibrations and select it (or start on the twin, FIBRIL_RIG_BACKEND=sim)")
+    if settings.rig_settings_file is None:
+        raise RigSetupError(f"the {settings.rig_backend} backend needs FIBRIL_RIG_SETTINGS_FILE (its connection settings as JSON)")
+    doc = json.loads(settings.rig_settings_file.read_text())
+    doc.setdefault("period_s", settings.loop_period_s)
+    if settings.rig_backend == "gcs":
+        from hardware.gcs import GcsRig, GcsSettings
+
+        return GcsRig(GcsSettings.model_validate(doc), calibration)
+    from hardware.daq import DaqRig, DaqSettings
+
+    return DaqRig(DaqSettings.model_validate(doc), calibration)
 
 
 class Console:
@@ -36,7 +56,8 @@ class Console:
 
     def __init__(self, settings: Settings, rig: Rig | None = None) -> None:
         self.settings = settings
-        self.rig: Rig = rig or build_rig(settings)
+        # Hardware backends are built in start(), once their calibration can be read from the database.
+        self._rig: Rig | None = rig or (build_rig(settings) if settings.rig_backend == "sim" else None)
         self.engine: Engine | None = None
         self.sessions: sessionmaker[Session] | None = None
         capacity = int(settings.ring_seconds / settings.loop_period_s)
@@ -48,6 +69,13 @@ class Console:
         self.hub = Hub(self.ring, self.state, settings.ws_frame_hz, settings.ws_client_queue)
         self.interrupted_runs: list[int] = []
         self.view: RigView | None = None
+
+    @property
+    def rig(self) -> Rig:
+        """The rig in use (hardware backends exist once the console has started)."""
+        if self._rig is None:
+            raise RuntimeError("the console has not started its rig yet")
+        return self._rig
 
     def start_storage(self) -> None:
         url = self.settings.resolved_database_url
@@ -62,13 +90,17 @@ class Console:
         configure_interpreter()
         self.start_storage()
         assert self.sessions is not None
+        if self._rig is None:
+            with self.sessions() as s:
+                chosen = calibrations.selected(s, self.settings.rig_name)
+            self._rig = build_rig(self.settings, chosen[1] if chosen else None)
         self.rig.open()
         self.loop = LoopThread(self.rig, self.ring, self.settings.loop_period_s, self.settings.realtime_priority)
         st = self.settings
         safety = SafetyDefaults(strain_max=st.strain_limit_pct / 100, slew_max_m_per_s=st.slew_max_um_per_s * 1e-6,
                                 retract_m_per_s=st.retract_um_per_s * 1e-6, stuck_ticks=st.stuck_ticks)
         self.manager = RunManager(self.sessions, self.rig, self.loop, self.ring, self.hub.publish,
-                                  st.writer_interval_s, safety)
+                                  st.writer_interval_s, safety, st.rig_name)
         self.interrupted_runs = self.manager.recover()
         self.queue = QueueRunner(self.sessions, self.manager, self.hub.publish, safety.retract_m_per_s)
         self.queue.recover()
@@ -93,15 +125,17 @@ class Console:
             self.watchdog.shutdown()
         if self.loop is not None:
             self.loop.shutdown()
-        self.rig.stop()
-        self.rig.close()
+        if self._rig is not None:
+            self._rig.stop()
+            self._rig.close()
         if self.engine is not None:
             self.engine.dispose()
 
     def state(self) -> dict[str, Any]:
         """Rig and run state for the API and live clients (display units)."""
         loop = self.loop
-        rig: dict[str, Any] = {"backend": self.rig.backend, "state": loop.state.value if loop else "offline"}
+        backend = self._rig.backend if self._rig is not None else self.settings.rig_backend
+        rig: dict[str, Any] = {"backend": backend, "state": loop.state.value if loop else "offline"}
         if loop is not None:
             f, x = loop.latest
             rig.update({"force_uN": _finite(f * 1e6), "x_p_um": _finite(x * 1e6), "ticks": loop.ticks,

@@ -173,11 +173,12 @@ def test_piezo_travel_limit_aborts(make_console) -> None:  # type: ignore[no-unt
 
 @pytest.mark.parametrize("mode, reason", [("nan", "not a number"), ("stuck", "stuck")])
 def test_sensor_faults_abort_with_the_tick(make_console, mode: str, reason: str) -> None:  # type: ignore[no-untyped-def]
-    rig = FaultyTwin(TwinParams(), at=0, mode=mode)
+    rig = FaultyTwin(TwinParams(), at=10**12, mode=mode)
     c = make_console(rig, stuck_ticks=50)
     assert c.loop is not None
-    rig.at = rig.reads + 700  # fail 0.7 s from now, during the run
-    run = _wait_end(c, _start(c, StepProtocol(step_uN=0.5, step_at_s=0.2, duration_s=3.0)))
+    run_id = _start(c, StepProtocol(step_uN=0.5, step_at_s=0.2, duration_s=3.0))
+    rig.at = rig.reads + 700  # fail 0.7 s after the start, during the run
+    run = _wait_end(c, run_id)
     assert run.status == "aborted" and reason in (run.failure_reason or "")
     rows = _assert_ticks_complete(c, run)
     assert 400 < rows.shape[0] < 1000

@@ -25,6 +25,7 @@ from controller import ControllerSettings, build_controller
 from controller.safety import LimitMonitor, RuptureDetector, SafetyLimits
 from hardware import Rig
 
+from .. import calibrations
 from ..closed_loop import ClosedLoop, StrainReference
 from ..errors import Conflict, NotFound, Unprocessable
 from ..protocols import AnyProtocol, ProtocolError, check_for_rig, protocol_adapter
@@ -78,7 +79,9 @@ class RunManager:
         publish: Callable[[dict[str, Any]], None],
         writer_interval_s: float = 0.1,
         safety: SafetyDefaults | None = None,
+        rig_name: str = "twin",
     ) -> None:
+        self.rig_name = rig_name
         self.safety = safety or SafetyDefaults()
         self.sessions = sessions
         self.rig = rig
@@ -177,7 +180,7 @@ class RunManager:
                 program = protocol.program()
                 ctrl = build_controller(controller, self.rig.period_s, self.rig.limits.x_min_m, self.rig.limits.x_max_m)
                 rig_info = self.rig.describe()
-                kc = float(rig_info.get("kc_n_per_m", controller.nominal.kc_n_per_m))
+                kc, rig_info["calibration_in_use"] = calibrations.snapshot(s, self.rig_name, rig_info)
                 closed = ClosedLoop(self.rig, ctrl, program, self.ring, StrainReference(sample.length_m, kc),
                                     monitor=LimitMonitor(self._limits(protocol), self.rig.period_s),
                                     rupture=RuptureDetector())

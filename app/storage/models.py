@@ -6,10 +6,10 @@ The schema is created and evolved by the Alembic revisions in `migrations/`, nev
 
 from __future__ import annotations
 
-from datetime import datetime, timezone
+from datetime import date, datetime, timezone
 from typing import Any
 
-from sqlalchemy import JSON, Boolean, MetaData, DateTime, Float, ForeignKey, Index, Integer, LargeBinary, String, Text, UniqueConstraint
+from sqlalchemy import JSON, Boolean, Date, MetaData, DateTime, Float, ForeignKey, Index, Integer, LargeBinary, String, Text, UniqueConstraint
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
 
@@ -165,6 +165,20 @@ class QueueItem(Base):
     error: Mapped[str | None] = mapped_column(Text)
 
     queue: Mapped[RunQueue] = relationship(back_populates="items")
+
+
+class CalibrationRecord(Base):
+    """A rig's calibration (hardware.Calibration as `document`), dated; one per rig is selected for new runs."""
+
+    __tablename__ = "calibrations"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    rig_name: Mapped[str] = mapped_column(String(100), index=True)
+    calibrated_on: Mapped[date] = mapped_column(Date)
+    kc_n_per_m: Mapped[float] = mapped_column(Float)
+    document: Mapped[dict[str, Any]] = mapped_column(JSON)
+    selected: Mapped[bool] = mapped_column(Boolean, default=False)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
 
 Index("ix_runs_sample_kind", Run.sample_id, Run.kind)

@@ -1,0 +1,74 @@
+"""/api/calibrations: dated calibration records per rig; one selected per rig for new runs."""
+
+from __future__ import annotations
+
+from datetime import date, datetime
+from typing import Annotated, Any
+
+from fastapi import APIRouter, HTTPException, Query, status
+from pydantic import BaseModel
+from sqlalchemy import select
+
+from hardware import Calibration
+
+from .. import calibrations
+from ..storage.models import CalibrationRecord
+from .deps import SessionDep
+
+router = APIRouter(prefix="/api/calibrations", tags=["calibrations"])
+
+
+class CalibrationRead(BaseModel):
+    id: int
+    rig_name: str
+    calibrated_on: date
+    kc_n_per_m: float
+    selected: bool
+    created_at: datetime
+    record: dict[str, Any]
+
+    @classmethod
+    def of(cls, r: CalibrationRecord) -> CalibrationRead:
+        return cls(id=r.id, rig_name=r.rig_name, calibrated_on=r.calibrated_on, kc_n_per_m=r.kc_n_per_m,
+                   selected=r.selected, created_at=r.created_at, record=r.document)
+
+
+@router.get("", response_model=list[CalibrationRead])
+def list_calibrations(
+    session: SessionDep,
+    rig_name: Annotated[str | None, Query(max_length=100)] = None,
+) -> list[CalibrationRead]:
+    """Records, newest calibration first."""
+    q = select(CalibrationRecord)
+    if rig_name:
+        q = q.where(CalibrationRecord.rig_name == rig_name)
+    rows = session.scalars(q.order_by(CalibrationRecord.calibrated_on.desc(), CalibrationRecord.id.desc())).all()
+    return [CalibrationRead.of(r) for r in rows]
+
+
+@router.post("", response_model=CalibrationRead, status_code=status.HTTP_201_CREATED)
+def add_calibration(
+    body: Calibration,
+    session: SessionDep,
+    select_it: Annotated[bool, Query(alias="select", description="make it the record in use for its rig")] = False,
+) -> CalibrationRead:
+    """Store a calibration record (SI units: K_c in N/m, scales in SI per volt)."""
+    rec = calibrations.add(session, body, select_it)
+    session.commit()
+    return CalibrationRead.of(rec)
+
+
+@router.get("/{calibration_id}", response_model=CalibrationRead)
+def get_calibration(calibration_id: int, session: SessionDep) -> CalibrationRead:
+    rec = session.get(CalibrationRecord, calibration_id)
+    if rec is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"calibration {calibration_id} does not exist")
+    return CalibrationRead.of(rec)
+
+
+@router.post("/{calibration_id}/select", response_model=CalibrationRead)
+def select_calibration(calibration_id: int, session: SessionDep) -> CalibrationRead:
+    """Use this record for every new run on its rig (runs keep the record they started with)."""
+    rec = calibrations.choose(session, calibration_id)
+    session.commit()
+    return CalibrationRead.of(rec)
