@@ -1,0 +1,472 @@
+"""Console under load: a long run on the twin while websocket clients stream it and a bounded REST load runs.
+
+Starts `fibril serve` (twin, fresh SQLite in a temporary directory) on 127.0.0.1, runs one creep (or
+step) test of `--seconds`, with `--clients` websocket clients reading /ws/live and `--rps` GETs per
+second of /api/rig, /api/samples and /api/runs. Beside it, in the same time window, it measures the
+machine's own scheduling floor with `cyclictest` (rt-tests) or, where that is missing, a small Python
+process doing the same absolute-deadline wake-ups. Prints:
+
+- loop lateness p50/p99/p99.9/max and ticks later than one period (the run's stored `late_s` column),
+- the floor's figures on the same scale,
+- per websocket client: frames/s and ticks received vs produced, gaps,
+- REST latency p50/p99 and errors,
+- the console process's CPU use (/proc/<pid>/stat).
+
+    .venv/bin/python benchmarks/console_load.py --seconds 20 --clients 3 --rps 10
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import re
+import shutil
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import orjson
+from websockets.asyncio.client import connect
+
+ROOT = Path(__file__).resolve().parents[1]
+GOAL_P99_S = 250e-6
+GOAL_CLIENTS = 3
+GOAL_RPS = 10.0
+REST_PATHS = ("/api/rig", "/api/samples", "/api/runs")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU time of a process so far [s] (fields 14 and 15 of /proc/<pid>/stat)."""
+    stat = Path(f"/proc/{pid}/stat").read_text()
+    fields = stat[stat.rindex(")") + 2:].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _machine_busy_s() -> float:
+    """CPU time all processes have used so far, summed over cores [s] (/proc/stat, without idle and iowait)."""
+    v = [int(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+    return (sum(v[:8]) - v[3] - v[4]) / os.sysconf("SC_CLK_TCK")
+
+
+def _fifo_threads(pid: int, priority: int) -> int:
+    """Put every thread of `pid` already below `priority` (SCHED_OTHER ones) on SCHED_FIFO `priority`; returns how many."""
+    n = 0
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        tid = int(task.name)
+        try:
+            if os.sched_getscheduler(tid) == os.SCHED_OTHER:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+                n += 1
+        except (PermissionError, ProcessLookupError):
+            pass
+    return n
+
+
+def _renice_threads(pid: int, nice: int) -> int:
+    """Set the nice value of every SCHED_OTHER thread of `pid`; returns how many."""
+    n = 0
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        tid = int(task.name)
+        try:
+            if os.sched_getscheduler(tid) == os.SCHED_OTHER:
+                os.setpriority(os.PRIO_PROCESS, tid, nice)
+                n += 1
+        except (PermissionError, ProcessLookupError):
+            pass
+    return n
+
+
+# -- the console -----------------------------------------------------------------------------
+@dataclass
+class Console:
+    proc: subprocess.Popen[bytes]
+    url: str
+    log: Path
+
+    @property
+    def ws_url(self) -> str:
+        return self.url.replace("http://", "ws://") + "/ws/live"
+
+
+def start_console(data_dir: Path, viser: bool) -> Console:
+    port = _free_port()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("FIBRIL_")}
+    env.update({"FIBRIL_HOST": "127.0.0.1", "FIBRIL_PORT": str(port), "FIBRIL_DATA_DIR": str(data_dir),
+                "FIBRIL_VISER_PORT": str(_free_port()), "FIBRIL_VISER_ENABLED": "true" if viser else "false"})
+    log = data_dir.parent / "console.log"
+    with open(log, "wb") as fh:
+        proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve"], cwd=ROOT, env=env,
+                                stdout=fh, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise SystemExit(f"the console exited with {proc.returncode}:\n{log.read_text(errors='replace')}")
+        try:
+            if httpx.get(url + "/api/health", timeout=1).status_code == 200:
+                return Console(proc, url, log)
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.1)
+    proc.kill()
+    raise SystemExit("the console did not answer within 60 s")
+
+
+def stop_console(c: Console) -> None:
+    if c.proc.poll() is None:
+        c.proc.send_signal(signal.SIGTERM)
+        try:
+            c.proc.wait(20)
+        except subprocess.TimeoutExpired:
+            c.proc.kill()
+            c.proc.wait(5)
+
+
+# -- the scheduling floor --------------------------------------------------------------------
+_PY_FLOOR = r"""
+import sys, time
+period_ns, n = int(sys.argv[1]), int(sys.argv[2])
+clock = time.perf_counter_ns
+late = []
+t0 = clock() + period_ns
+for k in range(n):
+    d = t0 + k * period_ns
+    r = d - clock()
+    if r > 0:
+        time.sleep(r * 1e-9)
+    late.append(clock() - d)
+print(" ".join(str(x // 1000) for x in late))
+"""
+
+
+@dataclass
+class Floor:
+    tool: str
+    proc: subprocess.Popen[str]
+    period_s: float
+
+
+def start_floor(seconds: float, period_s: float, priority: int) -> Floor:
+    """Measure wake-up lateness of a plain periodic thread at the loop's period, for `seconds`."""
+    n = int(seconds / period_s)
+    exe = shutil.which("cyclictest")
+    if exe:
+        cmd = [exe, "-t1", "-p", str(priority), "-i", str(int(period_s * 1e6)), "-l", str(n), "-q", "-h", "20000"]
+        return Floor(" ".join(Path(cmd[0]).name if i == 0 else a for i, a in enumerate(cmd)),
+                     subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True), period_s)
+    cmd = [sys.executable, "-c", _PY_FLOOR, str(int(period_s * 1e9)), str(n)]
+    return Floor("python sleep loop (cyclictest not found)",
+                 subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), period_s)
+
+
+def finish_floor(f: Floor, timeout_s: float) -> dict[str, Any]:
+    """Floor figures [s]: p50/p99/p99.9/max lateness and wake-ups later than one period."""
+    out, _ = f.proc.communicate(timeout=timeout_s)
+    if f.tool.startswith("cyclictest"):
+        hist = [(int(a), int(b)) for a, b in re.findall(r"^(\d+)\s+(\d+)\s*$", out, re.M)]
+        overflow_m = re.search(r"Histogram Overflows:\s*(\d+)", out)
+        overflows = int(overflow_m.group(1)) if overflow_m else 0
+        max_m = re.search(r"Max Latencies:\s*(\d+)", out)
+        us = np.repeat([a for a, _ in hist], [b for _, b in hist]).astype(float)
+        us = np.concatenate([us, np.full(overflows, float(max_m.group(1)) if max_m else np.inf)])
+    else:
+        us = np.array([float(x) for x in out.split()])
+    if us.size == 0:
+        return {"tool": f.tool, "error": out.strip()[-500:]}
+    late = us * 1e-6
+    return {"tool": f.tool, **_percentiles(late, f.period_s)}
+
+
+def _percentiles(late_s: np.ndarray, period_s: float) -> dict[str, Any]:
+    return {
+        "ticks": int(late_s.size),
+        "p50_s": float(np.percentile(late_s, 50)),
+        "p99_s": float(np.percentile(late_s, 99)),
+        "p999_s": float(np.percentile(late_s, 99.9)),
+        "max_s": float(np.max(late_s)),
+        "late_over_period": int(np.count_nonzero(late_s > period_s)),
+    }
+
+
+# -- load ------------------------------------------------------------------------------------
+@dataclass
+class WsClient:
+    """One /ws/live reader: counts what it receives of the run."""
+
+    index: int
+    run_id: int | None = None
+    frames: list[float] = field(default_factory=list)
+    ticks: int = 0
+    expect_seq: int = 0
+    seq_breaks: int = 0
+    gaps: int = 0
+    gap_ticks: int = 0
+    ended: asyncio.Event = field(default_factory=asyncio.Event)
+    connected: asyncio.Event = field(default_factory=asyncio.Event)
+    error: str | None = None
+
+    async def run(self, url: str) -> None:
+        try:
+            async with connect(url, max_size=None, open_timeout=20) as ws:
+                async for raw in ws:
+                    msg = orjson.loads(raw)
+                    self.connected.set()
+                    kind = msg.get("type")
+                    if kind == "ticks" and msg["run_id"] == self.run_id:
+                        self.frames.append(time.monotonic())
+                        if msg["seq0"] != self.expect_seq:
+                            self.seq_breaks += 1
+                        self.ticks += msg["n"]
+                        self.expect_seq = msg["seq0"] + msg["n"]
+                    elif kind == "gap" and msg["run_id"] == self.run_id:
+                        self.gaps += 1
+                        self.gap_ticks += msg["to_seq"] - msg["from_seq"]
+                        self.expect_seq = msg["to_seq"]
+                    elif kind == "run" and msg.get("run_id") == self.run_id and msg["event"] in (
+                            "completed", "aborted", "failed"):
+                        self.ended.set()
+                        return
+        except Exception as exc:  # noqa: BLE001 — a client's failure is a figure, not a crash of the benchmark
+            self.error = f"{type(exc).__name__}: {exc}"
+            self.connected.set()
+            self.ended.set()
+
+
+async def rest_load(url: str, rps: float, stop: asyncio.Event, latencies: list[float], errors: list[str]) -> None:
+    """GETs at a fixed rate (at most 8 in flight; requests that would exceed that are counted as errors)."""
+    if rps <= 0:
+        return
+    in_flight: set[asyncio.Task[None]] = set()
+    async with httpx.AsyncClient(base_url=url, timeout=10) as http:
+
+        async def one(path: str) -> None:
+            t = time.perf_counter()
+            try:
+                r = await http.get(path)
+                if r.status_code != 200:
+                    errors.append(f"{path}: {r.status_code}")
+                else:
+                    latencies.append(time.perf_counter() - t)
+            except httpx.HTTPError as exc:
+                errors.append(f"{path}: {type(exc).__name__}")
+
+        k = 0
+        t0 = time.monotonic()
+        while not stop.is_set():
+            if len(in_flight) >= 8:
+                errors.append("client-side: 8 requests in flight, one skipped")
+            else:
+                task = asyncio.create_task(one(REST_PATHS[k % len(REST_PATHS)]))
+                in_flight.add(task)
+                task.add_done_callback(in_flight.discard)
+            k += 1
+            await asyncio.sleep(max(0.0, t0 + k / rps - time.monotonic()))
+        if in_flight:
+            await asyncio.wait(in_flight, timeout=10)
+
+
+def protocol(kind: str, seconds: float) -> dict[str, Any]:
+    if kind == "step":
+        return {"kind": "step", "preload_uN": 0.2, "step_uN": 0.5, "step_at_s": min(1.0, seconds / 2), "duration_s": seconds}
+    preload_s = min(1.0, seconds / 4)
+    return {"kind": "creep", "preload_uN": 0.1, "preload_s": preload_s, "hold_uN": 1.0, "ramp_s": 0.05,
+            "hold_s": seconds - preload_s - 0.05}
+
+
+async def bench(c: Console, args: argparse.Namespace) -> dict[str, Any]:
+    async with httpx.AsyncClient(base_url=c.url, timeout=30) as http:
+        r = await http.post("/api/samples", json={"label": "benchmark fibril", "length_um": 50.0, "diameter_nm": 200.0})
+        r.raise_for_status()
+        sample_id = r.json()["id"]
+        period_s = (await http.get("/api/rig")).json()["rig"]["period_s"]
+
+        clients = [WsClient(i) for i in range(args.clients)]
+        tasks = [asyncio.create_task(cl.run(c.ws_url)) for cl in clients]
+        await asyncio.wait_for(asyncio.gather(*(cl.connected.wait() for cl in clients)), 30)
+
+        floor = start_floor(args.seconds, period_s, args.floor_priority)
+        spy = None
+        if args.py_spy:
+            # Samples the thread holding the GIL (--gil) without pausing the console (--nonblocking).
+            spy = subprocess.Popen([args.py_spy_exe, "record", "--pid", str(c.proc.pid), "--gil", "--threads",
+                                    "--nonblocking", "--rate", "1000", "--duration", str(int(args.seconds)),
+                                    "--format", "raw", "--output", str(args.py_spy)],
+                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        stop = asyncio.Event()
+        latencies: list[float] = []
+        errors: list[str] = []
+        if args.fifo_console:
+            print(f"diagnostic: {_fifo_threads(c.proc.pid, args.fifo_console)} console threads put on SCHED_FIFO "
+                  f"{args.fifo_console}", flush=True)
+        if args.nice_console is not None:
+            print(f"diagnostic: {_renice_threads(c.proc.pid, args.nice_console)} console threads at nice "
+                  f"{args.nice_console}", flush=True)
+        cpu0, busy0, t0 = _cpu_s(c.proc.pid), _machine_busy_s(), time.monotonic()
+        me0 = time.process_time()
+        r = await http.post("/api/runs", json={"sample_id": sample_id, "protocol": protocol(args.kind, args.seconds)})
+        r.raise_for_status()
+        run_id = r.json()["id"]
+        for cl in clients:
+            cl.run_id = run_id
+        rest = asyncio.create_task(rest_load(c.url, args.rps, stop, latencies, errors))
+        deadline = t0 + args.seconds + 60
+        while True:
+            if clients and all(cl.ended.is_set() for cl in clients):
+                break
+            if not clients or time.monotonic() > t0 + args.seconds:
+                status = (await http.get(f"/api/runs/{run_id}")).json()["status"]
+                if status not in ("pending", "running"):
+                    break
+            if time.monotonic() > deadline:
+                raise SystemExit(f"run {run_id} did not end within {args.seconds + 60:.0f} s")
+            await asyncio.sleep(0.2)
+        cpu1, busy1, t1 = _cpu_s(c.proc.pid), _machine_busy_s(), time.monotonic()
+        me1 = time.process_time()
+        stop.set()
+        await rest
+        if tasks:
+            await asyncio.wait(tasks, timeout=5)
+        for t in tasks:
+            t.cancel()
+        floor_fig = await asyncio.to_thread(finish_floor, floor, 60)
+        if spy is not None:
+            await asyncio.to_thread(spy.wait, 60)
+
+        for _ in range(100):
+            run = (await http.get(f"/api/runs/{run_id}")).json()
+            if run["status"] not in ("pending", "running"):
+                break
+            await asyncio.sleep(0.1)
+        data = (await http.get(f"/api/runs/{run_id}/data", params={"format": "json"})).json()
+
+    late_s = np.asarray(data["data"]["late_us"], dtype=float) * 1e-6
+    produced = int(run["stored_ticks"])
+    duration = produced * period_s
+    per_client = []
+    for cl in clients:
+        in_run = cl.frames
+        span = (in_run[-1] - in_run[0]) if len(in_run) > 1 else 0.0
+        per_client.append({"frames": len(in_run), "frames_per_s": (len(in_run) - 1) / span if span > 0 else 0.0,
+                           "ticks_received": cl.ticks, "ticks_produced": produced, "gaps": cl.gaps,
+                           "gap_ticks": cl.gap_ticks, "seq_breaks": cl.seq_breaks, "error": cl.error})
+    lat = np.asarray(latencies)
+    return {
+        "run": {"id": run_id, "kind": args.kind, "status": run["status"], "failure_reason": run.get("failure_reason"),
+                "expected_ticks": run["expected_ticks"],
+                "stored_ticks": produced, "period_s": period_s, "timing": run["timing"]},
+        "loop": _percentiles(late_s, period_s) if late_s.size else {},
+        "floor": floor_fig,
+        "clients": per_client,
+        "rest": {"requests": int(lat.size) + len(errors), "rps": args.rps,
+                 "p50_s": float(np.percentile(lat, 50)) if lat.size else None,
+                 "p99_s": float(np.percentile(lat, 99)) if lat.size else None,
+                 "errors": len(errors), "error_examples": sorted(set(errors))[:5]},
+        "cpu": {"console_cpu_s": cpu1 - cpu0, "wall_s": t1 - t0, "percent_of_one_core": 100 * (cpu1 - cpu0) / (t1 - t0),
+                "cores": os.cpu_count(), "run_s": duration,
+                "others_cores": ((busy1 - busy0) - (cpu1 - cpu0) - (me1 - me0)) / (t1 - t0),
+                "loadavg": Path("/proc/loadavg").read_text().split()[:3]},
+    }
+
+
+# -- report ----------------------------------------------------------------------------------
+def _us(v: float | None) -> str:
+    return "—" if v is None else f"{v * 1e6:9.1f}"
+
+
+def report(fig: dict[str, Any], args: argparse.Namespace) -> None:
+    run, loop, floor = fig["run"], fig["loop"], fig["floor"]
+    prio = (run["timing"] or {}).get("priority", {})
+    print(f"console load: {args.kind} run of {args.seconds:g} s, {args.clients} websocket clients, {args.rps:g} GET/s, "
+          f"{fig['cpu']['cores']} cores")
+    print(f"run {run['id']}: {run['status']}, {run['stored_ticks']}/{run['expected_ticks']} ticks stored, "
+          f"period {run['period_s'] * 1e3:g} ms, real-time priority {'granted' if prio.get('granted') else 'NOT granted'}"
+          f" ({prio.get('detail', '?')})")
+    if run.get("failure_reason"):
+        print(f"  the run ended early: {run['failure_reason']}")
+    print()
+    print(f"{'lateness [µs]':28s}{'p50':>10s}{'p99':>10s}{'p99.9':>10s}{'max':>10s}   ticks > 1 period")
+    for name, f in (("console loop", loop), (f"floor: {floor.get('tool', '?')[:40]}", floor)):
+        if "p50_s" not in f:
+            print(f"{name[:28]:28s}  (no figures: {f.get('error', '')})")
+            continue
+        print(f"{name[:28]:28s}{_us(f['p50_s'])} {_us(f['p99_s'])} {_us(f['p999_s'])} {_us(f['max_s'])}   "
+              f"{f['late_over_period']} of {f['ticks']}")
+    if floor.get("tool"):
+        print(f"  floor tool: {floor['tool']}")
+    print()
+    cl = fig["clients"]
+    if cl:
+        fps = [c["frames_per_s"] for c in cl]
+        print(f"websocket clients: frames/s min {min(fps):.1f} / median {statistics.median(fps):.1f} / max {max(fps):.1f}")
+        for i, c in enumerate(cl):
+            print(f"  client {i}: {c['ticks_received']}/{c['ticks_produced']} ticks received, {c['frames']} frames, "
+                  f"{c['gaps']} gap markers ({c['gap_ticks']} ticks skipped), {c['seq_breaks']} unannounced seq breaks"
+                  + (f", error {c['error']}" if c["error"] else ""))
+    rest = fig["rest"]
+    print(f"REST: {rest['requests']} GETs, p50 {_us(rest['p50_s']).strip()} µs, p99 {_us(rest['p99_s']).strip()} µs, "
+          f"{rest['errors']} errors" + (f" {rest['error_examples']}" if rest["errors"] else ""))
+    cpu = fig["cpu"]
+    print(f"console CPU: {cpu['console_cpu_s']:.1f} s over {cpu['wall_s']:.1f} s = {cpu['percent_of_one_core']:.0f} % of one core")
+    print(f"rest of the machine: {cpu['others_cores']:.2f} of {cpu['cores']} cores busy with other processes "
+          f"(besides the console and this script); load average {' '.join(cpu['loadavg'])}")
+    print()
+    if "p99_s" in loop and "late_over_period" in floor:
+        goal_load = args.clients <= GOAL_CLIENTS and args.rps <= GOAL_RPS
+        p99_ok = loop["p99_s"] <= GOAL_P99_S
+        late_ok = loop["late_over_period"] <= floor["late_over_period"]
+        tag = "goal" if goal_load else "reference (load above the goal's 3 clients + 10 GET/s)"
+        print(f"{tag}: p99 ≤ 250 µs: {'yes' if p99_ok else 'NO'} ({loop['p99_s'] * 1e6:.0f} µs); "
+              f"late ticks ≤ floor: {'yes' if late_ok else 'NO'} ({loop['late_over_period']} vs {floor['late_over_period']})")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--seconds", type=float, default=60.0, help="length of the run [s] (default 60)")
+    p.add_argument("--clients", type=int, default=10, help="websocket clients (default 10)")
+    p.add_argument("--rps", type=float, default=10.0, help="REST GETs per second (default 10)")
+    p.add_argument("--kind", choices=("creep", "step"), default="creep", help="protocol of the run (default creep)")
+    p.add_argument("--floor-priority", type=int, default=80, help="SCHED_FIFO priority of cyclictest (default 80)")
+    p.add_argument("--no-viser", action="store_true", help="run the console without its 3D view")
+    p.add_argument("--json", type=Path, help="also write the figures to this file")
+    p.add_argument("--fifo-console", type=int, default=0, metavar="PRIO",
+                   help="diagnostic: put the console's other threads on SCHED_FIFO PRIO (below the loop's) so the "
+                        "GIL's holder is not preempted by other processes")
+    p.add_argument("--nice-console", type=int, metavar="N", help="diagnostic: nice value for the console's other threads")
+    p.add_argument("--py-spy", type=Path, metavar="OUT",
+                   help="profile the console during the run with py-spy (GIL holder, collapsed stacks to OUT)")
+    p.add_argument("--py-spy-exe", default=shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy")),
+                   help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.seconds < 2:
+        p.error("--seconds must be at least 2")
+    with tempfile.TemporaryDirectory(prefix="fibril-bench-") as tmp:
+        console = start_console(Path(tmp) / "data", viser=not args.no_viser)
+        try:
+            fig = asyncio.run(bench(console, args))
+        finally:
+            stop_console(console)
+    report(fig, args)
+    if args.json:
+        args.json.write_text(json.dumps(fig, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
