@@ -110,6 +110,7 @@ class RigView:
         """Frames drawn so far (scene updates sent)."""
         self.pose: Pose | None = None
         self._seen_head = -1
+        self._length_um = DEFAULT_LENGTH_UM
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._h: dict[str, Any] = {}
@@ -183,9 +184,11 @@ class RigView:
         r = row[0]
         f = float(r[COL["f_n"]])
         length = self.length_m()
+        if length:
+            self._length_um = length * 1e6  # kept after the run ends: its last ticks are drawn at its own scale
         return Pose(seq=int(r[COL["seq"]]), force_uN=f * 1e6, x_p_um=float(r[COL["x_p_m"]]) * 1e6,
                     strain=float(r[COL["strain"]]), deflection_um=f / self.kc_n_per_m * 1e6,
-                    length_um=length * 1e6 if length else DEFAULT_LENGTH_UM)
+                    length_um=self._length_um)
 
     def update_once(self) -> bool:
         """Draw the newest tick if the ring moved since the last frame; returns whether it drew."""
