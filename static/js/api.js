@@ -31,10 +31,12 @@ export function token() {
 }
 
 let tokenPrompt = null;
+let dismissed = false;
 
-/** Ask the operator for the API token once (concurrent 401s share one dialog). */
-export function askToken() {
+/** Ask the operator for the API token once (concurrent 401s share one dialog; after Cancel only when `force`). */
+export function askToken(force = false) {
   if (tokenPrompt) return tokenPrompt;
+  if (dismissed && !force) return Promise.resolve(false);
   tokenPrompt = new Promise((resolve) => {
     const dlg = document.getElementById("token-dialog");
     const input = dlg.querySelector("input");
@@ -43,10 +45,14 @@ export function askToken() {
       ev.preventDefault();
       const t = input.value.trim();
       if (t) sessionStorage.setItem(TOKEN_KEY, t);
+      dismissed = !t;
       dlg.close();
       resolve(Boolean(t));
     };
-    dlg.addEventListener("cancel", () => resolve(false), { once: true });
+    dlg.addEventListener("cancel", () => {
+      dismissed = true;
+      resolve(false);
+    }, { once: true });
     dlg.showModal();
     input.focus();
   }).finally(() => {

@@ -1,6 +1,6 @@
 // Console shell: hash routes, the status badges, the always-visible E-stop and its shortcut.
 
-import { api } from "./api.js";
+import { api, askToken } from "./api.js";
 import { live } from "./live.js";
 import { banner } from "./ui.js";
 import { liveView } from "./views/live.js";
@@ -79,10 +79,12 @@ function renderBadges() {
   }
 }
 
-function renderConn(connected) {
+function renderConn({ connected, code, reason }) {
   const b = document.getElementById("conn-badge");
-  b.textContent = connected ? "live" : "offline – reconnecting";
+  const needsToken = !connected && code === 1008 && /token/i.test(reason || "");
+  b.textContent = connected ? "live" : needsToken ? "token needed (click)" : "offline – reconnecting";
   b.dataset.state = connected ? "ok" : "down";
+  b.title = connected ? "live stream from the console" : reason || "no live stream; reconnecting";
 }
 
 function keydown(ev) {
@@ -104,7 +106,10 @@ function main() {
     if (ev.detail.event === "rearmed") banner("");
     live.loadRig().catch(() => {});
   });
-  live.addEventListener("connection", (ev) => renderConn(ev.detail.connected));
+  live.addEventListener("connection", (ev) => renderConn(ev.detail));
+  document.getElementById("conn-badge").addEventListener("click", () => {
+    if (!live.connected) askToken(true);
+  });
   window.addEventListener("hashchange", route);
   live.connect();
   live.loadRig().catch((e) => banner(`Cannot reach the console: ${e.message}`));

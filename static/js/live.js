@@ -5,6 +5,8 @@
 import { api, askToken, liveUrl, token } from "./api.js";
 import { TickSeries } from "./series.js";
 
+const POLICY_VIOLATION = 1008; // the console closes a websocket without (the right) token with this code
+
 class LiveStream extends EventTarget {
   constructor() {
     super();
@@ -37,9 +39,12 @@ class LiveStream extends EventTarget {
     ws.onclose = async (ev) => {
       this.ws = null;
       this.connected = false;
-      this.emit("connection", { connected: false, code: ev.code });
-      // A refused handshake may mean the API wants a token: a REST call finds out (and asks once).
-      if (!opened && !token()) {
+      this.emit("connection", { connected: false, code: ev.code, reason: ev.reason });
+      if (ev.code === POLICY_VIOLATION && /token/i.test(ev.reason)) {
+        // The console wants its API token (or a different one): ask once, then reconnect with it.
+        await askToken();
+      } else if (!opened && !token()) {
+        // A refused handshake may also mean a token is needed: a REST call finds out (and asks once).
         try {
           await api("/api/rig");
         } catch (e) {
