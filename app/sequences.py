@@ -11,6 +11,9 @@ from pydantic import BaseModel, ConfigDict, Field
 from controller import ControllerSettings
 
 from .protocols import Protocol
+from .text import FreeText, Line
+
+_ID_MAX = 2**31 - 1  # ids are 32-bit integers on PostgreSQL
 
 
 class SequenceItem(BaseModel):
@@ -20,9 +23,9 @@ class SequenceItem(BaseModel):
 
     protocol: Protocol
     controller: ControllerSettings = ControllerSettings()
-    sample: str | None = Field(None, min_length=1, max_length=200,
+    sample: Line | None = Field(None, min_length=1, max_length=200,
                                description="label of the sample for this run (default: the sequence's sample)")
-    note: str | None = Field(None, max_length=2000, description="free text kept with the run")
+    note: FreeText | None = Field(None, max_length=2000, description="free text kept with the run")
 
 
 class SequenceFile(BaseModel):
@@ -40,9 +43,9 @@ class QueueItemCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    sample_id: int = Field(ge=1, le=2**62)
+    sample_id: int = Field(ge=1, le=_ID_MAX)
     protocol: Protocol | None = None
-    protocol_id: int | None = Field(None, ge=1, le=2**62)
+    protocol_id: int | None = Field(None, ge=1, le=_ID_MAX)
     controller: ControllerSettings = ControllerSettings()
 
 
@@ -54,4 +57,4 @@ class QueueCreate(BaseModel):
     items: list[QueueItemCreate] = Field(min_length=1, max_length=1000)
     rest_s: float = Field(0.0, ge=0, le=24 * 3600, description="rest between runs [s]")
     stop_on_failure: bool = True
-    name: str | None = Field(None, max_length=200)
+    name: Line | None = Field(None, max_length=200)

@@ -2,18 +2,21 @@
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, Query, status
+from fastapi import APIRouter, HTTPException, Path, Query, status
 from pydantic import BaseModel
 from sqlalchemy import select
 
 from ..sequences import QueueCreate
 from ..storage.models import RunQueue
 from .deps import ConsoleDep, SessionDep
+from .problems import DB_ID_MAX, responses
+from .schemas import UtcDatetime
 
 router = APIRouter(prefix="/api/queue", tags=["queue"])
+
+QueueId = Annotated[int, Path(ge=1, le=DB_ID_MAX, description="queue id")]
 
 
 class QueueItemRead(BaseModel):
@@ -33,9 +36,9 @@ class QueueRead(BaseModel):
     rest_s: float
     stop_on_failure: bool
     reason: str | None
-    created_at: datetime
-    started_at: datetime | None
-    ended_at: datetime | None
+    created_at: UtcDatetime
+    started_at: UtcDatetime | None
+    ended_at: UtcDatetime | None
     items: list[QueueItemRead]
 
     @classmethod
@@ -55,7 +58,7 @@ def _read(session: SessionDep, queue_id: int) -> QueueRead:
     return QueueRead.of(q)
 
 
-@router.post("", response_model=QueueRead, status_code=status.HTTP_201_CREATED)
+@router.post("", response_model=QueueRead, status_code=status.HTTP_201_CREATED, responses=responses(404, 409))
 def create_queue(body: QueueCreate, console: ConsoleDep, session: SessionDep) -> QueueRead:
     """Queue runs; the console starts them in order whenever the rig is idle."""
     assert console.queue is not None
@@ -74,28 +77,28 @@ def list_queues(
     return [QueueRead.of(x) for x in session.scalars(q.order_by(RunQueue.id.desc()).limit(limit)).all()]
 
 
-@router.get("/{queue_id}", response_model=QueueRead)
-def get_queue(queue_id: int, session: SessionDep) -> QueueRead:
+@router.get("/{queue_id}", response_model=QueueRead, responses=responses(404))
+def get_queue(queue_id: QueueId, session: SessionDep) -> QueueRead:
     return _read(session, queue_id)
 
 
-@router.post("/{queue_id}/pause", response_model=QueueRead)
-def pause_queue(queue_id: int, console: ConsoleDep, session: SessionDep) -> QueueRead:
+@router.post("/{queue_id}/pause", response_model=QueueRead, responses=responses(404, 409))
+def pause_queue(queue_id: QueueId, console: ConsoleDep, session: SessionDep) -> QueueRead:
     """Start no further runs (the current one finishes); the rig is free for runs by hand meanwhile."""
     assert console.queue is not None
     console.queue.pause(queue_id)
     return _read(session, queue_id)
 
 
-@router.post("/{queue_id}/resume", response_model=QueueRead)
-def resume_queue(queue_id: int, console: ConsoleDep, session: SessionDep) -> QueueRead:
+@router.post("/{queue_id}/resume", response_model=QueueRead, responses=responses(404, 409))
+def resume_queue(queue_id: QueueId, console: ConsoleDep, session: SessionDep) -> QueueRead:
     assert console.queue is not None
     console.queue.resume(queue_id)
     return _read(session, queue_id)
 
 
-@router.post("/{queue_id}/cancel", response_model=QueueRead)
-def cancel_queue(queue_id: int, console: ConsoleDep, session: SessionDep) -> QueueRead:
+@router.post("/{queue_id}/cancel", response_model=QueueRead, responses=responses(404, 409))
+def cancel_queue(queue_id: QueueId, console: ConsoleDep, session: SessionDep) -> QueueRead:
     """Abort the queue's running run and cancel its pending items."""
     assert console.queue is not None
     console.queue.cancel(queue_id)

@@ -10,9 +10,10 @@ from sqlalchemy import exists, func, select
 from sqlalchemy.exc import IntegrityError
 
 from ..storage.models import Run, Sample
+from ..text import single_line
 from .deps import SessionDep
 from .problems import DB_ID_MAX, responses
-from .schemas import SampleCreate, SampleDetail, SampleRead, SampleUpdate, run_summary, single_line
+from .schemas import SampleCreate, SampleDetail, SampleRead, SampleUpdate, run_summary
 
 router = APIRouter(prefix="/api/samples", tags=["samples"])
 
@@ -122,4 +123,9 @@ def delete_sample(sample_id: SampleId, session: SessionDep) -> None:
     if s.runs:
         raise HTTPException(status.HTTP_409_CONFLICT, f"sample {s.label!r} has {len(s.runs)} runs and cannot be deleted")
     session.delete(s)
-    session.commit()
+    try:
+        session.commit()
+    except IntegrityError:
+        session.rollback()
+        raise HTTPException(status.HTTP_409_CONFLICT,
+                            f"sample {s.label!r} is still named by a run queue and cannot be deleted") from None

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import unicodedata
 from datetime import datetime, timezone
 from typing import Annotated, Any
 
@@ -12,35 +11,14 @@ from controller import ControllerSettings
 
 from ..protocols import Protocol
 from ..storage.models import Run, Sample, SavedProtocol
+from ..text import FreeText, Line
 from .problems import DB_ID_MAX
-
-
-def _no_controls(v: str, allowed: str = "") -> str:
-    for ch in v:
-        if ch not in allowed and unicodedata.category(ch) == "Cc":
-            raise ValueError(f"must not contain control characters (found U+{ord(ch):04X})")
-    return v
-
-
-def single_line(v: str) -> str:
-    """A name or label: any Unicode text without control characters, not blank."""
-    _no_controls(v)
-    if not v.strip():
-        raise ValueError("must not be blank")
-    return v
-
-
-def free_text(v: str) -> str:
-    """Notes: any Unicode text; tabs and line breaks are kept, other control characters refused."""
-    return _no_controls(v, "\t\n\r")
-
 
 def _utc(v: datetime) -> datetime:
     # SQLite hands back naive datetimes; every stored time is UTC.
     return v if v.tzinfo is not None else v.replace(tzinfo=timezone.utc)
 
 
-Line = Annotated[str, AfterValidator(single_line)]
 UtcDatetime = Annotated[datetime, AfterValidator(_utc)]
 DbId = Annotated[int, Field(ge=1, le=DB_ID_MAX)]
 
@@ -60,7 +38,7 @@ class SampleBase(BaseModel):
     donor_age: Line | None = Field(None, max_length=100, description="donor age as recorded, e.g. '14 months'")
     diameter_nm: float | None = Field(None, ge=1, le=100_000, description="fibril diameter [nm] (1 nm to 100 µm)")
     length_um: float | None = Field(None, ge=1, le=100_000, description="initial length measured under the microscope [µm] (1 µm to 10 cm)")
-    notes: Annotated[str, AfterValidator(free_text)] | None = Field(None, max_length=20_000, description="free notes")
+    notes: FreeText | None = Field(None, max_length=20_000, description="free notes")
 
 
 class SampleCreate(SampleBase):
