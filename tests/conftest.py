@@ -65,7 +65,10 @@ def start_server(data_dir: Path, extra_env: dict[str, str] | None = None, port: 
     """Start `fibril serve` and wait until /api/health answers."""
     port = port or free_port()
     env = {**os.environ, "FIBRIL_DATA_DIR": str(data_dir), "FIBRIL_PORT": str(port), "FIBRIL_HOST": "127.0.0.1",
-           "FIBRIL_VISER_PORT": str(free_port()), **(extra_env or {})}
+           "FIBRIL_VISER_PORT": str(free_port()),
+           # The watchdog has its own tests at its 20 ms default; here a test machine shared with the
+           # suite must not fail runs for stalls that only the test load causes.
+           "FIBRIL_WATCHDOG_S": "0.25", **(extra_env or {})}
     if "DATABASE_URL" not in (extra_env or {}):
         env.pop("DATABASE_URL", None)  # a developer's own DATABASE_URL must not reach test servers
     data_dir.mkdir(parents=True, exist_ok=True)
@@ -153,4 +156,4 @@ def wait_status(client: httpx.Client, run_id: int, statuses: set[str], timeout: 
         if run["status"] in statuses:
             return run  # type: ignore[no-any-return]
         time.sleep(0.05)
-    raise AssertionError(f"run {run_id} still {run['status']} after {timeout} s")
+    raise AssertionError(f"run {run_id} still {run['status']} after {timeout} s ({run.get('failure_reason')})")
