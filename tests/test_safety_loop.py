@@ -62,6 +62,7 @@ class StallingTwin(SimulatedRig):
 
 
 def _console(tmp_path: Path, rig: SimulatedRig | None = None, **settings: object) -> Console:
+    settings.setdefault("watchdog_s", 0.25)  # only the watchdog test runs at a tight deadline
     s = Settings(data_dir=tmp_path, viser_enabled=False, **settings)  # type: ignore[arg-type]
     c = Console(s, rig=rig)
     c.start()
