@@ -8,12 +8,13 @@ the piezo command is clamped to its travel. Deterministic for a given seed.
 from __future__ import annotations
 
 import math
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from ..rig import RigLimits
+from .fibril_plant import FibrilPlant, RealisticFibrilParams
 from .paper_plant import LinearFibrilParams, PaperPlant, PiezoParams
 
 _NOISE_BLOCK = 1024
@@ -39,6 +40,12 @@ class TwinParams(BaseModel):
     kc_n_per_m: float = Field(5.0, gt=0, le=1e3, description="true cantilever spring constant [N/m]")
     piezo: PiezoParams = PiezoParams()
     fibril: LinearFibrilParams = LinearFibrilParams()
+    fibril_model: Literal["paper", "realistic"] = Field(
+        "paper", description="fibril model: the paper's linear eq. 3 + eq. 19 (`fibril`) or the realistic one (`realistic`)"
+    )
+    realistic: RealisticFibrilParams = Field(
+        RealisticFibrilParams(), description="realistic fibril (sample diameter and length included), used when fibril_model is 'realistic'"
+    )
     model_error: float = Field(0.0, ge=-0.9, le=10.0, description="true fibril = fibril × (1 + model_error)")
     sensors: SensorParams = SensorParams()
     limits: RigLimits = RigLimits()
@@ -84,9 +91,16 @@ class SimulatedRig:
     def open(self) -> None:
         """Build the plant at rest at the slack position and seed the noise."""
         p = self.params
-        self.plant = self._plant_override or PaperPlant(
-            p.piezo, p.fibril.with_error(p.model_error), p.kc_n_per_m, p.period_s, p.slack_position_m
-        )
+        if self._plant_override is not None:
+            self.plant = self._plant_override
+        elif p.fibril_model == "realistic":
+            self.plant = FibrilPlant(
+                p.piezo, p.realistic.with_error(p.model_error), p.kc_n_per_m, p.period_s, p.slack_position_m
+            )
+        else:
+            self.plant = PaperPlant(
+                p.piezo, p.fibril.with_error(p.model_error), p.kc_n_per_m, p.period_s, p.slack_position_m
+            )
         self.plant.reset(p.slack_position_m)
         self._rng = np.random.default_rng(p.seed)
         self._noise = np.empty((2, _NOISE_BLOCK))
@@ -174,3 +188,13 @@ class SimulatedRig:
     def true_position_m(self) -> float:
         assert self.plant is not None
         return self.plant.x_p_m
+
+
+def sample_twin_params(
+    diameter_m: float, length_m: float, base: TwinParams | None = None, **fibril: Any
+) -> TwinParams:
+    """Twin parameters with the realistic fibril of a sample's diameter and length [m] (other fibril fields by keyword)."""
+    base = base or TwinParams()
+    realistic = base.realistic.model_copy(update={"diameter_m": diameter_m, "length_m": length_m, **fibril})
+    realistic = RealisticFibrilParams.model_validate(realistic.model_dump())
+    return base.model_copy(update={"fibril_model": "realistic", "realistic": realistic})
