@@ -183,7 +183,7 @@ def main() -> int:
         print(f"python-control {control.__version__}: input_output_response on {n_pc} ticks, median of {max(1, args.repeats // 2)}")
     print()
     print("ticks/s of wall time (× real time); CPU: ticks/s of the process's own CPU time, which a busy machine disturbs less")
-    print(f"{'':<10}{'ours':>26}{'':>12}{'python-control':>26}{'':>4}{'ours / p-c':>16}{'max |Δf|':>10}")
+    print(f"{'':<10}{'ours':^30}{'python-control':^30}{'ours / p-c':^16}{'max |Δf|':>10}")
     print(f"{'controller':<10}{'ticks/s':>12}{'× real':>8}{'CPU':>10}{'ticks/s':>12}{'× real':>8}{'CPU':>10}{'wall':>8}{'CPU':>8}{'[nN]':>10}")
     for kind in ControllerKind:
         exp = base.model_copy(update={"controller": kind})
