@@ -1,0 +1,335 @@
+"""Load benchmark: many dashboard clients and scripted REST calls during a run on the twin (loopback only).
+
+Starts its own `fibril serve` on 127.0.0.1 (or uses `--url`, which must be a loopback address), opens
+`--clients` websocket clients, starts a step run of `--duration` seconds and sends `--rate` REST
+requests per second (a mix of reads and sample writes) until the run ends. Then prints:
+
+- the loop's own record of the run: lateness p50/p99/max and ticks later than one period (misses);
+- REST latency p50/p99/max, achieved rate, errors;
+- per websocket client: frames, ticks received, gap markers, whether `seq` was continuous;
+- the stored run read back: stored_ticks == expected_ticks and `seq` continuous from 0.
+
+    .venv/bin/python benchmarks/load.py                      # 20 clients, 200 req/s, 60 s
+    .venv/bin/python benchmarks/load.py --duration 10 --baseline --json artifacts/load.json
+
+Bounded: the run lasts `--duration` s, the load stops when it ends, the whole script gives up after
+`--duration` + 120 s. Exit status 0 only without errors and without lost ticks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
+
+import httpx
+import numpy as np
+import orjson
+from websockets.asyncio.client import connect
+
+ROOT = Path(__file__).resolve().parents[1]
+FINISHED = {"completed", "aborted", "failed", "interrupted"}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _is_loopback(url: str) -> bool:
+    host = urlsplit(url).hostname or ""
+    return host in ("localhost", "::1") or host.startswith("127.")
+
+
+def start_server(data_dir: Path, token: str | None) -> tuple[subprocess.Popen[bytes], str]:
+    """A `fibril serve` on a free loopback port; returns the process and its URL once it answers."""
+    port = _free_port()
+    env = {**os.environ, "FIBRIL_DATA_DIR": str(data_dir), "FIBRIL_HOST": "127.0.0.1", "FIBRIL_PORT": str(port),
+           "FIBRIL_VISER_ENABLED": "false"}
+    env.pop("DATABASE_URL", None)
+    if token:
+        env["FIBRIL_API_TOKEN"] = token
+    data_dir.mkdir(parents=True, exist_ok=True)
+    log = open(data_dir / "server.log", "wb")  # noqa: SIM115 — kept open for the server's lifetime
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve"], cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise SystemExit(f"server exited with {proc.returncode}; see {data_dir / 'server.log'}")
+        try:
+            if httpx.get(url + "/api/health", timeout=1).status_code == 200:
+                return proc, url
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.1)
+    proc.kill()
+    raise SystemExit("server did not answer within 60 s")
+
+
+@dataclass
+class WsStats:
+    """What one websocket client saw of the run."""
+
+    frames: int = 0
+    tick_frames: int = 0
+    ticks: int = 0
+    gaps: int = 0
+    continuous: bool = True
+    next_seq: int = 0
+    error: str | None = None
+
+
+@dataclass
+class RestStats:
+    """Latencies [s] and failures of the REST load."""
+
+    latencies: list[float] = field(default_factory=list)
+    errors: list[str] = field(default_factory=list)
+    by_kind: dict[str, int] = field(default_factory=dict)
+    saturated: int = 0
+
+
+async def ws_client(url: str, headers: dict[str, str], run_id: asyncio.Future[int], done: asyncio.Event,
+                    stats: WsStats, ready: asyncio.Event) -> None:
+    """Read every frame until the run ends; check the run's `seq` is continuous."""
+    try:
+        async with connect(url, max_size=None, open_timeout=20, additional_headers=headers) as ws:
+            ready.set()
+            while not done.is_set():
+                try:
+                    raw = await asyncio.wait_for(ws.recv(), 1.0)
+                except asyncio.TimeoutError:
+                    continue
+                stats.frames += 1
+                msg = orjson.loads(raw)
+                if not run_id.done():
+                    continue
+                rid = run_id.result()
+                if msg.get("type") == "ticks" and msg.get("run_id") == rid:
+                    stats.tick_frames += 1
+                    if msg["seq0"] != stats.next_seq:
+                        stats.continuous = False
+                    stats.next_seq = msg["seq0"] + msg["n"]
+                    stats.ticks += msg["n"]
+                elif msg.get("type") == "gap" and msg.get("run_id") == rid:
+                    stats.gaps += 1
+                elif msg.get("type") == "run" and msg.get("run_id") == rid and msg.get("event") in FINISHED:
+                    return
+    except Exception as exc:  # noqa: BLE001 — reported, not raised
+        stats.error = f"{type(exc).__name__}: {exc}"
+        ready.set()
+
+
+async def rest_load(client: httpx.AsyncClient, rate: float, run_id: int, sample_ids: list[int], done: asyncio.Event,
+                    stats: RestStats, max_in_flight: int = 64) -> float:
+    """Open-loop REST load at `rate` requests/s until `done`; returns the elapsed time [s]."""
+    rng = random.Random(1)
+    in_flight: set[asyncio.Task[None]] = set()
+    counter = 0
+
+    async def one(kind: str) -> None:
+        t0 = time.perf_counter()
+        try:
+            if kind == "rig":
+                r = await client.get("/api/rig")
+            elif kind == "run":
+                r = await client.get(f"/api/runs/{run_id}")
+            elif kind == "runs":
+                r = await client.get("/api/runs", params={"limit": 10})
+            elif kind == "samples":
+                r = await client.get("/api/samples", params={"label": "load", "limit": 50})
+            elif kind == "sample":
+                r = await client.get(f"/api/samples/{rng.choice(sample_ids)}")
+            elif kind == "health":
+                r = await client.get("/api/health")
+            else:  # a write: register a sample
+                nonlocal counter
+                counter += 1
+                r = await client.post("/api/samples", json={"label": f"load-{run_id}-{counter}-{rng.random():.6f}",
+                                                            "length_um": 50.0, "diameter_nm": 200.0})
+            stats.latencies.append(time.perf_counter() - t0)
+            if r.status_code >= 400:
+                stats.errors.append(f"{kind}: HTTP {r.status_code} {r.text[:200]}")
+        except Exception as exc:  # noqa: BLE001
+            stats.errors.append(f"{kind}: {type(exc).__name__}: {exc}")
+        stats.by_kind[kind] = stats.by_kind.get(kind, 0) + 1
+
+    kinds = ["rig"] * 4 + ["run"] * 2 + ["runs", "samples", "sample", "health", "write"]
+    t0 = time.perf_counter()
+    k = 0
+    while not done.is_set():
+        k += 1
+        delay = t0 + k / rate - time.perf_counter()
+        if delay > 0:
+            await asyncio.sleep(delay)
+        if len(in_flight) >= max_in_flight:
+            stats.saturated += 1
+            continue
+        task = asyncio.create_task(one(rng.choice(kinds)))
+        in_flight.add(task)
+        task.add_done_callback(in_flight.discard)
+    elapsed = time.perf_counter() - t0
+    if in_flight:
+        await asyncio.wait(in_flight, timeout=15)
+    return elapsed
+
+
+async def one_run(url: str, token: str | None, duration_s: float, n_clients: int, rate: float) -> dict[str, Any]:
+    """One step run under load (rate 0 and 0 clients: a quiet baseline); returns the figures."""
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+    ws_url = url.replace("http://", "ws://") + "/ws/live"
+    limits = httpx.Limits(max_connections=32, max_keepalive_connections=32)
+    async with httpx.AsyncClient(base_url=url, headers=headers, timeout=20, limits=limits) as client:
+        samples = []
+        for i in range(5):
+            r = await client.post("/api/samples", json={"label": f"load-base-{time.time_ns()}-{i}", "length_um": 50.0,
+                                                        "diameter_nm": 200.0})
+            r.raise_for_status()
+            samples.append(r.json()["id"])
+        run_id: asyncio.Future[int] = asyncio.get_running_loop().create_future()
+        done = asyncio.Event()
+        ws_stats = [WsStats() for _ in range(n_clients)]
+        readies = [asyncio.Event() for _ in range(n_clients)]
+        ws_tasks = [asyncio.create_task(ws_client(ws_url, headers, run_id, done, s, e)) for s, e in zip(ws_stats, readies)]
+        for e in readies:
+            await asyncio.wait_for(e.wait(), 30)
+
+        protocol = {"kind": "step", "preload_uN": 0.2, "step_uN": 0.5, "step_at_s": min(2.0, duration_s / 2),
+                    "duration_s": duration_s}
+        r = await client.post("/api/runs", json={"sample_id": samples[0], "protocol": protocol})
+        r.raise_for_status()
+        run = r.json()
+        run_id.set_result(run["id"])
+
+        rest = RestStats()
+        load = asyncio.create_task(rest_load(client, rate, run["id"], samples, done, rest)) if rate > 0 else None
+        deadline = time.monotonic() + duration_s + 60
+        while True:
+            run = (await client.get(f"/api/runs/{run['id']}")).json()
+            if run["status"] in FINISHED or time.monotonic() > deadline:
+                break
+            await asyncio.sleep(0.25)
+        done.set()
+        elapsed = await load if load else 0.0
+        if ws_tasks:
+            await asyncio.wait(ws_tasks, timeout=15)
+
+        data = (await client.get(f"/api/runs/{run['id']}/data", params={"format": "json"})).json()
+        seq = np.asarray(data["data"]["seq"], dtype=np.int64)
+    lat = np.asarray(rest.latencies) if rest.latencies else np.zeros(1)
+    timing = run.get("timing") or {}
+    expected = int(run["expected_ticks"])
+    return {
+        "run_id": run["id"], "status": run["status"], "failure_reason": run.get("failure_reason"),
+        "clients": n_clients, "rate_requested_per_s": rate, "duration_s": duration_s,
+        "loop": {k: timing.get(k) for k in ("ticks", "lateness_p50_s", "lateness_p99_s", "lateness_p999_s",
+                                            "lateness_max_s", "ticks_late_over_period")}
+                | {"priority": timing.get("priority")},
+        "rest": {"requests": len(rest.latencies) + sum(1 for e in rest.errors if "HTTP" not in e),
+                 "achieved_per_s": (len(rest.latencies) / elapsed) if elapsed else 0.0,
+                 "p50_ms": float(np.percentile(lat, 50) * 1e3), "p99_ms": float(np.percentile(lat, 99) * 1e3),
+                 "max_ms": float(lat.max() * 1e3), "errors": len(rest.errors), "first_errors": rest.errors[:5],
+                 "skipped_client_saturated": rest.saturated, "by_kind": rest.by_kind},
+        "ws": {"frames_min": min((s.frames for s in ws_stats), default=0),
+               "frames_max": max((s.frames for s in ws_stats), default=0),
+               "tick_frames_min": min((s.tick_frames for s in ws_stats), default=0),
+               "ticks_min": min((s.ticks for s in ws_stats), default=0),
+               "ticks_max": max((s.ticks for s in ws_stats), default=0),
+               "clients_with_gaps": sum(1 for s in ws_stats if s.gaps), "clients_discontinuous": sum(1 for s in ws_stats if not s.continuous),
+               "errors": [s.error for s in ws_stats if s.error]},
+        "stored": {"expected_ticks": expected, "stored_ticks": int(run["stored_ticks"]), "exported_ticks": int(seq.size),
+                   "seq_continuous": bool(seq.size == expected and np.array_equal(seq, np.arange(expected)))},
+    }
+
+
+def _print(label: str, r: dict[str, Any]) -> None:
+    loop, rest, ws, st = r["loop"], r["rest"], r["ws"], r["stored"]
+
+    def us(v: float | None) -> str:
+        return "—" if v is None else f"{v * 1e6:.0f} µs"
+
+    print(f"\n== {label}: run {r['run_id']} {r['status']} ({r['duration_s']:g} s, {r['clients']} ws clients, "
+          f"{r['rate_requested_per_s']:g} req/s requested)" + (f": {r['failure_reason']}" if r["failure_reason"] else ""))
+    print(f"loop     lateness p50 {us(loop['lateness_p50_s'])}  p99 {us(loop['lateness_p99_s'])}  "
+          f"p99.9 {us(loop['lateness_p999_s'])}  max {us(loop['lateness_max_s'])}  "
+          f"misses (later than one period) {loop['ticks_late_over_period']} of {loop['ticks']}  "
+          f"real-time priority {(loop['priority'] or {}).get('granted')}")
+    if r["rate_requested_per_s"]:
+        print(f"rest     {rest['requests']} requests, {rest['achieved_per_s']:.1f}/s achieved, p50 {rest['p50_ms']:.1f} ms  "
+              f"p99 {rest['p99_ms']:.1f} ms  max {rest['max_ms']:.1f} ms, errors {rest['errors']}, "
+              f"skipped (client saturated) {rest['skipped_client_saturated']}")
+        for e in rest["first_errors"]:
+            print(f"         error: {e}")
+    if r["clients"]:
+        print(f"ws       frames per client {ws['frames_min']}–{ws['frames_max']} (tick frames ≥ {ws['tick_frames_min']}), "
+              f"ticks per client {ws['ticks_min']}–{ws['ticks_max']}, clients with gaps {ws['clients_with_gaps']}, "
+              f"discontinuous {ws['clients_discontinuous']}, errors {len(ws['errors'])}")
+    print(f"stored   expected {st['expected_ticks']}, stored {st['stored_ticks']}, exported {st['exported_ticks']}, "
+          f"seq continuous {st['seq_continuous']}")
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--duration", type=float, default=60.0, help="length of the run under load [s] (default 60)")
+    p.add_argument("--clients", type=int, default=20, help="websocket clients (default 20)")
+    p.add_argument("--rate", type=float, default=200.0, help="REST requests per second (default 200)")
+    p.add_argument("--baseline", action="store_true", help="first a run of the same length without any load")
+    p.add_argument("--url", help="use this running console instead of starting one (loopback only)")
+    p.add_argument("--token", help="API token of the console at --url")
+    p.add_argument("--json", type=Path, help="also write the figures to this file")
+    a = p.parse_args()
+    if not (0 < a.duration <= 600 and 0 <= a.clients <= 200 and 0 <= a.rate <= 2000):
+        p.error("keep it bounded: 0 < duration ≤ 600 s, clients ≤ 200, rate ≤ 2000/s")
+    if a.url and not _is_loopback(a.url):
+        p.error("the benchmark only loads a console on a loopback address")
+
+    signal.signal(signal.SIGALRM, lambda *_: (_ for _ in ()).throw(TimeoutError("benchmark took too long")))
+    signal.alarm(int((a.duration * (2 if a.baseline else 1)) + 120))
+    proc = None
+    tmp = tempfile.TemporaryDirectory(prefix="fibril-load-")
+    try:
+        url, token = a.url, a.token
+        if url is None:
+            token = "load-benchmark-token"
+            proc, url = start_server(Path(tmp.name) / "data", token)
+        results: dict[str, Any] = {}
+        if a.baseline:
+            results["baseline"] = asyncio.run(one_run(url, token, a.duration, 0, 0.0))
+            _print("baseline (no load)", results["baseline"])
+        results["load"] = asyncio.run(one_run(url, token, a.duration, a.clients, a.rate))
+        _print("under load", results["load"])
+        if a.json:
+            a.json.parent.mkdir(parents=True, exist_ok=True)
+            a.json.write_text(json.dumps(results, indent=2))
+        r = results["load"]
+        ok = (r["status"] == "completed" and r["rest"]["errors"] == 0 and not r["ws"]["errors"]
+              and r["stored"]["seq_continuous"] and r["stored"]["stored_ticks"] == r["stored"]["expected_ticks"])
+        print("\nresult: " + ("no errors, no lost ticks" if ok else "FAILED (see above)"))
+        return 0 if ok else 1
+    finally:
+        signal.alarm(0)
+        if proc is not None and proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        tmp.cleanup()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
