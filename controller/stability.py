@@ -8,19 +8,25 @@ delay (read, compute, command; the command acts from the next tick). The control
 PI and MEC are taken exactly as `TwoDofController` runs them (anti-windup inactive). The loop is
 stable iff every eigenvalue of the closed-loop transition matrix lies inside the unit circle.
 
-What it shows for a collagen fibril (k_f ≈ 0.02 N/m in the toe to 0.2 N/m linear, K_c = 5 N/m):
+What it shows for a collagen fibril (k_f ≈ 0.019 N/m at the toe to 0.19 N/m linear, K_c = 5 N/m,
+d = 200 nm, L0 = 50 µm, E_lin = 300 MPa):
 
-- FB only and 2-DOF share one feedback loop (the feed-forward is outside it): stable for any
-  nominal model. (A nominal much softer than the fibril makes the 2-DOF's feed-forward
-  over-command by that ratio: an overshoot, not an instability.)
+- FB only and 2-DOF: the loop is the PI alone (the feed-forward sees only the command), stable
+  for any nominal while K_p·k_s stays well below 1. The paper's gains give K_p·k_s ≤ 0.02 and
+  K_i·k_s ≈ 0.7 s⁻¹ here: stable, but the feedback is slow. (A nominal much softer than the
+  fibril makes the 2-DOF's feed-forward over-command by that ratio: an overshoot, not an
+  instability, but enough to break a fibril.)
 - The MEC closes a positive inner loop u ≈ FF·f_hat(x_p) = (FF_d·Est_d)·x_p through the nominal
   model, held in check by the negative path −FF·f. The law discretises the feed-forward (eq. 5–7)
   and the estimator (eq. 9) separately, so FF_d·Est_d is not exactly 1: for a nominal K_f ≪ K_c
-  its gain exceeds 1 by a few % at 1–10 Hz, and the loop is unstable unless the fibril is stiff
-  enough for the negative path to win. With an estimator that is the exact discrete inverse of
-  the feed-forward (`inverse_estimator`, as eq. 9 is the analytic inverse of eq. 5–7) that loop
-  vanishes and the MEC has the limit the science notes (§6) expect: unstable only when the true
-  plant is several times stiffer than the nominal.
+  its gain exceeds 1 by up to 8 % at 1–10 Hz (K_f = 0.19 N/m), and a soft fibril cannot hold the
+  loop in check. With the nominal from the sample (K_f = 0.19 N/m) the MEC is unstable over the
+  whole toe-to-linear range, with the paper's nominal (0.33 N/m) below 0.12 N/m; it is stable
+  over that range only for a nominal K_f ≳ 1.3 N/m (≈ K_c/4). With an estimator that is the exact
+  discrete inverse of the feed-forward (`inverse_estimator`; eq. 9 is the analytic inverse of
+  eq. 5–7) that inner loop vanishes: stable from toe to linear with the sample's nominal, and the
+  limit the science notes (§6) expect appears, the true plant several times stiffer than the
+  nominal (2.4× for a nominal at the toe stiffness).
 """
 
 from __future__ import annotations

@@ -193,3 +193,13 @@ def test_twin_recovery_splits_recovered_and_permanent_strain() -> None:
     assert res.recovery.recovered_strain == pytest.approx(strain(hold_end) - strain(rec_end), abs=0.01 * scale)
     # Most of it comes back; flow and the 100 s unit leave a residue.
     assert 0.9 < res.recovery.recovered_fraction < 0.99
+
+
+def test_recovery_at_zero_force_is_not_reported() -> None:
+    # Unloaded to zero the fibril may hang slack (the controller then drives the piezo anywhere).
+    program = creep(0.0, 0.5, HOLD_N, 0.01, 5.0, recovery_s=5.0)
+    t = np.arange(int(round(program.duration_s / 1e-3))) * 1e-3
+    f = program.values(t)
+    x = 10e-6 + f / AREA / 3e8 * L0 + f / KC
+    res = analyze_creep(t, f, x, program, diameter_m=D, length_m=L0, kc_n_per_m=KC)
+    assert res.recovery is None and any("zero force" in w for w in res.warnings)

@@ -32,6 +32,8 @@ def test_first_order_step_gives_the_known_rise_and_strain() -> None:
     assert res.stress_step_pa == pytest.approx(df / AREA, rel=1e-9)
     assert res.strain_step == pytest.approx(df / AREA / e, rel=1e-6)
     assert res.secant_modulus_pa == pytest.approx(e, rel=1e-6)
+    assert res.strain_init == pytest.approx(0.0, abs=1e-15)  # the record starts at the preload
+    assert res.strain_final == pytest.approx(res.strain_step, rel=1e-9)
     assert res.strain_time_to_90pct_s == pytest.approx(tau * math.log(10), abs=1.5e-3)
     assert abs(res.strain_rate_end_per_s) < 1e-9
     json.dumps(res.as_dict())
@@ -55,3 +57,5 @@ def test_step_on_the_twin_reports_the_fibril_creep_under_the_step_hold() -> None
     want = np.polyfit(tt, s1 * creep_compliance_per_pa(fib, tt) + s2 * creep_compliance_per_pa(fib, tt - 2.0), 1)[0]
     assert res.strain_rate_end_per_s == pytest.approx(want, rel=0.05)
     assert res.secant_modulus_pa is not None and 0.6 * fib.modulus_lin_pa < res.secant_modulus_pa < fib.modulus_lin_pa
+    # The record starts at slack: the preload strain is that of 0.3 µN held for 2 s.
+    assert res.strain_init == pytest.approx(s1 * float(creep_compliance_per_pa(fib, 1.9)), rel=0.01)

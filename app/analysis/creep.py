@@ -18,9 +18,9 @@ Definitions (science notes §3):
   SLS and Burgers are separable: for a fixed τ they are linear and non-negative, so τ is found by
   a 1-D search in log τ with NNLS inside (no starting guess);
 - creep rate: slope dε/dt of a straight line over the last `rate_fraction` of the hold [1/s];
-- recovery (when the program unloads to the preload and holds): recovered strain = ε at hold
-  end − ε at recovery end; the residual ε at recovery end is the permanent strain within that
-  recovery time.
+- recovery (when the program unloads to a preload above zero and holds): recovered strain = ε
+  at hold end − ε at recovery end; the residual ε at recovery end is the permanent strain within
+  that recovery time (an upper bound on the plastic strain: slow units may still be recovering).
 """
 
 from __future__ import annotations
@@ -409,7 +409,10 @@ def analyze_creep(
 
     recovery = None
     if timing.recovery_end_s is not None and timing.release_end_s is not None:
-        if t[-1] < timing.recovery_end_s - 2 * dt:
+        if timing.preload_n <= 0:
+            # At zero force the fibril may hang slack: its length, hence the strain, is not measured.
+            warnings.append("the recovery is at zero force, where the fibril may be slack; no recovery figures")
+        elif t[-1] < timing.recovery_end_s - 2 * dt:
             warnings.append("the record ends before the recovery does; no recovery figures")
         else:
             rec = (t >= timing.release_end_s) & (t < timing.recovery_end_s)

@@ -1,9 +1,10 @@
 """Step analysis: the force step-response metrics (`controller.step_metrics`) plus the strain response.
 
-Strain ε = (X − X_init)/L0 with X = x_p − F/K_c and X_init its mean over the pre-step window, so
-ε starts at zero at the preload. Reported: the stress step Δσ = ΔF/A, the strain step Δε (mean
-of the last 10 % of the record), the secant modulus Δσ/Δε, the time from the step to 90 % of
-Δε, and the strain rate over the last `rate_fraction` of the record (creep under the step hold).
+Strain ε = (X − X_0)/L0 with X = x_p − F/K_c and X_0 its value at the record's first sample (the
+zero reference). Reported: the strain at the preload (mean over the pre-step window) and at the
+end (mean of the last 10 % of the record), the stress step Δσ = ΔF/A, the strain step Δε, the
+secant modulus Δσ/Δε, the time from the step to 90 % of Δε, and the strain rate over the last
+`rate_fraction` of the record (creep under the step hold).
 """
 
 from __future__ import annotations
@@ -75,14 +76,15 @@ def analyze_step(
     x_el = elongation_m(f, x, kc_n_per_m)
     pre = (t < t_step) & (t >= t_step - pre_window_s)
     post = t >= t_step
-    x0 = float(np.mean(x_el[pre]))
-    eps = (x_el - x0) / length_m
+    eps = (x_el - x_el[0]) / length_m
+    eps_init = float(np.mean(eps[pre]))
     tail = max(1, int(np.count_nonzero(post)) // 10)
     eps_final = float(np.mean(eps[post][-tail:]))
+    d_eps = eps_final - eps_init
     d_sigma = m.step_n / area
     t90 = None
-    if eps_final != 0.0:
-        reached = np.nonzero(eps[post] / eps_final >= 0.9)[0]
+    if d_eps != 0.0:
+        reached = np.nonzero((eps[post] - eps_init) / d_eps >= 0.9)[0]
         if reached.size:
             t90 = float(t[post][reached[0]] - t_step)
     tp = t[post]
@@ -91,7 +93,7 @@ def analyze_step(
     return StepResult(
         analysis_version=ANALYSIS_VERSION, diameter_m=diameter_m, length_m=length_m, area_m2=area,
         kc_n_per_m=kc_n_per_m, step_at_s=t_step, metrics=m.as_dict(), stress_step_pa=d_sigma,
-        strain_init=0.0, strain_final=eps_final, strain_step=eps_final,
-        secant_modulus_pa=d_sigma / eps_final if eps_final != 0.0 else None,
+        strain_init=eps_init, strain_final=eps_final, strain_step=d_eps,
+        secant_modulus_pa=d_sigma / d_eps if d_eps != 0.0 else None,
         strain_time_to_90pct_s=t90, strain_rate_end_per_s=rate,
     )
