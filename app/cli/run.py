@@ -13,11 +13,14 @@ import shutil
 import sys
 import time
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 from ..client import QUEUE_FINISHED, Console, ConsoleError, InvalidRequest, LiveStream
 from . import _remote
 from ._progress import QueueView
+
+if TYPE_CHECKING:
+    from ..sequences import SequenceFile
 
 EXIT_OK, EXIT_RUN_FAILED, EXIT_REFUSED, EXIT_DETACHED = 0, 1, 2, 3
 POLL_S = 1.0  # the queue is read over HTTP this often, whatever the live stream says (frames can be skipped)
@@ -50,7 +53,11 @@ def run(args: argparse.Namespace) -> int:
     if unnamed and not args.sample:
         where = ", ".join(f"runs[{i}]" for i in unnamed[:5]) + (" ..." if len(unnamed) > 5 else "")
         return _remote.fail(f"{args.file}: {where} name no sample; give --sample LABEL\nnothing was started", EXIT_REFUSED)
-    con = _remote.console(args)
+    with _remote.console(args) as con:
+        return _submit(args, con, sequence)
+
+
+def _submit(args: argparse.Namespace, con: Console, sequence: SequenceFile) -> int:
     try:
         body = con.queue_body(sequence, args.sample, args.name or args.file.name)
     except ConsoleError as exc:
