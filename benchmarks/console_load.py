@@ -229,6 +229,8 @@ class WsClient:
                     msg = orjson.loads(raw)
                     self.connected.set()
                     kind = msg.get("type")
+                    if self.run_id is None and kind in ("ticks", "run") and msg.get("run_id") is not None:
+                        self.run_id = msg["run_id"]  # the benchmark's one run; frames may beat the POST's answer
                     if kind == "ticks" and msg["run_id"] == self.run_id:
                         self.frames.append(time.monotonic())
                         if msg["seq0"] != self.expect_seq:
@@ -249,8 +251,9 @@ class WsClient:
             self.ended.set()
 
 
-async def rest_load(url: str, rps: float, stop: asyncio.Event, latencies: list[float], errors: list[str]) -> None:
-    """GETs at a fixed rate (at most 8 in flight; requests that would exceed that are counted as errors)."""
+async def rest_load(url: str, rps: float, stop: asyncio.Event, latencies: list[float], errors: list[str],
+                    skipped: list[int]) -> None:
+    """GETs at a fixed rate (at most 8 in flight; requests that would exceed that are skipped and counted)."""
     if rps <= 0:
         return
     in_flight: set[asyncio.Task[None]] = set()
@@ -271,7 +274,7 @@ async def rest_load(url: str, rps: float, stop: asyncio.Event, latencies: list[f
         t0 = time.monotonic()
         while not stop.is_set():
             if len(in_flight) >= 8:
-                errors.append("client-side: 8 requests in flight, one skipped")
+                skipped.append(k)
             else:
                 task = asyncio.create_task(one(REST_PATHS[k % len(REST_PATHS)]))
                 in_flight.add(task)
@@ -312,6 +315,7 @@ async def bench(c: Console, args: argparse.Namespace) -> dict[str, Any]:
         stop = asyncio.Event()
         latencies: list[float] = []
         errors: list[str] = []
+        skipped: list[int] = []
         if args.fifo_console:
             print(f"diagnostic: {_fifo_threads(c.proc.pid, args.fifo_console)} console threads put on SCHED_FIFO "
                   f"{args.fifo_console}", flush=True)
@@ -323,9 +327,7 @@ async def bench(c: Console, args: argparse.Namespace) -> dict[str, Any]:
         r = await http.post("/api/runs", json={"sample_id": sample_id, "protocol": protocol(args.kind, args.seconds)})
         r.raise_for_status()
         run_id = r.json()["id"]
-        for cl in clients:
-            cl.run_id = run_id
-        rest = asyncio.create_task(rest_load(c.url, args.rps, stop, latencies, errors))
+        rest = asyncio.create_task(rest_load(c.url, args.rps, stop, latencies, errors, skipped))
         deadline = t0 + args.seconds + 60
         while True:
             if clients and all(cl.ended.is_set() for cl in clients):
@@ -361,6 +363,8 @@ async def bench(c: Console, args: argparse.Namespace) -> dict[str, Any]:
     duration = produced * period_s
     per_client = []
     for cl in clients:
+        if cl.run_id not in (None, run_id):
+            cl.error = f"followed run {cl.run_id}, not {run_id}"
         in_run = cl.frames
         span = (in_run[-1] - in_run[0]) if len(in_run) > 1 else 0.0
         per_client.append({"frames": len(in_run), "frames_per_s": (len(in_run) - 1) / span if span > 0 else 0.0,
@@ -377,7 +381,8 @@ async def bench(c: Console, args: argparse.Namespace) -> dict[str, Any]:
         "rest": {"requests": int(lat.size) + len(errors), "rps": args.rps,
                  "p50_s": float(np.percentile(lat, 50)) if lat.size else None,
                  "p99_s": float(np.percentile(lat, 99)) if lat.size else None,
-                 "errors": len(errors), "error_examples": sorted(set(errors))[:5]},
+                 "errors": len(errors), "error_examples": sorted(set(errors))[:5],
+                 "skipped_8_in_flight": len(skipped)},
         "cpu": {"console_cpu_s": cpu1 - cpu0, "wall_s": t1 - t0, "percent_of_one_core": 100 * (cpu1 - cpu0) / (t1 - t0),
                 "cores": os.cpu_count(), "run_s": duration,
                 "others_cores": ((busy1 - busy0) - (cpu1 - cpu0) - (me1 - me0)) / (t1 - t0),
@@ -421,7 +426,8 @@ def report(fig: dict[str, Any], args: argparse.Namespace) -> None:
                   + (f", error {c['error']}" if c["error"] else ""))
     rest = fig["rest"]
     print(f"REST: {rest['requests']} GETs, p50 {_us(rest['p50_s']).strip()} µs, p99 {_us(rest['p99_s']).strip()} µs, "
-          f"{rest['errors']} errors" + (f" {rest['error_examples']}" if rest["errors"] else ""))
+          f"{rest['errors']} errors" + (f" {rest['error_examples']}" if rest["errors"] else "")
+          + (f", {rest['skipped_8_in_flight']} not sent (8 already waiting)" if rest["skipped_8_in_flight"] else ""))
     cpu = fig["cpu"]
     print(f"console CPU: {cpu['console_cpu_s']:.1f} s over {cpu['wall_s']:.1f} s = {cpu['percent_of_one_core']:.0f} % of one core")
     print(f"rest of the machine: {cpu['others_cores']:.2f} of {cpu['cores']} cores busy with other processes "
