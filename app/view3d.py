@@ -152,8 +152,9 @@ class RigView:
     def _build(self, server: viser.ViserServer) -> None:
         scene = server.scene
         scene.set_up_direction("+z")
-        server.initial_camera.position = (110.0, -170.0, 70.0)
-        server.initial_camera.look_at = (-25.0, 0.0, 28.0)
+        server.gui.configure_theme(control_width="small", show_share_button=False)
+        server.initial_camera.position = (35.0, -95.0, 50.0)
+        server.initial_camera.look_at = (-28.0, 0.0, 26.0)
         server.initial_camera.near = 0.5
         server.initial_camera.far = 5000.0
         scene.add_box("/rig/substrate", color=(200, 200, 205), dimensions=(140.0, 70.0, 4.0), position=(-30.0, 0.0, -2.0))

@@ -76,7 +76,9 @@ class Field {
     this.key = path[path.length - 1];
     this.prop = nullable(prop);
     this.required = required;
-    const { label, unit } = labelAndUnit(this.prop, this.key);
+    const lu = labelAndUnit(this.prop, this.key);
+    const label = form.labels[path.join(".")] || lu.label;
+    const unit = lu.unit;
     this.unit = unit;
     const id = `${form.prefix}-${path.join("-")}`;
     this.error = el("div", { class: "field-error", role: "alert", "data-error-for": path.join(".") });
@@ -197,7 +199,8 @@ class Field {
 
 /** A form for one object schema; `value()` gives {ok, value}; `showServerErrors` maps 422 locs. */
 export class SchemaForm {
-  constructor(doc, schema, { prefix = "f", omit = [], enumLabels = {}, legend = null, keepEmpty = false, tail = null } = {}) {
+  constructor(doc, schema, { prefix = "f", omit = [], enumLabels = {}, legend = null, keepEmpty = false, tail = null, labels = {} } = {}) {
+    this.labels = labels;
     this.doc = doc;
     this.schema = deref(doc, schema);
     this.prefix = prefix;

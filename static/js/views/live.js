@@ -146,8 +146,11 @@ export function liveView() {
   function renderState() {
     const st = live.state || {};
     const rig = st.rig || {};
-    ui.rigNow.textContent = rig.force_uN !== undefined ? `${fmt(rig.force_uN, "µN")}, x_p ${fmt(rig.x_p_um, "µm", 5)}` : "–";
     const run = st.run;
+    const s = live.series;
+    // During a run the newest tick is fresher than the rig's idle reading.
+    const [f, x] = run && s.length ? [s.cols.f_uN[s.end - 1], s.cols.x_p_um[s.end - 1]] : [rig.force_uN, rig.x_p_um];
+    ui.rigNow.textContent = f !== undefined && f !== null ? `${fmt(f, "µN")}, x_p ${fmt(x, "µm", 5)}` : "–";
     const busy = Boolean(run) || (rig.state && rig.state !== "idle");
     startBtn.disabled = busy;
     abortBtn.disabled = !run;
@@ -290,7 +293,7 @@ export function liveView() {
     }
     showKind();
     const ctrlSchema = deref(doc, doc.components.schemas.RunCreate.properties.controller);
-    ui.ctrlForm = new SchemaForm(doc, ctrlSchema, { prefix: "ctrl", enumLabels: { kind: CONTROLLER_LABELS } });
+    ui.ctrlForm = new SchemaForm(doc, ctrlSchema, { prefix: "ctrl", enumLabels: { kind: CONTROLLER_LABELS }, labels: { kind: "Control law" } });
     ctrlBox.append(ui.ctrlForm.root);
     ui.ctrlForm.field("kind").input.addEventListener("change", updateControllerNote);
     updateControllerNote();
