@@ -1,11 +1,11 @@
 """Alembic revisions against the models: upgrade gives exactly their schema, downgrade removes it, on every backend.
 
-SQLite always; PostgreSQL too when FIBRIL_TEST_POSTGRES_URL names an empty database the tests may fill and empty.
+SQLite always; PostgreSQL too when FIBRIL_TEST_POSTGRES_URL names a server whose role may create databases (each
+test gets a new database, dropped afterwards).
 """
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
 from datetime import datetime, timezone
 from pathlib import Path
@@ -19,42 +19,25 @@ from sqlalchemy.exc import IntegrityError
 
 from app.storage.db import alembic_config, downgrade, make_engine, upgrade
 from app.storage.models import Base
+from conftest import POSTGRES_ENV, POSTGRES_URL, fresh_database
 
-POSTGRES_ENV = "FIBRIL_TEST_POSTGRES_URL"
 MODEL_TABLES = set(Base.metadata.tables)
 HEAD = ScriptDirectory.from_config(alembic_config("sqlite://")).get_current_head()
 
 
-def _urls() -> list[object]:
-    pg = os.environ.get(POSTGRES_ENV)
+def _backends() -> list[object]:
     return [
         pytest.param("sqlite", id="sqlite"),
-        pytest.param(pg, id="postgresql", marks=[pytest.mark.postgres] + ([] if pg else [
-            pytest.mark.skip(reason=f"{POSTGRES_ENV} is not set (a PostgreSQL URL of an empty test database)")])),
+        pytest.param("postgresql", id="postgresql", marks=[pytest.mark.postgres] + ([] if POSTGRES_URL else [
+            pytest.mark.skip(reason=f"{POSTGRES_ENV} is not set (a PostgreSQL server whose role may create databases)")])),
     ]
 
 
-@pytest.fixture(params=_urls())
+@pytest.fixture(params=_backends())
 def db_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
-    """URL of an empty database; emptied again afterwards."""
-    url: str = request.param
-    if url == "sqlite":
-        yield f"sqlite:///{tmp_path / 'fibril.sqlite'}"
-        return
-    engine = make_engine(url)
-    try:
-        left = set(inspect(engine).get_table_names())
-    finally:
-        engine.dispose()
-    assert not left, f"{POSTGRES_ENV} must name an empty database; it holds tables {sorted(left)}"
-    try:
+    """URL of a new empty database (a SQLite file, or a PostgreSQL database dropped afterwards)."""
+    with fresh_database(request.param, tmp_path) as url:
         yield url
-    finally:
-        downgrade(url, "base")
-        engine = make_engine(url)
-        with engine.begin() as conn:
-            conn.execute(text("DROP TABLE IF EXISTS alembic_version"))
-        engine.dispose()
 
 
 def _tables(engine: Engine) -> set[str]:
