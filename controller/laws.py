@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
-from .lti import DiscreteSS, Filter2, zoh
+from .lti import DiscreteSS, Filter2, inverse, zoh
 from .params import ControllerKind, ControllerSettings, NominalModel
 from .pi import PI
 
@@ -44,8 +44,15 @@ def discretise_feedforward(nom: NominalModel, period_s: float) -> DiscreteSS:
 
 
 def discretise_estimator(nom: NominalModel, period_s: float) -> DiscreteSS:
-    """ZOH discretisation of the force estimator of eq. 9."""
-    return zoh(*estimator_tf(nom), period_s)
+    """Force estimator of eq. 9 as the exact inverse of the discretised feed-forward (FF_d · Est_d ≡ 1).
+
+    In continuous time eq. 9 is the inverse of eq. 5–7, and the MEC's promise (eq. 17–18) rests
+    on that identity. Discretising the two filters separately breaks it by up to ~8 % at 1–10 Hz
+    for a soft fibril, enough to make the MEC loop unstable on a sample whose nominal stiffness
+    is a few hundredths of a N/m; inverting the ZOH feed-forward keeps it exact. Its poles are
+    the discrete zeros of the feed-forward, close to exp(p·T_s) of eq. 9's continuous poles.
+    """
+    return inverse(discretise_feedforward(nom, period_s))
 
 
 class ForceController(Protocol):

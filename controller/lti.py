@@ -57,6 +57,17 @@ def zoh(num: Sequence[float], den: Sequence[float], period_s: float) -> Discrete
     )
 
 
+def inverse(ss: DiscreteSS) -> DiscreteSS:
+    """The exact inverse system of a biproper realisation (D ≠ 0): output and input swap roles.
+
+    x[k+1] = (A − B C / D) x[k] + (B / D) y[k],  u[k] = −(C / D) x[k] + y[k] / D.
+    """
+    if ss.d == 0.0:
+        raise ValueError("only a biproper system (D ≠ 0) has a proper inverse")
+    di = 1.0 / ss.d
+    return DiscreteSS(ss.a - np.outer(ss.b, ss.c) * di, ss.b * di, -ss.c * di, di, ss.period_s)
+
+
 class Filter2:
     """Runs a discrete realisation of order ≤ 2 on plain floats, keeping its state between ticks.
 

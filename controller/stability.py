@@ -17,16 +17,15 @@ d = 200 nm, L0 = 50 µm, E_lin = 300 MPa):
   fibril makes the 2-DOF's feed-forward over-command by that ratio: an overshoot, not an
   instability, but enough to break a fibril.)
 - The MEC closes a positive inner loop u ≈ FF·f_hat(x_p) = (FF_d·Est_d)·x_p through the nominal
-  model, held in check by the negative path −FF·f. The law discretises the feed-forward (eq. 5–7)
-  and the estimator (eq. 9) separately, so FF_d·Est_d is not exactly 1: for a nominal K_f ≪ K_c
-  its gain exceeds 1 by up to 8 % at 1–10 Hz (K_f = 0.19 N/m), and a soft fibril cannot hold the
-  loop in check. With the nominal from the sample (K_f = 0.19 N/m) the MEC is unstable over the
-  whole toe-to-linear range, with the paper's nominal (0.33 N/m) below 0.12 N/m; it is stable
-  over that range only for a nominal K_f ≳ 1.3 N/m (≈ K_c/4). With an estimator that is the exact
-  discrete inverse of the feed-forward (`inverse_estimator`; eq. 9 is the analytic inverse of
-  eq. 5–7) that inner loop vanishes: stable from toe to linear with the sample's nominal, and the
-  limit the science notes (§6) expect appears, the true plant several times stiffer than the
-  nominal (2.4× for a nominal at the toe stiffness).
+  model, held in check by the negative path −FF·f. Discretising the feed-forward (eq. 5–7) and the
+  estimator (eq. 9) separately leaves FF_d·Est_d ≠ 1: for a nominal K_f ≪ K_c its gain exceeds 1
+  by up to 8 % at 1–10 Hz (K_f = 0.19 N/m), and a soft fibril cannot hold the loop in check — with
+  the sample's nominal the MEC would be unstable over the whole toe-to-linear range. The law
+  therefore builds the estimator as the exact discrete inverse of the feed-forward (eq. 9 is the
+  analytic inverse of eq. 5–7), and that inner loop vanishes: stable from toe to linear with the
+  sample's nominal, and the limit the science notes (§6) expect appears, the true plant several
+  times stiffer than the nominal (2.4× for a nominal at the toe stiffness).
+  `LoopModel(separate_zoh_estimator=True)` models the separate discretisation, for comparison.
 """
 
 from __future__ import annotations
@@ -40,8 +39,8 @@ from numpy.typing import NDArray
 from scipy import signal
 from scipy.linalg import expm
 
-from .laws import discretise_estimator, discretise_feedforward
-from .lti import DiscreteSS
+from .laws import discretise_estimator, discretise_feedforward, estimator_tf
+from .lti import DiscreteSS, zoh
 from .params import ControllerKind, ControllerSettings, NominalModel
 
 _PAPER = NominalModel()
@@ -81,11 +80,9 @@ def sample_nominal(
     )
 
 
-def inverse_estimator(nominal: NominalModel, period_s: float) -> DiscreteSS:
-    """Force estimator of eq. 9 as the exact discrete inverse of the ZOH feed-forward of eq. 5–7 (FF_d·Est_d ≡ 1)."""
-    ff = discretise_feedforward(nominal, period_s)
-    di = 1.0 / ff.d
-    return DiscreteSS(ff.a - np.outer(ff.b, ff.c) * di, ff.b * di, -ff.c * di, di, period_s)
+def separate_zoh_estimator(nominal: NominalModel, period_s: float) -> DiscreteSS:
+    """Eq. 9 ZOH-discretised on its own, not as the inverse of the discrete feed-forward (the law does not use it)."""
+    return zoh(*estimator_tf(nominal), period_s)
 
 
 def piezo_natural_frequency_rad_s(bandwidth_hz: float, damping: float) -> float:
@@ -146,8 +143,8 @@ class LoopModel:
     """true cantilever spring constant [N/m] (None: the nominal one)."""
     piezo_bandwidth_hz: float = 150.0
     piezo_damping: float = 0.7
-    exact_inverse_estimator: bool = False
-    """run the MEC with `inverse_estimator` instead of the law's own ZOH estimator."""
+    separate_zoh_estimator: bool = False
+    """model the MEC with eq. 9 ZOH-discretised on its own (`separate_zoh_estimator`) instead of the law's exact inverse."""
 
 
 class _Loop:
@@ -158,7 +155,7 @@ class _Loop:
         self.loop = loop
         self.kc = settings.nominal.kc_n_per_m if loop.kc_n_per_m is None else loop.kc_n_per_m
         self.ff = discretise_feedforward(settings.nominal, loop.period_s)
-        make_est = inverse_estimator if loop.exact_inverse_estimator else discretise_estimator
+        make_est = separate_zoh_estimator if loop.separate_zoh_estimator else discretise_estimator
         self.est = make_est(settings.nominal, loop.period_s)
         self._spring = _plant(spring_compliance(1.0), 1.0, loop.period_s, loop.piezo_bandwidth_hz, loop.piezo_damping)
 

@@ -13,7 +13,8 @@ from app.closed_loop import ClosedLoop, StrainReference, column, run_offline
 from app.ticks import Ring
 from controller import ControllerKind, ControllerSettings, PIGains, Program, build_controller
 from controller import laws
-from controller.stability import inverse_estimator, sample_nominal
+from controller.stability import sample_nominal
+from controller.stability import separate_zoh_estimator as _separate_estimator
 from hardware.sim import RealisticFibrilParams, SensorParams, SimulatedRig, sample_twin_params
 
 NO_NOISE = SensorParams(force_noise_n=0.0, force_lsb_n=0.0, position_noise_m=0.0, position_lsb_m=0.0)
@@ -58,19 +59,20 @@ def run_program(
     sensors: SensorParams = NO_NOISE,
     settings: ControllerSettings | None = None,
     seed: int = 0,
-    exact_inverse_estimator: bool = False,
+    separate_zoh_estimator: bool = False,
 ) -> Run:
     """Run `program` on the twin with `fibril` under `settings` (default `tracking_settings`), offline.
 
-    `exact_inverse_estimator` builds the MEC with `controller.stability.inverse_estimator` in
-    place of the law's own ZOH estimator (the variant the stability analysis proposes).
+    `separate_zoh_estimator` builds the MEC with eq. 9 ZOH-discretised on its own
+    (`controller.stability.separate_zoh_estimator`) in place of the law's exact inverse of the
+    feed-forward, to show on the twin what that inverse prevents.
     """
     params = sample_twin_params(fibril.diameter_m, fibril.length_m, **fibril.model_dump(exclude={"diameter_m", "length_m"}))
     params = params.model_copy(update={"sensors": sensors, "seed": seed})
     rig = SimulatedRig(params)
     rig.open()
     settings = settings or tracking_settings(fibril)
-    with patch.object(laws, "discretise_estimator", inverse_estimator) if exact_inverse_estimator else nullcontext():
+    with patch.object(laws, "discretise_estimator", _separate_estimator) if separate_zoh_estimator else nullcontext():
         controller = build_controller(settings, rig.period_s, rig.limits.x_min_m, rig.limits.x_max_m)
     n = int(round(program.duration_s / rig.period_s))
     loop = ClosedLoop(rig, controller, program, Ring(n + 1), StrainReference(fibril.length_m, KC_N_PER_M))

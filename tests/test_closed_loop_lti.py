@@ -11,7 +11,8 @@ blocks are combined with the loop's timing (read f[k], x_p[k]; command u[k], hel
     2-DOF+MEC (eq. 16) f/r = P (F + C) / (1 + (F + C) P − F H P_p)
 
 P = ZOH(G_p G_cf) (command → force), P_p = ZOH(G_p) (command → piezo position), F = ZOH of the
-feed-forward inverse model 1/K_c + G_f, H = ZOH of the estimator K_c/(1 + K_c G_f),
+feed-forward inverse model 1/K_c + G_f, H = 1/F (the estimator K_c/(1 + K_c G_f) of eq. 9, run
+as the exact inverse of the discrete feed-forward),
 C = K_p + K_i T_s z/(z − 1) (backward-Euler PI). In continuous time with H = G_cf^nom and
 F = 1/G_cf^nom the MEC expression is exactly eq. 16.
 
@@ -107,7 +108,7 @@ def _closed_loop_tf(exp: StepExperiment) -> tuple[Poly, Poly]:
     ppn, ppd = _c2d(gp_num, gp_den, ts)
     m, d, k, kcn = nom.mf_kg, nom.df_ns_per_m, nom.kf_n_per_m, nom.kc_n_per_m
     fn, fd = _c2d([m, d, k + kcn], [kcn * m, kcn * d, kcn * k], ts)  # 1/K_c + G_f (eq. 5–7)
-    hn, hd = _c2d([kcn * m, kcn * d, kcn * k], [m, d, k + kcn], ts)  # K_c/(1 + K_c G_f) (eq. 9)
+    hn, hd = fd, fn  # eq. 9 K_c/(1 + K_c G_f), run as the exact inverse of the discrete feed-forward
     kp, ki = exp.settings.gains.kp_m_per_n, exp.settings.gains.ki_m_per_n_s
     cn = [Fraction(kp) + Fraction(ki) * Fraction(ts), Fraction(-kp)]
     cd = [Fraction(1), Fraction(-1)]

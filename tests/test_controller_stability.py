@@ -56,29 +56,23 @@ def test_all_three_are_stable_on_the_papers_own_plant() -> None:
 def test_stability_report_from_toe_to_linear_with_the_sample_nominal() -> None:
     nominal = sample_nominal(FIB.diameter_m, FIB.length_m, FIB.modulus_lin_pa)
     reports = {kind: check_stability(ControllerSettings(kind=kind, nominal=nominal), K_TOE, K_LIN) for kind in ControllerKind}
-    assert reports[ControllerKind.FB].stable
-    assert reports[ControllerKind.TWO_DOF].stable
-    mec = reports[ControllerKind.TWO_DOF_MEC]
-    # The MEC as discretised loses stability over the whole range: FF_d·Est_d exceeds 1 at 1–10 Hz
-    # when K_f ≪ K_c, and a soft fibril cannot hold the positive inner loop in check.
-    assert not mec.stable and mec.max_spectral_radius > 1.0
-    lo, hi = mec.unstable_ranges_n_per_m[0]
+    assert all(r.stable for r in reports.values()), {k.value: r.message for k, r in reports.items()}
+    # Discretising eq. 9 on its own instead of inverting the discrete feed-forward would lose the MEC
+    # over the whole range: FF_d·Est_d exceeds 1 at 1–10 Hz when K_f ≪ K_c, and a soft fibril cannot
+    # hold the positive inner loop in check.
+    separate = check_stability(ControllerSettings(kind=ControllerKind.TWO_DOF_MEC, nominal=nominal), K_TOE, K_LIN,
+                               loop=LoopModel(separate_zoh_estimator=True))
+    assert not separate.stable and separate.max_spectral_radius > 1.0
+    lo, hi = separate.unstable_ranges_n_per_m[0]
     assert lo == pytest.approx(K_TOE) and hi == pytest.approx(K_LIN)
-    assert "unstable" in mec.message
-    # The same MEC holds with an estimator that is the exact inverse of its feed-forward.
-    fixed = check_stability(
-        ControllerSettings(kind=ControllerKind.TWO_DOF_MEC, nominal=nominal), K_TOE, K_LIN,
-        loop=LoopModel(exact_inverse_estimator=True),
-    )
-    assert fixed.stable
+    assert "unstable" in separate.message
 
 
 def test_mec_known_limit_when_the_fibril_is_much_stiffer_than_the_nominal() -> None:
-    # Nominal at the toe stiffness, exact-inverse estimator: stable up to a few times the nominal,
-    # unstable deep in the linear region (10×).
+    # Nominal at the toe stiffness: stable up to a few times the nominal, unstable deep in the linear region (10×).
     toe_nominal = sample_nominal(FIB.diameter_m, FIB.length_m, FIB.modulus_lin_pa * FIB.toe_modulus_ratio)
     settings = ControllerSettings(kind=ControllerKind.TWO_DOF_MEC, nominal=toe_nominal)
-    loop = LoopModel(exact_inverse_estimator=True)
+    loop = LoopModel()
     ratio = stiffness_ratio_limit(settings, loop=loop)
     assert ratio is not None and 1.5 < ratio < 10.0
     assert spectral_radius(settings, 0.9 * ratio * K_TOE, loop) < 1.0 < spectral_radius(settings, 1.1 * ratio * K_TOE, loop)
@@ -92,9 +86,9 @@ def test_mec_known_limit_when_the_fibril_is_much_stiffer_than_the_nominal() -> N
 RAMP = Program([Hold(0.0, 0.5), Ramp(0.0, 1.5e-6, 3.0), Hold(1.5e-6, 3.0)])
 
 
-def _ramp_run(settings: ControllerSettings, inverse: bool = False):  # type: ignore[no-untyped-def]
-    """Run RAMP on the default fibril with realistic noise (optionally with the exact-inverse estimator)."""
-    return run_program(RAMP, FIB, sensors=SensorParams(), settings=settings, exact_inverse_estimator=inverse)
+def _ramp_run(settings: ControllerSettings, separate: bool = False):  # type: ignore[no-untyped-def]
+    """Run RAMP on the default fibril with realistic noise (optionally with eq. 9 discretised on its own)."""
+    return run_program(RAMP, FIB, sensors=SensorParams(), settings=settings, separate_zoh_estimator=separate)
 
 
 def _behaves(run) -> bool:  # type: ignore[no-untyped-def]
@@ -114,11 +108,11 @@ def test_fb_and_2dof_stay_stable_on_the_twin_from_toe_to_linear(kind: Controller
     assert _behaves(_ramp_run(ControllerSettings(kind=kind, nominal=nominal)))
 
 
-def test_mec_with_the_sample_nominal_fails_on_the_twin_as_predicted() -> None:
+def test_a_separately_discretised_estimator_fails_on_the_twin_as_predicted() -> None:
     nominal = sample_nominal(FIB.diameter_m, FIB.length_m, FIB.modulus_lin_pa)
     settings = ControllerSettings(kind=ControllerKind.TWO_DOF_MEC, nominal=nominal)
-    assert not check_stability(settings, K_TOE, K_LIN).stable
-    assert not _behaves(_ramp_run(settings))
+    assert not check_stability(settings, K_TOE, K_LIN, loop=LoopModel(separate_zoh_estimator=True)).stable
+    assert not _behaves(_ramp_run(settings, separate=True))
 
 
 def test_mec_with_a_stiff_nominal_is_predicted_stable_and_tracks_on_the_twin() -> None:
@@ -132,9 +126,9 @@ def test_mec_with_a_stiff_nominal_is_predicted_stable_and_tracks_on_the_twin() -
     assert np.max(np.abs(run.f_n - run.f_cmd_n)[ramping]) < 0.03e-6  # 2 % of the final force
 
 
-def test_exact_inverse_estimator_on_the_twin_stable_with_the_sample_nominal_and_limited_with_the_toe_one() -> None:
+def test_mec_on_the_twin_stable_with_the_sample_nominal_and_limited_with_the_toe_one() -> None:
     kind = ControllerKind.TWO_DOF_MEC
     lin = sample_nominal(FIB.diameter_m, FIB.length_m, FIB.modulus_lin_pa)
     toe = sample_nominal(FIB.diameter_m, FIB.length_m, FIB.modulus_lin_pa * FIB.toe_modulus_ratio)
-    assert _behaves(_ramp_run(ControllerSettings(kind=kind, nominal=lin), inverse=True))
-    assert not _behaves(_ramp_run(ControllerSettings(kind=kind, nominal=toe), inverse=True))
+    assert _behaves(_ramp_run(ControllerSettings(kind=kind, nominal=lin)))
+    assert not _behaves(_ramp_run(ControllerSettings(kind=kind, nominal=toe)))

@@ -123,7 +123,10 @@ def test_mec_compensation_is_estimate_minus_measured_deviation() -> None:
     c = _ctrl(ControllerKind.TWO_DOF_MEC)
     c.reset(20e-6, 0.2e-6)
     f_cmd, f_res, x_res = _inputs()
-    f_hat = _dlsim(estimator_tf(c.settings.nominal), x_res - 20e-6)
+    # Eq. 9 as the law runs it: the exact inverse of the ZOH feed-forward (num and den swapped).
+    num_d, den_d, _ = signal.cont2discrete(feedforward_tf(c.settings.nominal), TS, method="zoh")
+    _, f_hat_col = signal.dlsim((den_d, np.ravel(num_d), TS), x_res - 20e-6)
+    f_hat = np.ravel(f_hat_col)
     f_cmp = f_hat - (f_res - 0.2e-6)
     x_ff = _dlsim(feedforward_tf(c.settings.nominal), f_cmd - 0.2e-6 + f_cmp)
     for k in range(len(f_cmd)):

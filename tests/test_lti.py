@@ -57,14 +57,33 @@ def test_estimator_dc_gain_is_series_springs() -> None:
     assert ss.dc_gain == pytest.approx(5.0 * 0.5 / 5.5, rel=1e-12)
 
 
-def test_feedforward_and_estimator_poles_sit_at_exp_of_their_continuous_poles() -> None:
+def test_feedforward_poles_sit_at_exp_of_its_continuous_poles() -> None:
     nom = NominalModel()
-    for tf, ss in ((feedforward_tf(nom), discretise_feedforward(nom, TS)), (estimator_tf(nom), discretise_estimator(nom, TS))):
-        p = np.roots(tf[1])
-        np.testing.assert_allclose(_sorted(ss.poles), _sorted(np.exp(p * TS)), rtol=1e-10)
+    tf, ss = feedforward_tf(nom), discretise_feedforward(nom, TS)
+    np.testing.assert_allclose(_sorted(ss.poles), _sorted(np.exp(np.roots(tf[1]) * TS)), rtol=1e-10)
     # The fibril's fast pole is near −5000 rad/s: ZOH maps it inside the unit circle near 0.
     fast = np.min(np.roots(feedforward_tf(nom)[1]).real)
     assert fast < -4000
+
+
+@pytest.mark.parametrize("kf", [0.019, 0.19, 0.33, 2.0])
+def test_estimator_is_the_exact_inverse_of_the_discrete_feedforward(kf: float) -> None:
+    """FF_d(z)·Est_d(z) = 1 on the unit circle (eq. 9 is the inverse of eq. 5–7), from scipy's own ZOH."""
+    nom = NominalModel(kf_n_per_m=kf, df_ns_per_m=0.05 * kf / 0.33, mf_kg=1e-5 * kf / 0.33)
+    num_d, den_d, _ = signal.cont2discrete(feedforward_tf(nom), TS, method="zoh")
+    est = discretise_estimator(nom, TS)
+    z = np.exp(1j * 2 * np.pi * np.array([0.01, 1.0, 10.0, 100.0, 499.0]) * TS)
+    ff_z = np.polyval(np.ravel(num_d), z) / np.polyval(den_d, z)
+    est_z = np.array([complex(est.c @ np.linalg.solve(zz * np.eye(2) - est.a, est.b) + est.d) for zz in z])
+    np.testing.assert_allclose(ff_z * est_z, 1.0, rtol=1e-9)
+    # Its poles are the feed-forward's discrete zeros: inside the unit circle (a stable estimator), and
+    # the slow one (the series-spring pole, −109 rad/s for the paper's fibril) sits near exp(p·T)
+    # (ZOH maps zeros only approximately: 0.891 against 0.897 for the paper's nominal).
+    assert np.all(np.abs(est.poles) < 1.0)
+    p_cont = np.roots(estimator_tf(nom)[1])
+    if np.all(np.isreal(p_cont)):
+        slow = float(np.max(p_cont.real))
+        assert np.max(est.poles.real) == pytest.approx(np.exp(slow * TS), abs=0.02)
 
 
 def test_filter_runs_the_same_sequence_as_scipy_dlsim() -> None:
