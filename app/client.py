@@ -36,6 +36,11 @@ if TYPE_CHECKING:  # the models pull in scipy through `controller`; imported whe
 RUN_FINISHED = frozenset({"completed", "aborted", "failed", "interrupted"})
 QUEUE_FINISHED = frozenset({"completed", "cancelled", "failed"})
 
+def queue_settled(queue: Mapping[str, Any]) -> bool:
+    """True once a queue has ended and none of its items is still running (a cancelled queue's run ends just after)."""
+    return queue["status"] in QUEUE_FINISHED and not any(i["status"] == "running" for i in queue["items"])
+
+
 SampleRef = int | str | Mapping[str, Any]
 """A sample given by id, by label, or as the dict the API returned."""
 
@@ -373,7 +378,7 @@ class Console:
 
     def wait_queue(self, queue_id: int, timeout_s: float | None = None, poll_s: float = 0.25,
                    on_change: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
-        """Poll until the queue is completed, cancelled or failed; `on_change` sees every new state of it."""
+        """Poll until the queue is completed, cancelled or failed and its last run has ended; `on_change` sees every new state."""
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         q = self.queue(queue_id)
         seen: Any = None
@@ -382,7 +387,7 @@ class Console:
             if key != seen and on_change is not None:
                 on_change(q)
             seen = key
-            if q["status"] in QUEUE_FINISHED:
+            if queue_settled(q):
                 return q
             if deadline is not None and time.monotonic() > deadline:
                 raise WaitTimeout(f"queue {queue_id} is still {q['status']} after {timeout_s:g} s")

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
-from ..client import QUEUE_FINISHED, Console, ConsoleError, InvalidRequest, LiveStream
+from ..client import Console, ConsoleError, InvalidRequest, LiveStream, queue_settled
 from . import _remote
 from ._progress import QueueView
 
@@ -153,7 +153,7 @@ class Follower:
         if poll_now or time.monotonic() >= self._next_poll:
             self._poll()
         self.view.draw()
-        return self.queue["status"] in QUEUE_FINISHED and self._all_reported()
+        return queue_settled(self.queue) and self._all_reported()
 
     def _poll(self) -> None:
         self._next_poll = time.monotonic() + POLL_S
