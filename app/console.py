@@ -33,7 +33,8 @@ class RigSetupError(RuntimeError):
 def build_rig(settings: Settings, calibration: Calibration | None = None) -> Rig:
     """The rig backend the settings name; hardware backends need a calibration and their connection settings."""
     if settings.rig_backend == "sim":
-        return SimulatedRig(TwinParams(period_s=settings.loop_period_s, seed=settings.twin_seed))
+        return SimulatedRig(TwinParams(period_s=settings.loop_period_s, seed=settings.twin_seed,
+                                       fibril_model=settings.twin_model))
     if calibration is None:
         raise RigSetupError(
             f"rig {settings.rig_name!r} ({settings.rig_backend}) has no selected calibration record: "

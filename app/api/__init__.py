@@ -18,7 +18,7 @@ from ..console import Console
 from ..errors import Conflict, NotFound, Unprocessable
 from ..runs.state import IllegalTransition
 from ..settings import Settings
-from . import calibrations, live, protocols, queue, rig, runs, samples
+from . import calibrations, live, protocols, queue, results, rig, runs, samples
 from .auth import AccessMiddleware, BodyLimitMiddleware, document_access, install_log_redaction
 from .problems import http_error, validation_error
 
@@ -71,7 +71,7 @@ def create_app(settings: Settings, console: Console | None = None) -> FastAPI:
         return JSONResponse({"detail": [{"loc": list(exc.loc), "msg": exc.message, "type": "value_error"}]},
                             status.HTTP_422_UNPROCESSABLE_CONTENT)
 
-    for r in (samples.router, protocols.router, runs.router, queue.router, calibrations.router, rig.router, live.router):
+    for r in (samples.router, protocols.router, runs.router, queue.router, calibrations.router, results.router, rig.router, live.router):
         app.include_router(r)
     if STATIC_DIR.is_dir():
         app.mount("/", StaticFiles(directory=STATIC_DIR, html=True), name="static")

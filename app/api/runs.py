@@ -13,8 +13,10 @@ from fastapi.responses import Response, StreamingResponse
 from sqlalchemy import select
 from sqlalchemy.orm import selectinload
 
+from ..runs.analysis import analyze_run
 from ..runs.manager import read_rows
-from ..storage.models import Run
+from ..runs.state import RunStatus
+from ..storage.models import Run, RunEvent
 from ..ticks import COL
 from .deps import ConsoleDep, ManagerDep, SessionDep
 from .problems import DB_ID_MAX, responses
@@ -89,6 +91,25 @@ def abort_run(run_id: RunId, manager: ManagerDep, session: SessionDep) -> RunRea
     manager.abort(run_id)
     manager.wait_idle(2.0)
     session.expire_all()
+    return run_read(_get(session, run_id))
+
+
+@router.post("/{run_id}/analyze", response_model=RunRead, responses=responses(404, 409))
+def analyze(run_id: RunId, console: ConsoleDep, session: SessionDep) -> RunRead:
+    """Redo the analysis of a finished run from its stored ticks with the present analysis version."""
+    run = _get(session, run_id)
+    if not RunStatus(run.status).finished:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"run {run_id} is {run.status}; analyse it once it has ended")
+    assert console.sessions is not None
+    rows = read_rows(console.sessions, run.id)
+    kc = float((run.rig.get("calibration_in_use") or {}).get("kc_n_per_m") or run.rig.get("kc_n_per_m") or 0.0)
+    if kc <= 0:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"run {run_id} stored no cantilever calibration to analyse with")
+    results = dict(run.results or {})
+    results["analysis"] = analyze_run(run.kind, run.protocol, rows, run.sample_snapshot, kc)
+    run.results = results
+    session.add(RunEvent(run_id=run.id, seq=None, kind="analyzed", message=f"analysis version {results['analysis']['version']}"))
+    session.commit()
     return run_read(_get(session, run_id))
 
 

@@ -23,6 +23,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from controller import ControllerSettings, build_controller
 from controller.safety import LimitMonitor, RuptureDetector, SafetyLimits
+from controller.stability import LoopModel, check_stability, fibril_stiffness_n_per_m
 from hardware import Rig
 
 from .. import calibrations
@@ -33,6 +34,7 @@ from ..rt.loop import AbortRun, EStop, LoopEvent, LoopThread, Rearm, RigState, S
 from ..storage import chunks
 from ..storage.models import Run, RunChunk, RunEvent, Sample, SavedProtocol, utcnow
 from ..ticks import COLUMNS, NCOL, Ring
+from .analysis import analyze_run
 from .results import run_results, timing_figures
 from .state import RunStatus, check_transition
 
@@ -47,6 +49,8 @@ class SafetyDefaults:
     slew_max_m_per_s: float = 2e-3
     retract_m_per_s: float = 2e-6
     stuck_ticks: int = 500
+    modulus_range_pa: tuple[float, float] = (30e6, 900e6)
+    """Young's modulus a fibril may show during a test (toe to stiff linear region), for the stability check."""
 
 
 @dataclass
@@ -55,6 +59,8 @@ class _Active:
     kind: str
     protocol: dict[str, Any]
     expected: int
+    sample: dict[str, Any]
+    kc_n_per_m: float
     ring_start: int | None = None
     written: int = 0
 
@@ -178,7 +184,11 @@ class RunManager:
                 except ProtocolError as exc:
                     raise Unprocessable(exc.loc, exc.message) from exc
                 program = protocol.program()
+                self._check_controller(sample, controller)
                 ctrl = build_controller(controller, self.rig.period_s, self.rig.limits.x_min_m, self.rig.limits.x_max_m)
+                mount = getattr(self.rig, "mount", None)
+                if mount is not None and sample.diameter_m and sample.length_m:
+                    mount(sample.diameter_m, sample.length_m)  # the twin: this sample's fibril
                 rig_info = self.rig.describe()
                 kc, rig_info["calibration_in_use"] = calibrations.snapshot(s, self.rig_name, rig_info)
                 closed = ClosedLoop(self.rig, ctrl, program, self.ring, StrainReference(sample.length_m, kc),
@@ -194,9 +204,23 @@ class RunManager:
                 s.add(run)
                 s.commit()
                 run_id = run.id
-            self._active = _Active(run_id, protocol.kind, proto_doc, closed.n_ticks)
+            self._active = _Active(run_id, protocol.kind, proto_doc, closed.n_ticks, sample_snapshot(sample), kc)
             self.loop.submit(StartRun(run_id, closed, protocol.on_limit, self.safety.retract_m_per_s))
         return run_id
+
+    def _check_controller(self, sample: Sample, controller: ControllerSettings) -> None:
+        """Refuse a controller the linearised loop shows unstable for this fibril, from toe to linear region."""
+        if not (sample.diameter_m and sample.length_m):
+            return
+        e_lo, e_hi = self.safety.modulus_range_pa
+        k_lo = fibril_stiffness_n_per_m(sample.diameter_m, sample.length_m, e_lo)
+        k_hi = fibril_stiffness_n_per_m(sample.diameter_m, sample.length_m, e_hi)
+        report = check_stability(controller, k_lo, k_hi,
+                                 loop=LoopModel(period_s=self.rig.period_s, kc_n_per_m=None))
+        if not report.stable:
+            raise Unprocessable(("body", "controller"), f"refused: {report.message}. Choose a nominal model closer to "
+                                f"this fibril (K_f = E·A/L0 is {k_lo:.3g}–{k_hi:.3g} N/m for E = "
+                                f"{e_lo / 1e6:.0f}–{e_hi / 1e6:.0f} MPa) or another controller")
 
     def _limits(self, protocol: AnyProtocol) -> SafetyLimits:
         lim = self.rig.limits
@@ -298,6 +322,7 @@ class RunManager:
         outcome = data.pop("outcome", None)
         rows = read_rows(self.sessions, active.run_id)
         results = run_results(active.kind, active.protocol, rows)
+        results["analysis"] = analyze_run(active.kind, active.protocol, rows, active.sample, active.kc_n_per_m)
         if outcome == "ruptured":
             results["rupture"] = _rupture_results(rows, data)
         elif outcome in ("limit", "estop", "fault"):

@@ -175,9 +175,34 @@ class SimulatedRig:
         self._opened = False
 
     def describe(self) -> dict[str, Any]:
-        return {"backend": self.backend, "twin": self.params.model_dump(mode="json")}
+        return {
+            "backend": self.backend,
+            "kc_n_per_m": self.params.kc_n_per_m,
+            "limits": self.limits.model_dump(mode="json"),
+            "twin": self.params.model_dump(mode="json"),
+        }
 
     # -- twin extras ----------------------------------------------------------------------
+    def mount(self, diameter_m: float, length_m: float) -> bool:
+        """Mount a new fibril of this geometry, taut at zero force at the present piezo position.
+
+        Only the realistic fibril model has a geometry; returns False (and changes nothing) for
+        the paper's model or when a fibril of this geometry is already mounted.
+        """
+        p = self.params
+        if p.fibril_model != "realistic" or self.plant is None:
+            return False
+        if (p.realistic.diameter_m, p.realistic.length_m) == (diameter_m, length_m):
+            return False
+        x = self.plant.x_p_m
+        realistic = p.realistic.model_copy(update={"diameter_m": diameter_m, "length_m": length_m})
+        self.params = p.model_copy(update={"realistic": realistic, "slack_position_m": x})
+        plant = FibrilPlant(p.piezo, realistic.with_error(p.model_error), p.kc_n_per_m, p.period_s, x)
+        plant.reset(x)
+        self.plant = plant  # one assignment: the loop's next tick reads the new fibril
+        self._last_command = x
+        return True
+
     @property
     def true_force_n(self) -> float:
         """Force without sensor noise (for tests and the 3D view)."""

@@ -1,0 +1,136 @@
+"""/api/results: analysed results of runs across samples, with the samples' fields; JSON or CSV."""
+
+from __future__ import annotations
+
+import csv
+import io
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Query
+from fastapi.responses import Response
+from sqlalchemy import func, select
+
+from ..storage.models import Run, Sample
+from .deps import SessionDep
+
+router = APIRouter(prefix="/api/results", tags=["results"])
+
+MPA = 1e-6
+
+
+def _sample_fields(run: Run, sample: Sample) -> dict[str, Any]:
+    return {
+        "run_id": run.id, "sample_id": sample.id, "label": sample.label, "species": sample.species,
+        "tissue": sample.tissue, "donor_age": sample.donor_age,
+        "diameter_nm": None if sample.diameter_m is None else round(sample.diameter_m * 1e9, 6),
+        "length_um": None if sample.length_m is None else round(sample.length_m * 1e6, 6),
+        "controller": run.controller_kind, "status": run.status, "outcome": run.outcome,
+        "ended_at": run.ended_at.isoformat() if run.ended_at else None,
+    }
+
+
+def _scaled(v: Any, k: float) -> float | None:
+    return None if v is None else float(v) * k
+
+
+def _dma_rows(a: dict[str, Any]) -> list[dict[str, Any]]:
+    return [{
+        "frequency_hz": p["frequency_hz"],
+        "storage_modulus_MPa": _scaled(p["storage_modulus_pa"], MPA),
+        "loss_modulus_MPa": _scaled(p["loss_modulus_pa"], MPA),
+        "tan_delta": p["tan_delta"],
+        "modulus_abs_MPa": _scaled(p["modulus_abs_pa"], MPA),
+        "stress_mean_MPa": _scaled(p["stress_mean_pa"], MPA),
+        "stress_amplitude_MPa": _scaled(p["stress_amplitude_pa"], MPA),
+        "strain_amplitude_pct": _scaled(p["strain_amplitude"], 100),
+        "force_harmonic2_ratio": p["force_harmonic2_ratio"],
+        "cycles_analysed": p["cycles_analysed"],
+    } for p in a.get("points", [])]
+
+
+def _creep_row(a: dict[str, Any]) -> dict[str, Any]:
+    row: dict[str, Any] = {
+        "hold_force_mean_uN": _scaled(a.get("hold_force_mean_n"), 1e6),
+        "stress_MPa": _scaled(a.get("stress_pa"), MPA),
+        "hold_s": a.get("hold_s"),
+        "instantaneous_compliance_per_MPa": _scaled(a.get("instantaneous_compliance_per_pa"), 1e6),
+    }
+    for t, j in (a.get("compliance_at") or {}).items():
+        row[f"compliance_{t}s_per_MPa"] = _scaled(j, 1e6)
+    row["creep_rate_pct_per_min"] = _scaled(a.get("creep_rate_per_s"), 100 * 60)
+    row["strain_at_hold_end_pct"] = _scaled(a.get("strain_at_hold_end"), 100)
+    for name in ("sls", "burgers", "prony"):
+        fit = a.get(name) or {}
+        row[f"{name}_r2"] = fit.get("r2")
+    rec = a.get("recovery") or {}
+    row["recovered_fraction"] = rec.get("recovered_fraction")
+    row["permanent_strain_pct"] = _scaled(rec.get("permanent_strain"), 100)
+    return row
+
+
+def _step_row(a: dict[str, Any]) -> dict[str, Any]:
+    m = a.get("metrics") or {}
+    return {
+        "step_uN": _scaled(m.get("step_n"), 1e6),
+        "overshoot_uN": _scaled(m.get("overshoot_n"), 1e6),
+        "overshoot_pct": m.get("overshoot_pct"),
+        "rise_time_s": m.get("rise_time_s"),
+        "settling_time_2pct_s": m.get("settling_time_2pct_s"),
+        "steady_state_error_uN": _scaled(m.get("steady_state_error_n"), 1e6),
+        "strain_step_pct": _scaled(a.get("strain_step"), 100),
+        "secant_modulus_MPa": _scaled(a.get("secant_modulus_pa"), MPA),
+    }
+
+
+@router.get("", response_model=None)
+def results(
+    session: SessionDep,
+    kind: Annotated[Literal["step", "creep", "dma"], Query(description="which analysis")],
+    species: Annotated[str | None, Query(max_length=200)] = None,
+    tissue: Annotated[str | None, Query(max_length=200)] = None,
+    label: Annotated[str | None, Query(max_length=200, description="sample label contains")] = None,
+    sample_id: Annotated[int | None, Query(ge=1, le=2**62)] = None,
+    diameter_min_nm: Annotated[float | None, Query(ge=0, le=1e6)] = None,
+    diameter_max_nm: Annotated[float | None, Query(ge=0, le=1e6)] = None,
+    controller: Annotated[Literal["fb", "2dof", "2dof-mec"] | None, Query()] = None,
+    format: Annotated[Literal["json", "csv"], Query()] = "json",
+) -> Any:
+    """Per-run (DMA: per run and frequency) analysed values in display units, with the sample's fields."""
+    q = select(Run, Sample).join(Sample, Run.sample_id == Sample.id).where(Run.kind == kind)
+    if species:
+        q = q.where(func.lower(Sample.species) == species.lower())
+    if tissue:
+        q = q.where(func.lower(Sample.tissue) == tissue.lower())
+    if label:
+        q = q.where(func.lower(Sample.label).contains(label.lower(), autoescape=True))
+    if sample_id is not None:
+        q = q.where(Sample.id == sample_id)
+    if diameter_min_nm is not None:
+        q = q.where(Sample.diameter_m >= diameter_min_nm * 1e-9)
+    if diameter_max_nm is not None:
+        q = q.where(Sample.diameter_m <= diameter_max_nm * 1e-9)
+    if controller:
+        q = q.where(Run.controller_kind == controller)
+    rows: list[dict[str, Any]] = []
+    for run, sample in session.execute(q.order_by(Run.id)).tuples():
+        a = (run.results or {}).get("analysis") or {}
+        if not a or a.get("error"):
+            continue
+        base = _sample_fields(run, sample) | {"analysis_version": a.get("version")}
+        if kind == "dma":
+            rows.extend(base | r for r in _dma_rows(a))
+        elif kind == "creep":
+            rows.append(base | _creep_row(a))
+        else:
+            rows.append(base | _step_row(a))
+    if format == "json":
+        return {"kind": kind, "n": len(rows), "rows": rows}
+    buf = io.StringIO()
+    columns: list[str] = []
+    for r in rows:
+        columns.extend(k for k in r if k not in columns)
+    w = csv.DictWriter(buf, fieldnames=columns or ["run_id"])
+    w.writeheader()
+    w.writerows(rows)
+    return Response(buf.getvalue(), media_type="text/csv",
+                    headers={"Content-Disposition": f'attachment; filename="{kind}-results.csv"'})

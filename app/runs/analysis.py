@@ -1,0 +1,38 @@
+"""Analysis of a stored run by its kind: step metrics with strain, creep compliance and fits, DMA moduli.
+
+Runs on the recorder thread when a run ends and again on request (`POST /api/runs/{id}/analyze`);
+the result carries the analysis version so stored results can be told apart and redone.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..analysis import ANALYSIS_VERSION, AnalysisError, analyze_creep, analyze_dma, analyze_step
+from ..protocols import protocol_adapter
+from ..ticks import COL
+
+
+def analyze_run(kind: str, protocol: dict[str, Any], rows: NDArray[np.float64], sample: dict[str, Any],
+                kc_n_per_m: float) -> dict[str, Any]:
+    """The analysis of a run's rows, or {"error": ...} saying why there is none."""
+    out: dict[str, Any] = {"version": ANALYSIS_VERSION, "kind": kind, "kc_n_per_m": kc_n_per_m}
+    d, length = sample.get("diameter_m"), sample.get("length_m")
+    if not d or not length:
+        return {**out, "error": "the sample needs a diameter and a length for stress and moduli"}
+    if rows.shape[0] < 10:
+        return {**out, "error": "too few ticks stored to analyse"}
+    program = protocol_adapter.validate_python(protocol).program()
+    t, f, x = rows[:, COL["t_s"]], rows[:, COL["f_n"]], rows[:, COL["x_p_m"]]
+    geometry = {"diameter_m": float(d), "length_m": float(length), "kc_n_per_m": kc_n_per_m}
+    analyse = {"step": analyze_step, "creep": analyze_creep, "dma": analyze_dma}.get(kind)
+    if analyse is None:
+        return {**out, "error": f"no analysis for {kind} runs"}
+    try:
+        result = analyse(t, f, x, program, **geometry)  # type: ignore[operator]
+    except (AnalysisError, ValueError, np.linalg.LinAlgError) as exc:
+        return {**out, "error": str(exc)}
+    return {**out, **result.as_dict()}
