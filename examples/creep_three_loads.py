@@ -87,6 +87,8 @@ def compliance(data: RunData, protocol: CreepProtocol, diameter_m: float) -> tup
     area_m2 = math.pi * diameter_m**2 / 4
     stress_pa = float(np.mean(data.f_uN[hold])) * 1e-6 / area_m2
     # Strain is already dimensionless in the export (0.01 = 1 %), measured from the start of the run.
+    # A fibril lengthened for good by an earlier run starts the next one slack, and its strain then
+    # includes the slack the preload takes up: compare curves knowing their history (or re-measure L0).
     t = data.t_s[hold] - (protocol.preload_s + protocol.ramp_s / 2)
     return t, data.strain[hold] / stress_pa, stress_pa
 
