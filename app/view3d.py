@@ -114,6 +114,9 @@ class RigView:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._h: dict[str, Any] = {}
+        self._colour: tuple[int, int, int] | None = None
+        self.skip_unwatched = True
+        """Draw only while a browser (viser client) is connected."""
 
     # -- lifecycle -------------------------------------------------------------------------
     def start(self) -> None:
@@ -123,7 +126,6 @@ class RigView:
         self.server = viser.ViserServer(host=self.host, port=self.port, label="Fibril rig (live)", verbose=False)
         self.port = self.server.get_port()
         self._build(self.server)
-        self.update_once()
         self._thread = threading.Thread(target=self._run, name="fibril-view3d", daemon=True)
         self._thread.start()
 
@@ -192,10 +194,12 @@ class RigView:
                     length_um=self._length_um)
 
     def update_once(self) -> bool:
-        """Draw the newest tick if the ring moved since the last frame; returns whether it drew."""
+        """Draw the newest tick if the ring moved since the last frame and someone watches; returns whether it drew."""
         head = self.ring.head
         if head == self._seen_head or self.server is None:
             return False
+        if self.skip_unwatched and not self.server.get_clients():
+            return False  # nobody watches: no work at all (a client that connects gets the newest tick next frame)
         self._seen_head = head
         pose = self.read_pose()
         if pose is None:
@@ -216,7 +220,9 @@ class RigView:
         with self.server.atomic():
             h["fibril"].height = length
             h["fibril"].position = (0.0, 0.0, length / 2)
-            h["fibril"].color = strain_colour(p.strain)
+            colour = strain_colour(p.strain)
+            if colour != self._colour:
+                h["fibril"].color = self._colour = colour
             h["bead"].position = (0.0, 0.0, length)
             h["cantilever"].points = cantilever_points(length, drawn)
             h["piezo"].dimensions = (PIEZO_SIDE_UM, PIEZO_SIDE_UM, piezo_h)

@@ -51,6 +51,7 @@ def _free_port() -> int:
 
 def viser_client(url: str) -> None:
     """Read a viser server's websocket until SIGTERM; print messages and bytes received as JSON."""
+    import msgspec
     import viser
     from websockets.sync.client import connect
 
@@ -64,6 +65,11 @@ def viser_client(url: str) -> None:
     signal.signal(signal.SIGTERM, _term)
     with connect(url.replace("http://", "ws://"), subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
                  max_size=None, open_timeout=10) as ws:
+        # A browser reports its camera first; viser counts it as a client (and the view draws) from then on.
+        ws.send(msgspec.msgpack.encode({
+            "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [35.0, -95.0, 50.0], "fov": 1.3,
+            "near": 0.5, "far": 5000.0, "image_height": 720, "image_width": 1280, "look_at": [-28.0, 0.0, 26.0],
+            "up_direction": [0.0, 0.0, 1.0]}))
         print("connected", flush=True)
         while not stop:
             try:
@@ -104,7 +110,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pairs", type=int, default=4, help="pairs of runs (one with the view, one without)")
     ap.add_argument("--seconds", type=float, default=4.0, help="length of each run [s]")
-    ap.add_argument("--no-client", action="store_true", help="draw the view without a websocket client reading it")
+    ap.add_argument("--no-client", action="store_true", help="start the view but connect no client to it (it then draws nothing)")
     args = ap.parse_args()
     if not (1 <= args.pairs <= 50 and 0.5 <= args.seconds <= 120):
         ap.error("pairs must be 1..50 and seconds 0.5..120")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from array import array
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -17,7 +18,8 @@ import zstandard
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from app.view3d import CANTILEVER_UM, STRAIN_FULL_SCALE, cantilever_points, strain_colour
+from app.ticks import COL, NCOL, Ring
+from app.view3d import CANTILEVER_UM, STRAIN_FULL_SCALE, RigView, cantilever_points, strain_colour
 
 from conftest import ServerProcess, start_server, wait_status
 
@@ -55,6 +57,13 @@ def _decode(frame: bytes) -> list[dict[str, Any]]:
     return msgspec.msgpack.decode(inner)["messages"]  # type: ignore[no-any-return]
 
 
+CAMERA = msgspec.msgpack.encode({
+    "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [35.0, -95.0, 50.0], "fov": 1.3,
+    "near": 0.5, "far": 5000.0, "image_height": 480, "image_width": 640, "look_at": [-28.0, 0.0, 26.0],
+    "up_direction": [0.0, 0.0, 1.0],
+})
+
+
 class ViserReader(threading.Thread):
     """Reads a viser server like its browser client does; keeps (arrival time, message)."""
 
@@ -67,6 +76,7 @@ class ViserReader(threading.Thread):
 
     def run(self) -> None:
         with connect(self.url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None, open_timeout=10) as ws:  # type: ignore[list-item]
+            ws.send(CAMERA)  # a browser reports its camera first; viser counts it as a client from then on
             self.ready.set()
             while not self.stop.is_set():
                 try:
@@ -82,6 +92,41 @@ class ViserReader(threading.Thread):
     def updates(self, name: str, prop: str) -> list[tuple[float, Any]]:
         return [(t, m["updates"][prop]) for t, m in self.messages
                 if m["type"] == "SceneNodeUpdateMessage" and m["name"] == name and prop in m["updates"]]
+
+
+def _push(ring: Ring, k: int, force_n: float, strain: float) -> None:
+    row = np.zeros(NCOL)
+    row[COL["seq"]], row[COL["f_n"]], row[COL["strain"]], row[COL["x_p_m"]] = k, force_n, strain, 12e-6
+    ring.data[(ring.head % ring.capacity) * NCOL:(ring.head % ring.capacity + 1) * NCOL] = array("d", row.tolist())
+    ring.head += 1
+
+
+def test_view_draws_only_while_watched_and_from_the_newest_tick() -> None:
+    """No viser client: no drawing work at all; once a browser connects, the newest tick is drawn at ≤ 30 Hz."""
+    ring = Ring(100)
+    view = RigView(ring, port=0, length_m=lambda: 40e-6)
+    view.start()
+    try:
+        for k in range(20):
+            _push(ring, k, 0.2e-6, 0.01 * k)
+            time.sleep(0.01)
+        time.sleep(0.2)
+        assert view.frames == 0
+        reader = ViserReader(view.url)
+        reader.start()
+        assert reader.ready.wait(10)
+        deadline = time.monotonic() + 5
+        while view.frames == 0 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert view.frames >= 1 and view.pose is not None and view.pose.seq == 19
+        time.sleep(0.3)
+        reader.stop.set()
+        reader.join(5)
+        heights = [h for _, h in reader.updates("/rig/fibril", "height")]
+        assert heights and heights[-1] == pytest.approx(40.0 * (1 + 0.19))
+    finally:
+        view.stop()
+    view.stop()  # safe twice
 
 
 @pytest.fixture

@@ -3,6 +3,20 @@
 
 export const COLUMNS = ["t_s", "f_cmd_uN", "f_uN", "x_p_cmd_um", "x_p_um", "strain_pct", "x_ff_um", "x_fb_um", "f_cmp_uN", "late_us"];
 
+const FINE_US = 2000; // 1 µs bins below
+const COARSE_US = 100;
+const LATE_BINS = FINE_US + 1980; // up to 200 ms
+
+function lateBin(us) {
+  if (!(us > 0)) return 0;
+  if (us < FINE_US) return Math.floor(us);
+  return Math.min(LATE_BINS - 1, FINE_US + Math.floor((us - FINE_US) / COARSE_US));
+}
+
+function binLow(i) {
+  return i < FINE_US ? i : FINE_US + (i - FINE_US) * COARSE_US;
+}
+
 export class TickSeries {
   constructor(windowS = 10) {
     this.windowS = windowS; // 0 = the whole run
@@ -22,7 +36,7 @@ export class TickSeries {
     // Running lateness figures over every tick received in this run.
     this.lateMax = 0;
     this.lateOver = 0;
-    this.lateHist = new Uint32Array(2001); // 1 µs bins up to 2 ms, last bin = beyond
+    this.lateHist = new Uint32Array(LATE_BINS); // 1 µs bins up to 2 ms, then 100 µs bins up to 200 ms
   }
 
   get length() {
@@ -66,7 +80,7 @@ export class TickSeries {
       c.late_us[e + i] = late;
       if (late > this.lateMax) this.lateMax = late;
       if (late > periodUs) this.lateOver++;
-      this.lateHist[Math.min(2000, Math.max(0, Math.floor(late)))]++;
+      this.lateHist[lateBin(late)]++;
     }
     this.end = e + n;
     this.received += n;
@@ -102,7 +116,7 @@ export class TickSeries {
     return this.cols[col].subarray(this.start, this.end);
   }
 
-  /** Lateness percentile [µs] over the run so far (1 µs resolution). */
+  /** Lateness percentile [µs] over the run so far (1 µs resolution below 2 ms, 100 µs above; capped at 200 ms). */
   latePercentile(q) {
     const total = this.received;
     if (!total) return null;
@@ -110,8 +124,8 @@ export class TickSeries {
     let acc = 0;
     for (let i = 0; i < this.lateHist.length; i++) {
       acc += this.lateHist[i];
-      if (acc >= target) return i;
+      if (acc >= target) return binLow(i);
     }
-    return this.lateHist.length - 1;
+    return binLow(this.lateHist.length - 1);
   }
 }
