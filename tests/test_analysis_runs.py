@@ -81,3 +81,22 @@ def test_analyze_waits_for_the_end_of_a_run(realistic: ServerProcess) -> None:
         r = c.post(f"/api/runs/{run['id']}/analyze")
         assert r.status_code == 409 and "running" in r.json()["detail"]
         assert c.post("/api/runs/9999/analyze").status_code == 404
+
+
+def test_a_controller_known_to_go_unstable_on_the_sample_is_refused(server: ServerProcess) -> None:
+    with server.client() as c:
+        sid = _sample(c, "U-1", "mouse", 200)
+        step = {"kind": "step", "duration_s": 1.0, "step_at_s": 0.5}
+        # The MEC goes unstable once the fibril is a few times stiffer than its nominal (science notes §6):
+        # a 0.002 N/m nominal against 0.019–0.57 N/m for this fibril.
+        soft = {"kind": "2dof-mec", "nominal": {"kf_n_per_m": 0.002, "df_ns_per_m": 0.0003, "mf_kg": 6e-8}}
+        r = c.post("/api/runs", json={"sample_id": sid, "protocol": step, "controller": soft})
+        assert r.status_code == 422
+        detail = r.json()["detail"][0]
+        assert detail["loc"] == ["body", "controller"] and "unstable" in detail["msg"]
+        assert c.get("/api/runs").json() == []
+        # FB only (which uses no nominal) is fine with it, and so is the MEC with the paper's nominal.
+        for ok in ({**soft, "kind": "fb"}, {"kind": "2dof-mec"}):
+            r = c.post("/api/runs", json={"sample_id": sid, "protocol": step, "controller": ok})
+            assert r.status_code == 201, r.text
+            wait_status(c, r.json()["id"], {"completed"})
