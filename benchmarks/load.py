@@ -13,7 +13,7 @@ requests per second (a mix of reads and sample writes) until the run ends. Then 
     .venv/bin/python benchmarks/load.py --duration 10 --baseline --json artifacts/load.json
 
 Bounded: the run lasts `--duration` s, the load stops when it ends, the whole script gives up after
-`--duration` + 120 s. Exit status 0 only without errors and without lost ticks.
+`--duration` + 180 s (twice the duration with `--baseline`). Exit status 0 only without errors and without lost ticks.
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ def _is_loopback(url: str) -> bool:
     return host in ("localhost", "::1") or host.startswith("127.")
 
 
-def start_server(data_dir: Path, token: str | None) -> tuple[subprocess.Popen[bytes], str]:
+def start_server(data_dir: Path, token: str | None, watchdog_s: float | None = None) -> tuple[subprocess.Popen[bytes], str]:
     """A `fibril serve` on a free loopback port; returns the process and its URL once it answers."""
     port = _free_port()
     env = {**os.environ, "FIBRIL_DATA_DIR": str(data_dir), "FIBRIL_HOST": "127.0.0.1", "FIBRIL_PORT": str(port),
@@ -62,6 +62,8 @@ def start_server(data_dir: Path, token: str | None) -> tuple[subprocess.Popen[by
     env.pop("DATABASE_URL", None)
     if token:
         env["FIBRIL_API_TOKEN"] = token
+    if watchdog_s is not None:
+        env["FIBRIL_WATCHDOG_S"] = str(watchdog_s)
     data_dir.mkdir(parents=True, exist_ok=True)
     log = open(data_dir / "server.log", "wb")  # noqa: SIM115 — kept open for the server's lifetime
     proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve"], cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
@@ -90,6 +92,7 @@ class WsStats:
     gaps: int = 0
     continuous: bool = True
     next_seq: int = 0
+    saw_end: bool = False
     error: str | None = None
 
 
@@ -109,7 +112,10 @@ async def ws_client(url: str, headers: dict[str, str], run_id: asyncio.Future[in
     try:
         async with connect(url, max_size=None, open_timeout=20, additional_headers=headers) as ws:
             ready.set()
-            while not done.is_set():
+            give_up: float | None = None  # the client reads until its run's end event, at most 30 s past the run
+            while give_up is None or time.monotonic() < give_up:
+                if give_up is None and done.is_set():
+                    give_up = time.monotonic() + 30
                 try:
                     raw = await asyncio.wait_for(ws.recv(), 1.0)
                 except asyncio.TimeoutError:
@@ -128,6 +134,7 @@ async def ws_client(url: str, headers: dict[str, str], run_id: asyncio.Future[in
                 elif msg.get("type") == "gap" and msg.get("run_id") == rid:
                     stats.gaps += 1
                 elif msg.get("type") == "run" and msg.get("run_id") == rid and msg.get("event") in FINISHED:
+                    stats.saw_end = True
                     return
     except Exception as exc:  # noqa: BLE001 — reported, not raised
         stats.error = f"{type(exc).__name__}: {exc}"
@@ -192,8 +199,10 @@ async def one_run(url: str, token: str | None, duration_s: float, n_clients: int
     """One step run under load (rate 0 and 0 clients: a quiet baseline); returns the figures."""
     headers = {"Authorization": f"Bearer {token}"} if token else {}
     ws_url = url.replace("http://", "ws://") + "/ws/live"
-    limits = httpx.Limits(max_connections=32, max_keepalive_connections=32)
+    # Idle connections are dropped before uvicorn's 5 s keep-alive ends, so a request never races its close.
+    limits = httpx.Limits(max_connections=32, max_keepalive_connections=32, keepalive_expiry=2.0)
     async with httpx.AsyncClient(base_url=url, headers=headers, timeout=20, limits=limits) as client:
+        await _rearm_if_needed(client)
         samples = []
         for i in range(5):
             r = await client.post("/api/samples", json={"label": f"load-base-{time.time_ns()}-{i}", "length_um": 50.0,
@@ -226,7 +235,7 @@ async def one_run(url: str, token: str | None, duration_s: float, n_clients: int
         done.set()
         elapsed = await load if load else 0.0
         if ws_tasks:
-            await asyncio.wait(ws_tasks, timeout=15)
+            await asyncio.wait(ws_tasks, timeout=45)
 
         data = (await client.get(f"/api/runs/{run['id']}/data", params={"format": "json"})).json()
         seq = np.asarray(data["data"]["seq"], dtype=np.int64)
@@ -234,7 +243,7 @@ async def one_run(url: str, token: str | None, duration_s: float, n_clients: int
     timing = run.get("timing") or {}
     expected = int(run["expected_ticks"])
     return {
-        "run_id": run["id"], "status": run["status"], "failure_reason": run.get("failure_reason"),
+        "loadavg_1min": os.getloadavg()[0], "run_id": run["id"], "status": run["status"], "failure_reason": run.get("failure_reason"),
         "clients": n_clients, "rate_requested_per_s": rate, "duration_s": duration_s,
         "loop": {k: timing.get(k) for k in ("ticks", "lateness_p50_s", "lateness_p99_s", "lateness_p999_s",
                                             "lateness_max_s", "ticks_late_over_period")}
@@ -249,11 +258,28 @@ async def one_run(url: str, token: str | None, duration_s: float, n_clients: int
                "tick_frames_min": min((s.tick_frames for s in ws_stats), default=0),
                "ticks_min": min((s.ticks for s in ws_stats), default=0),
                "ticks_max": max((s.ticks for s in ws_stats), default=0),
+               "clients_saw_end": sum(1 for s in ws_stats if s.saw_end),
                "clients_with_gaps": sum(1 for s in ws_stats if s.gaps), "clients_discontinuous": sum(1 for s in ws_stats if not s.continuous),
                "errors": [s.error for s in ws_stats if s.error]},
-        "stored": {"expected_ticks": expected, "stored_ticks": int(run["stored_ticks"]), "exported_ticks": int(seq.size),
-                   "seq_continuous": bool(seq.size == expected and np.array_equal(seq, np.arange(expected)))},
+        # No tick lost: every tick the loop produced for the run is stored, in order (all expected ones if it completed).
+        "stored": {"expected_ticks": expected, "loop_ticks": timing.get("ticks"), "stored_ticks": int(run["stored_ticks"]),
+                   "exported_ticks": int(seq.size),
+                   "seq_continuous": bool(np.array_equal(seq, np.arange(seq.size))),
+                   "none_lost": bool(np.array_equal(seq, np.arange(seq.size)) and seq.size == int(run["stored_ticks"])
+                                     and (run["status"] != "completed" or seq.size == expected))},
     }
+
+
+async def _rearm_if_needed(client: httpx.AsyncClient) -> None:
+    """A previous run may have left the rig e-stopped or faulted (watchdog): re-arm it and wait until idle."""
+    state = (await client.get("/api/rig")).json()["rig"]["state"]
+    if state in ("estopped", "fault"):
+        (await client.post("/api/rig/rearm")).raise_for_status()
+    deadline = time.monotonic() + 10
+    while (await client.get("/api/rig")).json()["rig"]["state"] != "idle":
+        if time.monotonic() > deadline:
+            raise RuntimeError("the rig did not become idle")
+        await asyncio.sleep(0.05)
 
 
 def _print(label: str, r: dict[str, Any]) -> None:
@@ -262,7 +288,8 @@ def _print(label: str, r: dict[str, Any]) -> None:
     def us(v: float | None) -> str:
         return "—" if v is None else f"{v * 1e6:.0f} µs"
 
-    print(f"\n== {label}: run {r['run_id']} {r['status']} ({r['duration_s']:g} s, {r['clients']} ws clients, "
+    print(f"\n== {label}: machine load average {r['loadavg_1min']:.1f} on {os.cpu_count()} CPUs")
+    print(f"== run {r['run_id']} {r['status']} ({r['duration_s']:g} s, {r['clients']} ws clients, "
           f"{r['rate_requested_per_s']:g} req/s requested)" + (f": {r['failure_reason']}" if r["failure_reason"] else ""))
     print(f"loop     lateness p50 {us(loop['lateness_p50_s'])}  p99 {us(loop['lateness_p99_s'])}  "
           f"p99.9 {us(loop['lateness_p999_s'])}  max {us(loop['lateness_max_s'])}  "
@@ -277,9 +304,13 @@ def _print(label: str, r: dict[str, Any]) -> None:
     if r["clients"]:
         print(f"ws       frames per client {ws['frames_min']}–{ws['frames_max']} (tick frames ≥ {ws['tick_frames_min']}), "
               f"ticks per client {ws['ticks_min']}–{ws['ticks_max']}, clients with gaps {ws['clients_with_gaps']}, "
-              f"discontinuous {ws['clients_discontinuous']}, errors {len(ws['errors'])}")
-    print(f"stored   expected {st['expected_ticks']}, stored {st['stored_ticks']}, exported {st['exported_ticks']}, "
-          f"seq continuous {st['seq_continuous']}")
+              f"discontinuous {ws['clients_discontinuous']}, saw the run end {ws['clients_saw_end']}, errors {len(ws['errors'])}")
+    print(f"stored   expected {st['expected_ticks']}, loop produced {st['loop_ticks']}, stored {st['stored_ticks']}, "
+          f"exported {st['exported_ticks']}, seq continuous {st['seq_continuous']}, none lost {st['none_lost']}")
+
+
+def _too_long(*_: object) -> None:
+    raise TimeoutError("the benchmark took too long")
 
 
 def main() -> int:
@@ -291,21 +322,23 @@ def main() -> int:
     p.add_argument("--url", help="use this running console instead of starting one (loopback only)")
     p.add_argument("--token", help="API token of the console at --url")
     p.add_argument("--json", type=Path, help="also write the figures to this file")
+    p.add_argument("--keep", type=Path, help="keep the started console's data directory and log here")
+    p.add_argument("--watchdog-s", type=float, help="watchdog limit of the console started here [s] (default: the console's)")
     a = p.parse_args()
     if not (0 < a.duration <= 600 and 0 <= a.clients <= 200 and 0 <= a.rate <= 2000):
         p.error("keep it bounded: 0 < duration ≤ 600 s, clients ≤ 200, rate ≤ 2000/s")
     if a.url and not _is_loopback(a.url):
         p.error("the benchmark only loads a console on a loopback address")
 
-    signal.signal(signal.SIGALRM, lambda *_: (_ for _ in ()).throw(TimeoutError("benchmark took too long")))
-    signal.alarm(int((a.duration * (2 if a.baseline else 1)) + 120))
+    signal.signal(signal.SIGALRM, _too_long)
+    signal.alarm(int((a.duration * (2 if a.baseline else 1)) + 180))
     proc = None
     tmp = tempfile.TemporaryDirectory(prefix="fibril-load-")
     try:
         url, token = a.url, a.token
         if url is None:
             token = "load-benchmark-token"
-            proc, url = start_server(Path(tmp.name) / "data", token)
+            proc, url = start_server(a.keep or Path(tmp.name) / "data", token, a.watchdog_s)
         results: dict[str, Any] = {}
         if a.baseline:
             results["baseline"] = asyncio.run(one_run(url, token, a.duration, 0, 0.0))
@@ -316,9 +349,10 @@ def main() -> int:
             a.json.parent.mkdir(parents=True, exist_ok=True)
             a.json.write_text(json.dumps(results, indent=2))
         r = results["load"]
-        ok = (r["status"] == "completed" and r["rest"]["errors"] == 0 and not r["ws"]["errors"]
-              and r["stored"]["seq_continuous"] and r["stored"]["stored_ticks"] == r["stored"]["expected_ticks"])
-        print("\nresult: " + ("no errors, no lost ticks" if ok else "FAILED (see above)"))
+        ok = (r["status"] == "completed" and r["rest"]["errors"] == 0 and not r["ws"]["errors"] and r["stored"]["none_lost"])
+        print("\nresult: " + ("no errors, no lost ticks" if ok else
+                               f"run {r['status']}, REST errors {r['rest']['errors']}, websocket errors {len(r['ws']['errors'])}, "
+                               f"ticks lost: {not r['stored']['none_lost']}"))
         return 0 if ok else 1
     finally:
         signal.alarm(0)
