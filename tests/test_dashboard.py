@@ -154,7 +154,13 @@ def test_register_sample_run_a_step_and_find_it(tabs: Any, api: httpx.Client) ->
     page.fill("#search-label", "don-a")
     page.wait_for_selector(f'#samples-body tr[data-sample-id="{sample_id}"]')
 
+    # Edit it on its page.
     page.goto(f"{tab.base}/#/samples/{sample_id}")
+    page.wait_for_function("document.querySelector('#edit-sample-label')?.value === 'tendon-A1'")
+    page.fill("#edit-sample-notes", "glued at both ends, 21 °C")
+    page.click("#save-sample-btn")
+    page.wait_for_selector("#edit-sample .actions span:text('saved')")
+    assert api.get(f"/api/samples/{sample_id}").json()["notes"] == "glued at both ends, 21 °C"
     page.click("#run-sample-btn")
     page.wait_for_url(re.compile(r"#/live$"))
     _wait_form(page)
@@ -186,10 +192,12 @@ def test_register_sample_run_a_step_and_find_it(tabs: Any, api: httpx.Client) ->
     run = api.get(f"/api/runs/{run_id}").json()
     assert run["status"] == "completed" and run["sample_id"] == sample_id
     page.wait_for_selector("#live-results table")
-    # Every tick reached the tab unless a gap notice said otherwise.
-    missed_note = page.locator("#gap-notice")
-    if missed_note.is_hidden():
-        assert _count(page) == run["stored_ticks"] == run["expected_ticks"]
+    # Every tick reaches the tab (the last frame may come just after the "completed" event) unless a gap notice says otherwise.
+    assert run["stored_ticks"] == run["expected_ticks"] == 3000
+    page.wait_for_function("Number(document.querySelector('#live-received').dataset.count) >= 3000"
+                           " || !document.querySelector('#gap-notice').hidden", timeout=5000)
+    if page.locator("#gap-notice").is_hidden():
+        assert _count(page) == run["stored_ticks"]
     assert "completed" in page.text_content("#run-badge")
     lateness = page.text_content("#live-lateness")
     assert lateness.endswith("µs") and page.text_content("#live-late-ticks") == str(run["timing"]["ticks_late_over_period"])
@@ -261,6 +269,18 @@ def test_invalid_protocol_value_shows_the_server_message_by_the_field(tabs: Any,
     page.click("#start-btn")
     page.wait_for_function("document.querySelector('[data-error-for=\"step_at_s\"]').textContent.length > 0")
     assert "step_at_s must be before duration_s" in page.text_content('[data-error-for="step_at_s"]')
+    assert len(api.get("/api/runs").json()) == runs_before
+
+    # A list field (DMA frequencies): the form checks each value, the server names the one the loop cannot sample.
+    page.select_option("#protocol-kind", "dma")
+    page.fill("#p-dma-frequencies_hz", "1, 600")
+    page.click("#start-btn")
+    assert page.text_content('[data-error-for="frequencies_hz"]') == "value 2 (600) must be at most 500 Hz"
+    page.fill("#p-dma-frequencies_hz", "1, 60")
+    page.click("#start-btn")
+    page.wait_for_function("document.querySelector('[data-error-for=\"frequencies_hz\"]').textContent.includes('ticks')")
+    expected = api.post("/api/runs", json={"sample_id": sid, "protocol": {"kind": "dma", "frequencies_hz": [1, 60]}}).json()
+    assert page.text_content('[data-error-for="frequencies_hz"]') == f"value 2: {expected['detail'][0]['msg']}"
     assert len(api.get("/api/runs").json()) == runs_before
 
 
