@@ -17,7 +17,7 @@ from app.runs.state import RunStatus
 from app.settings import Settings
 from app.storage.models import Run, RunEvent, Sample
 from app.ticks import COL
-from controller import ControllerKind, ControllerSettings
+from controller import ControllerKind, ControllerSettings, PIGains
 from hardware import RigLimits
 from hardware.sim import SimulatedRig, TwinParams
 
@@ -227,3 +227,46 @@ def test_watchdog_fails_a_stalled_run_and_stops_the_rig(make_console) -> None:  
     c.manager.rearm()
     time.sleep(0.05)
     assert c.loop.state.value == "idle"
+
+
+@pytest.mark.parametrize("kind", list(ControllerKind))
+def test_rupture_is_detected_within_five_ticks_and_the_piezo_holds(make_console, kind: ControllerKind) -> None:  # type: ignore[no-untyped-def]
+    from app.protocols import RampProtocol
+    from hardware.sim import sample_twin_params
+
+    # A 100 nm fibril breaks at σ_f = 100 MPa, i.e. 0.785 µN: a ramp to 2 µN breaks it on the way.
+    rig = SimulatedRig(sample_twin_params(100e-9, 50e-6))
+    c = make_console(rig)
+    assert c.manager is not None and c.sessions is not None
+    with c.sessions() as s:
+        sample = Sample(label=f"R-{kind.value}", length_m=50e-6, diameter_m=100e-9)
+        s.add(sample)
+        s.commit()
+        sid = sample.id
+    # So soft a fibril (0.005–0.05 N/m) needs its own nominal for the feed-forward, and FB only needs
+    # stronger gains than the paper's (K_i·k ≈ 0.1 s⁻¹ here) to follow a ramp.
+    from controller.stability import sample_nominal
+
+    gains = PIGains(kp_m_per_n=3.0, ki_m_per_n_s=300.0) if kind is ControllerKind.FB else PIGains()
+    nominal = sample_nominal(100e-9, 50e-6, 300e6)
+    run_id = c.manager.start(sid, RampProtocol(start_uN=0.1, preload_s=0.5, rate_uN_per_s=1.0, end_uN=2.0), None,
+                             ControllerSettings(kind=kind, gains=gains, nominal=nominal))
+    run = _wait_end(c, run_id)
+    assert run.status == "completed" and run.outcome == "ruptured", run.failure_reason
+    plant = rig.plant
+    assert plant is not None and plant.ruptured  # type: ignore[attr-defined]
+    rows = _assert_ticks_complete(c, run)
+    rupture = run.results["rupture"]  # type: ignore[index]
+    # The twin's force drops to zero in the tick the fibril breaks; the console must notice within 5 ticks.
+    f = rows[:, COL["f_n"]]
+    peak = int(np.argmax(f))
+    break_tick = peak + int(np.argmax(f[peak:] < 0.2 * f[peak]))
+    detected_tick = rupture["seq"]
+    assert break_tick > 0 and 0 <= detected_tick - break_tick <= 5
+    assert rupture["force_n"] == pytest.approx(plant.rupture_force_n, rel=0.03)  # type: ignore[attr-defined]
+    assert rupture["strain"] == pytest.approx(plant.rupture_strain, rel=0.05)  # type: ignore[attr-defined]
+    # The run stopped at the rupture, well before the ramp's end, and the piezo held its last position.
+    assert rows.shape[0] == detected_tick + 1 < run.expected_ticks
+    assert rows[-1, COL["x_p_cmd_m"]] == rows[-2, COL["x_p_cmd_m"]]
+    time.sleep(0.2)
+    assert rig.true_position_m == pytest.approx(rows[-1, COL["x_p_cmd_m"]], abs=5e-9)
