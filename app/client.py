@@ -209,24 +209,24 @@ class Console:
     # -- console -----------------------------------------------------------------------------
     def health(self) -> dict[str, Any]:
         """GET /api/health."""
-        return self._get("/api/health")  # type: ignore[no-any-return]
+        return self._get("/api/health")
 
     def rig(self) -> dict[str, Any]:
         """Rig state, limits and the active run's progress (GET /api/rig)."""
-        return self._get("/api/rig")  # type: ignore[no-any-return]
+        return self._get("/api/rig")
 
     # -- samples -----------------------------------------------------------------------------
     def samples(self, label: str | None = None, species: str | None = None, tissue: str | None = None,
                 diameter_min_nm: float | None = None, diameter_max_nm: float | None = None,
                 has_run_kind: str | None = None, limit: int = 200, offset: int = 0) -> list[dict[str, Any]]:
         """Samples matching every filter given (`label` matches a part of the label, any case)."""
-        return self._get("/api/samples", dict(label=label, species=species, tissue=tissue,  # type: ignore[no-any-return]
+        return self._get("/api/samples", dict(label=label, species=species, tissue=tissue,
                                               diameter_min_nm=diameter_min_nm, diameter_max_nm=diameter_max_nm,
                                               has_run_kind=has_run_kind, limit=limit, offset=offset))
 
     def sample(self, sample: SampleRef) -> dict[str, Any]:
         """One sample with its runs; by id, label or dict (NotFoundError if there is none)."""
-        return self._get(f"/api/samples/{self.sample_id(sample)}")  # type: ignore[no-any-return]
+        return self._get(f"/api/samples/{self.sample_id(sample)}")
 
     def find_sample(self, label: str) -> dict[str, Any] | None:
         """The sample with exactly this label, or None."""
@@ -241,7 +241,7 @@ class Console:
         """Register a sample (ConflictError if the label exists)."""
         body = {k: v for k, v in dict(label=label, length_um=length_um, diameter_nm=diameter_nm, species=species,
                                       tissue=tissue, donor_age=donor_age, notes=notes).items() if v is not None}
-        return self._post("/api/samples", body)  # type: ignore[no-any-return]
+        return self._post("/api/samples", body)
 
     def get_or_create_sample(self, label: str, **fields_: Any) -> dict[str, Any]:
         """The sample labelled `label`, registered with `fields_` if it does not exist yet (an existing one is not changed)."""
@@ -266,12 +266,12 @@ class Console:
              limit: int = 200, offset: int = 0) -> list[dict[str, Any]]:
         """Runs, newest first, filtered by sample, kind and status."""
         sid = None if sample is None else self.sample_id(sample)
-        return self._get("/api/runs", dict(sample_id=sid, kind=kind, status=status,  # type: ignore[no-any-return]
+        return self._get("/api/runs", dict(sample_id=sid, kind=kind, status=status,
                                            limit=limit, offset=offset))
 
     def run(self, run_id: int) -> dict[str, Any]:
         """One run: snapshots, status, results (SI), key_results (display units), timing, events."""
-        return self._get(f"/api/runs/{int(run_id)}")  # type: ignore[no-any-return]
+        return self._get(f"/api/runs/{int(run_id)}")
 
     def start_run(self, sample: SampleRef, protocol: AnyProtocol | Mapping[str, Any],
                   controller: ControllerSettings | Mapping[str, Any] | None = None) -> dict[str, Any]:
@@ -279,11 +279,11 @@ class Console:
         body: dict[str, Any] = {"sample_id": self.sample_id(sample), "protocol": _dump(protocol)}
         if controller is not None:
             body["controller"] = _dump(controller)
-        return self._post("/api/runs", body)  # type: ignore[no-any-return]
+        return self._post("/api/runs", body)
 
     def abort_run(self, run_id: int) -> dict[str, Any]:
         """Abort the running run (ConflictError if it is not running)."""
-        return self._post(f"/api/runs/{int(run_id)}/abort")  # type: ignore[no-any-return]
+        return self._post(f"/api/runs/{int(run_id)}/abort")
 
     def wait_run(self, run_id: int, timeout_s: float | None = None, poll_s: float = 0.2) -> dict[str, Any]:
         """Poll until the run has ended (any status); WaitTimeout after `timeout_s` (default: its length + 60 s)."""
@@ -354,27 +354,27 @@ class Console:
             ctrl = controller or ControllerSettings()
             body = QueueCreate(items=[QueueItemCreate(sample_id=sid, protocol=p, controller=ctrl) for p in runs],
                                rest_s=rest_s, stop_on_failure=stop_on_failure, name=name)
-        return self._post("/api/queue", body.model_dump(mode="json", exclude_none=True))  # type: ignore[no-any-return]
+        return self._post("/api/queue", body.model_dump(mode="json", exclude_none=True))
 
     def queues(self, status: str | None = None) -> list[dict[str, Any]]:
         """Queues, filtered by status."""
-        return self._get("/api/queue", {"status": status})  # type: ignore[no-any-return]
+        return self._get("/api/queue", {"status": status})
 
     def queue(self, queue_id: int) -> dict[str, Any]:
         """One queue with its items (each with its run_id once started)."""
-        return self._get(f"/api/queue/{int(queue_id)}")  # type: ignore[no-any-return]
+        return self._get(f"/api/queue/{int(queue_id)}")
 
     def pause_queue(self, queue_id: int) -> dict[str, Any]:
         """Start no further run (the running one goes on)."""
-        return self._post(f"/api/queue/{int(queue_id)}/pause")  # type: ignore[no-any-return]
+        return self._post(f"/api/queue/{int(queue_id)}/pause")
 
     def resume_queue(self, queue_id: int) -> dict[str, Any]:
         """Carry on with the next pending run."""
-        return self._post(f"/api/queue/{int(queue_id)}/resume")  # type: ignore[no-any-return]
+        return self._post(f"/api/queue/{int(queue_id)}/resume")
 
     def cancel_queue(self, queue_id: int) -> dict[str, Any]:
         """Cancel the runs not started yet."""
-        return self._post(f"/api/queue/{int(queue_id)}/cancel")  # type: ignore[no-any-return]
+        return self._post(f"/api/queue/{int(queue_id)}/cancel")
 
     def wait_queue(self, queue_id: int, timeout_s: float | None = None, poll_s: float = 0.25,
                    on_change: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
@@ -434,7 +434,7 @@ class LiveStream:
         except ConnectionClosed as exc:
             reason = exc.rcvd.reason if exc.rcvd else ""
             raise ConsoleError(f"the live stream closed{': ' + reason if reason else ''}") from exc
-        return orjson.loads(msg)  # type: ignore[no-any-return]
+        return orjson.loads(msg)
 
     def __iter__(self) -> Iterator[dict[str, Any]]:
         while True:

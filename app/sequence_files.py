@@ -14,7 +14,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from .sequences import SequenceFile
+from .sequences import SequenceFile, SequenceItem
 
 YAML_SUFFIXES = (".yaml", ".yml")
 SCHEMA_KEY = "$schema"
@@ -135,7 +135,7 @@ def parse_sequence(text: str, name: str = "<sequence>", yaml_syntax: bool = Fals
             protocol = protocol_adapter.validate_python(data)
         except ValidationError as exc:
             raise SequenceFileError(name, validation_problems(exc, data, text)) from None
-        return SequenceFile(runs=[{"protocol": protocol}])  # type: ignore[list-item]
+        return SequenceFile(runs=[SequenceItem(protocol=protocol)])
     try:
         return SequenceFile.model_validate(data)
     except ValidationError as exc:

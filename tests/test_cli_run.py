@@ -22,11 +22,11 @@ import pytest
 from conftest import ROOT, ServerProcess, start_server
 
 REST_S = 0.5
-STEP = {"kind": "step", "preload_uN": 0.1, "step_uN": 0.4, "step_at_s": 0.3, "duration_s": 1.0}
-CREEP = {"kind": "creep", "preload_uN": 0.1, "preload_s": 0.2, "hold_uN": 1.0, "ramp_s": 0.05, "hold_s": 0.75}
+STEP: dict[str, Any] = {"kind": "step", "preload_uN": 0.1, "step_uN": 0.4, "step_at_s": 0.3, "duration_s": 1.0}
+CREEP: dict[str, Any] = {"kind": "creep", "preload_uN": 0.1, "preload_s": 0.2, "hold_uN": 1.0, "ramp_s": 0.05, "hold_s": 0.75}
 # On the twin a 0.5 µN step strains a 50 µm fibril by about 3 %: a 1 % strain limit is hit during the run.
-STRAIN_LIMITED = {**STEP, "strain_limit_pct": 1.0}
-LONG_CREEP = {**CREEP, "preload_s": 0.5, "hold_s": 20.0}
+STRAIN_LIMITED: dict[str, Any] = {**STEP, "strain_limit_pct": 1.0}
+LONG_CREEP: dict[str, Any] = {**CREEP, "preload_s": 0.5, "hold_s": 20.0}
 # No 3D view; a loose watchdog so a busy test machine does not fault the rig (loop timing is tested elsewhere).
 SERVER_ENV = {"FIBRIL_VISER_ENABLED": "false", "FIBRIL_WATCHDOG_S": "1.0"}
 
@@ -77,7 +77,7 @@ def counts(srv: ServerProcess) -> tuple[int, int]:
 
 def latest_queue(srv: ServerProcess) -> dict[str, Any]:
     with srv.client() as c:
-        return c.get("/api/queue").json()[0]  # type: ignore[no-any-return]
+        return c.get("/api/queue").json()[0]
 
 
 def wait_queue_over(srv: ServerProcess, qid: int, timeout: float = 60) -> dict[str, Any]:
@@ -86,7 +86,7 @@ def wait_queue_over(srv: ServerProcess, qid: int, timeout: float = 60) -> dict[s
         while time.monotonic() < deadline:
             q = c.get(f"/api/queue/{qid}").json()
             if q["status"] in ("completed", "cancelled", "failed"):
-                return q  # type: ignore[no-any-return]
+                return q
             time.sleep(0.1)
     raise AssertionError(f"queue {qid} still {q['status']}")
 
@@ -97,7 +97,7 @@ def wait_running_run(srv: ServerProcess, timeout: float = 60) -> dict[str, Any]:
         while time.monotonic() < deadline:
             runs = c.get("/api/runs", params={"status": "running"}).json()
             if runs:
-                return runs[0]  # type: ignore[no-any-return]
+                return runs[0]
             time.sleep(0.05)
     raise AssertionError("no run started")
 
@@ -192,7 +192,14 @@ def test_check_validates_without_starting(srv: ServerProcess, tmp_path: Path, ca
     yaml_text = "rest_s: 0.5\nruns:\n  - protocol: {kind: step, step_at_s: 0.3, duration_s: 1.0}\n"
     code, out, err = fibril_here(srv, capsys, "run", "--check", "--sample", "fibril-A",
                                  str(write(tmp_path, yaml_text, "seq.yaml")))
-    assert code == 0 and "1 runs, valid; samples found" in out, out + err
+    assert code == 0 and "1 run, valid; samples found" in out, out + err
+    one_protocol = write(tmp_path, {"kind": "creep", "hold_uN": 2.0, "hold_s": 5}, "creep.json")
+    code, out, err = fibril_here(srv, capsys, "run", "--check", "--sample", "fibril-A", str(one_protocol))
+    assert code == 0 and "1 run, valid" in out, out + err
+    bad_creep = write(tmp_path, {"kind": "creep", "hold_s": -5}, "bad-creep.json")
+    code, _, err = fibril_here(srv, capsys, "run", "--check", "--sample", "fibril-A", str(bad_creep))
+    line = _where(bad_creep.read_text(), '"hold_s"')[0]
+    assert code == 2 and f"hold_s (line {line}): Input should be greater than 0 (got -5)" in err, err
     bad = "runs:\n  - protocol:\n      kind: step\n      duration_s: 0\n"
     code, _, err = fibril_here(srv, capsys, "run", "--check", "--sample", "fibril-A", str(write(tmp_path, bad, "bad.yaml")))
     assert code == 2 and "runs[0].protocol.duration_s (line 4)" in err, err

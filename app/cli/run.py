@@ -27,7 +27,7 @@ POLL_S = 1.0  # the queue is read over HTTP this often, whatever the live stream
 ITEM_OVER = frozenset({"completed", "aborted", "failed", "interrupted", "cancelled"})
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "run", help="run a sequence (or protocol) file as a queue on a console, with live progress",
         description="Validate a sequence file, queue its runs on the console and follow them live. Exit code 0 when "
@@ -62,11 +62,11 @@ def _submit(args: argparse.Namespace, con: Console, sequence: SequenceFile) -> i
         body = con.queue_body(sequence, args.sample, args.name or args.file.name)
     except ConsoleError as exc:
         if args.check and exc.status_code is None:
-            print(f"{args.file}: {len(sequence.runs)} runs, valid (sample labels not checked: {exc.message})")
+            print(f"{args.file}: {_runs(len(sequence.runs))}, valid (sample labels not checked: {exc.message})")
             return EXIT_OK
         return _remote.fail(f"{_items_as_runs(exc.message)}\nnothing was started", EXIT_REFUSED)
     if args.check:
-        print(f"{args.file}: {len(sequence.runs)} runs, valid; samples found on {con.url}")
+        print(f"{args.file}: {_runs(len(sequence.runs))}, valid; samples found on {con.url}")
         return EXIT_OK
     follow = not args.detach
     stream: LiveStream | None = None
@@ -82,12 +82,16 @@ def _submit(args: argparse.Namespace, con: Console, sequence: SequenceFile) -> i
             stream.close()
         msg = _items_as_runs(exc.message) if isinstance(exc, InvalidRequest) else exc.message
         return _remote.fail(f"{msg}\nnothing was started", EXIT_REFUSED)
-    print(f"queue {queue['id']} ({queue['name']}): {len(queue['items'])} runs, rest {queue['rest_s']:g} s, "
+    print(f"queue {queue['id']} ({queue['name']}): {_runs(len(queue['items']))}, rest {queue['rest_s']:g} s, "
           f"{'stops' if queue['stop_on_failure'] else 'goes on'} after a failure", flush=True)
     if not follow:
         print(f"detached; follow it in the dashboard or with `fibril runs` (queue {queue['id']})")
         return EXIT_DETACHED
     return Follower(con, queue, stream, sys.stdout, sys.stdin).follow()
+
+
+def _runs(n: int) -> str:
+    return f"{n} run" if n == 1 else f"{n} runs"
 
 
 def _items_as_runs(message: str) -> str:

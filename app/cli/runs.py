@@ -22,7 +22,7 @@ TABLE_COLUMNS = (("id", "id"), ("sample_label", "sample"), ("kind", "kind"), ("s
                  ("failure_reason", "reason"))
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("runs", help="list runs (the filters of GET /api/runs), newest first",
                        description="List the console's runs with their key results, newest first.")
     p.add_argument("--sample", metavar="LABEL|ID", help="runs of this sample (its exact label, or its id)")

@@ -16,7 +16,7 @@ TABLE_COLUMNS = (("id", "id"), ("label", "label"), ("species", "species"), ("tis
                  ("donor_age", "age"), ("diameter_nm", "diameter_nm"), ("length_um", "length_um"), ("run_count", "runs"))
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("samples", help="list samples (the filters of GET /api/samples)",
                        description="List the console's samples. Filters combine (all must match).")
     p.add_argument("--label", help="label contains this text (any case)")

@@ -62,7 +62,7 @@ def write_all(directory: Path) -> list[Path]:
     return out
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("schema", help="print the JSON Schema of protocol or sequence files (for editors and validators)")
     p.add_argument("name", nargs="?", choices=NAMES, help="which schema to print")
     p.add_argument("--write", type=Path, metavar="DIR",
