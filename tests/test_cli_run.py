@@ -291,3 +291,36 @@ def test_a_run_aborted_through_the_api_makes_fibril_run_exit_nonzero(srv: Server
     # Without stop_on_failure the queue goes on after the abort; the exit code still reports it.
     assert q["status"] == "completed" and [i["status"] for i in q["items"]] == ["aborted", "completed"]
     assert f"run {run['id']} creep aborted" in out and "aborted by the operator" in out
+
+
+def test_fibril_run_rides_out_a_console_restart(tmp_path: Path) -> None:
+    """The console dies mid-run and comes back: fibril run says so, follows the resumed queue, reports the interruption."""
+    data = tmp_path / "data"
+    first = start_server(data, SERVER_ENV)
+    second: ServerProcess | None = None
+    with first.client() as c:
+        assert c.post("/api/samples", json={"label": "fibril-R", "length_um": 50.0}).status_code == 201
+    seq = write(tmp_path, {"rest_s": REST_S, "stop_on_failure": False,
+                           "runs": [{"protocol": {**CREEP, "hold_s": 10.0}}, {"protocol": STEP}]})
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "run", "--sample", "fibril-R", str(seq)], cwd=ROOT,
+                            env=_env(first), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        wait_running_run(first)
+        first.stop(signal.SIGKILL)
+        second = start_server(data, SERVER_ENV, port=first.port)
+        with second.client() as c:
+            q = c.get("/api/queue").json()[0]
+            assert q["status"] == "paused" and [i["status"] for i in q["items"]] == ["interrupted", "pending"]
+            assert c.post(f"/api/queue/{q['id']}/resume").status_code == 200
+        out, err = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        first.stop()
+        if second is not None:
+            second.stop()
+    assert proc.returncode == 1, out + err  # one run was interrupted
+    assert "still trying" in out and "the console answers again" in out
+    assert re.search(r"\[1/2\] run \d+ creep interrupted", out) and re.search(r"\[2/2\] run \d+ step completed", out), out
+    assert "1 interrupted, 1 completed" in out

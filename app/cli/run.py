@@ -24,6 +24,7 @@ if TYPE_CHECKING:
 
 EXIT_OK, EXIT_RUN_FAILED, EXIT_REFUSED, EXIT_DETACHED = 0, 1, 2, 3
 POLL_S = 1.0  # the queue is read over HTTP this often, whatever the live stream says (frames can be skipped)
+RECONNECT_S = 5.0  # a lost live stream is reopened this often
 ITEM_OVER = frozenset({"completed", "aborted", "failed", "interrupted", "cancelled"})
 
 
@@ -113,6 +114,8 @@ class Follower:
         self.view.set_items(queue["items"])
         self.reported: set[int] = set()
         self._next_poll = 0.0
+        self._reconnect_at = 0.0
+        self._unreachable = False
 
     def follow(self) -> int:
         """Follow until the queue ends (its exit code) or the operator detaches."""
@@ -139,8 +142,11 @@ class Follower:
             except ConsoleError as exc:
                 self.view.say(f"{exc.message}; following by polling")
                 self.stream = None
+                self._reconnect_at = time.monotonic() + RECONNECT_S
         else:
             time.sleep(0.2)
+            if time.monotonic() >= self._reconnect_at and not self._unreachable:
+                self._reconnect()
         poll_now = False
         if msg is not None:
             kind = msg.get("type")
@@ -164,8 +170,14 @@ class Follower:
         try:
             self.queue = self.con.queue(self.qid)
         except ConsoleError as exc:
-            self.view.say(f"cannot read queue {self.qid}: {exc.message}")
+            if not self._unreachable:  # say it once, not every second while the console is away
+                self.view.say(f"cannot read queue {self.qid}: {exc.message}; still trying")
+            self._unreachable = True
             return
+        if self._unreachable:
+            self._unreachable = False
+            self.view.say(f"the console answers again; queue {self.qid} is {self.queue['status']}"
+                          + (f" ({self.queue['reason']})" if self.queue.get("reason") else ""))
         for item in sorted(self.queue["items"], key=lambda i: i["position"]):
             pos, status, rid = item["position"], item["status"], item.get("run_id")
             if rid is not None and status == "running":
@@ -182,6 +194,13 @@ class Follower:
                         continue  # the queue saw the end first; the run's record follows within a cycle
                 self.view.ended(pos, run, status if run is None else run["status"], item.get("error"))
                 self.reported.add(pos)
+
+    def _reconnect(self) -> None:
+        self._reconnect_at = time.monotonic() + RECONNECT_S
+        try:
+            self.stream = self.con.live(open_timeout_s=2.0)
+        except ConsoleError:
+            self.stream = None
 
     def _started(self, pos: int, run_id: int) -> None:
         line = self.view.lines[pos]
