@@ -15,6 +15,7 @@ from hardware.sim import SimulatedRig, TwinParams
 from . import calibrations
 from .live import Hub
 from .rt.loop import LoopThread, configure_interpreter
+from .rt.priority import raise_process_priority
 from .rt.watchdog import Watchdog
 from .runs.manager import RunManager, SafetyDefaults
 from .runs.queue import QueueRunner
@@ -69,6 +70,7 @@ class Console:
         self.manager: RunManager | None = None
         self.hub = Hub(self.ring, self.state, settings.ws_frame_hz, settings.ws_client_queue)
         self.interrupted_runs: list[int] = []
+        self.process_priority: dict[str, Any] = {"requested": False, "granted": False, "detail": "not requested"}
         self.view: RigView | None = None
 
     @property
@@ -89,6 +91,8 @@ class Console:
     def start(self) -> None:
         """Migrate the database, open the rig, start the loop and the recorder."""
         configure_interpreter()
+        if self.settings.realtime_priority:
+            self.process_priority = raise_process_priority(self.settings.console_priority)
         self.start_storage()
         assert self.sessions is not None
         if self._rig is None:
@@ -102,6 +106,7 @@ class Console:
                                 retract_m_per_s=st.retract_um_per_s * 1e-6, stuck_ticks=st.stuck_ticks)
         self.manager = RunManager(self.sessions, self.rig, self.loop, self.ring, self.hub.publish,
                                   st.writer_interval_s, safety, st.rig_name)
+        self.manager.process_priority = self.process_priority
         self.interrupted_runs = self.manager.recover()
         self.queue = QueueRunner(self.sessions, self.manager, self.hub.publish, safety.retract_m_per_s)
         self.queue.recover()

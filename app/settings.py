@@ -57,6 +57,8 @@ class Settings(BaseSettings):
     writer_interval_s: float = Field(0.1, gt=0, le=0.2, description="how often ticks are flushed to the database [s]")
     ring_seconds: float = Field(120.0, ge=10, le=3600, description="ring buffer length [s of ticks]")
     realtime_priority: bool = Field(True, description="ask for SCHED_FIFO for the loop thread")
+    console_priority: int = Field(5, ge=0, le=98, description="SCHED_FIFO priority of the console's other threads, below "
+                                                        "the loop's (0 = ordinary scheduling); see app/rt/priority.py")
     viser_enabled: bool = Field(True, description="serve the live 3D rig view")
     viser_host: str = Field("127.0.0.1", description="address the 3D view binds")
     viser_port: int = Field(8081, ge=0, le=65535, description="port of the 3D view (0 = any free port)")

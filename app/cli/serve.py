@@ -54,7 +54,7 @@ def serve(args: argparse.Namespace) -> int:
     app = create_app(settings)
     print(f"fibril console on http://{settings.host}:{settings.port}/ (database {settings.resolved_database_url})", flush=True)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level="info", ws="websockets-sansio",
-                timeout_graceful_shutdown=3)
+                ws_per_message_deflate=False, timeout_graceful_shutdown=3)
     return 0
 
 

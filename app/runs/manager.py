@@ -88,6 +88,8 @@ class RunManager:
         rig_name: str = "twin",
     ) -> None:
         self.rig_name = rig_name
+        self.process_priority: dict[str, Any] = {"requested": False, "granted": False, "detail": "not requested"}
+        """How the console's other threads are scheduled (set by the console)."""
         self.safety = safety or SafetyDefaults()
         self.sessions = sessions
         self.rig = rig
@@ -329,6 +331,7 @@ class RunManager:
             results["stop"] = data
         timing = timing_figures(rows, self.rig.period_s)
         timing["priority"] = dict(self.loop.priority)
+        timing["console_priority"] = dict(self.process_priority)
         with self.sessions() as s:
             run = s.get(Run, active.run_id)
             assert run is not None

@@ -64,6 +64,7 @@ class QueueRunner:
         self.poll_s = poll_s
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self._wake = threading.Event()
         self._rest_until = 0.0
         self._retract_sent = False
         self._summary: dict[str, Any] | None = None
@@ -86,6 +87,7 @@ class QueueRunner:
 
     def shutdown(self) -> None:
         self._stop.set()
+        self._wake.set()
         if self._thread.is_alive():
             self._thread.join(2.0)
 
@@ -120,6 +122,7 @@ class QueueRunner:
             s.commit()
             qid = q.id
         self.publish({"type": "queue", "event": "created", "queue_id": qid})
+        self.wake()
         return qid
 
     def _get(self, s: Session, queue_id: int) -> RunQueue:
@@ -139,6 +142,7 @@ class QueueRunner:
             if self.manager.held_by == queue_id:
                 self.manager.held_by = None
         self.publish({"type": "queue", "event": "paused", "queue_id": queue_id})
+        self.wake()
 
     def resume(self, queue_id: int) -> None:
         with self._lock, self.sessions() as s:
@@ -152,6 +156,7 @@ class QueueRunner:
             q.reason = None
             s.commit()
         self.publish({"type": "queue", "event": "resumed", "queue_id": queue_id})
+        self.wake()
 
     def cancel(self, queue_id: int) -> None:
         """Cancel a queue: its running run is aborted, its pending items are cancelled."""
@@ -176,6 +181,7 @@ class QueueRunner:
                 except Conflict:
                     pass
         self.publish({"type": "queue", "event": "cancelled", "queue_id": queue_id})
+        self.wake()
 
     def state(self) -> dict[str, Any] | None:
         """The open queue (pending, running or paused) as of the last cycle, for the live view."""
@@ -193,13 +199,29 @@ class QueueRunner:
 
     # -- the thread ------------------------------------------------------------------------
     def _run(self) -> None:
-        while not self._stop.wait(self.poll_s):
+        # Poll while a queue is open or one of its runs is still going; otherwise sleep until told.
+        while not self._stop.is_set():
+            busy = True
             try:
                 with self._lock:
                     self._step()
                 self._summary = self._compute_summary()
+                busy = self._summary is not None or self._running_items()
             except Exception:  # noqa: BLE001 — the queue thread must outlive one bad cycle
                 log.exception("queue cycle failed")
+            if busy:
+                self._stop.wait(self.poll_s)
+            else:
+                self._wake.wait(1.0)
+                self._wake.clear()
+
+    def _running_items(self) -> bool:
+        with self.sessions() as s:
+            return s.scalar(select(QueueItem.id).where(QueueItem.status == "running").limit(1)) is not None
+
+    def wake(self) -> None:
+        """Look at the queues now (after a change made through the API)."""
+        self._wake.set()
 
     def _sync_items(self, s: Session) -> None:
         """Runs of paused or cancelled queues still end: record how (a paused queue also stops on failure)."""
