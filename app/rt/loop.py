@@ -47,7 +47,9 @@ class StartRun:
     """Start a prepared test (built off the loop thread).
 
     After a limit the rig holds (`on_limit="hold"`) or moves back to the test's start position
-    at `retract_m_per_s` (`"retract"`).
+    at `retract_m_per_s` (`"retract"`): the fibril is then at the force it started with, or
+    slack if it lengthened plastically. (Stopping at the first zero-force reading instead would
+    leave a viscoelastic fibril to pull the force back up as it relaxes.)
     """
 
     run_id: int
