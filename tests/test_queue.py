@@ -73,6 +73,11 @@ def test_three_runs_complete_in_order_with_rests_and_the_rig_is_held(server: Ser
             assert _t(b["started_at"]) - _t(a["ended_at"]) >= 0.6
         for run in runs:
             assert _ticks_complete(c, run["id"]) == 1000
+        # After the last run too the fibril is unloaded (the last step held 0.3 µN). The paper's linear
+        # fibril, lengthened by its plastic extension (eq. 19), even pushes a little at the start position.
+        time.sleep(1.0)
+        rig = c.get("/api/rig").json()["rig"]
+        assert rig["state"] == "idle" and rig["force_uN"] < 0.05
         # The queue let go of the rig.
         assert c.post("/api/runs", json={"sample_id": sid, "protocol": STEP}).status_code == 201
 
@@ -101,8 +106,8 @@ def test_cancel_aborts_the_running_run_keeps_its_ticks_and_cancels_the_rest(serv
         time.sleep(0.8)
         q = c.post(f"/api/queue/{qid}/cancel").json()
         assert q["status"] == "cancelled"
-        assert [i["status"] for i in q["items"]][1:] == ["cancelled", "cancelled"]
-        q = _wait_item(c, qid, 0, {"aborted"})
+        # The answer already shows the aborted run, not a stale "running".
+        assert [i["status"] for i in q["items"]] == ["aborted", "cancelled", "cancelled"]
         run = c.get(f"/api/runs/{q['items'][0]['run_id']}").json()
         assert run["status"] == "aborted" and "cancelled" in run["failure_reason"]
         assert 500 < _ticks_complete(c, run["id"]) < 10_000

@@ -1,7 +1,7 @@
 """The run queue: starts queued runs one after the other whenever the rig is idle.
 
-A queue runs its items in order. Between two runs the piezo returns to the previous run's
-start position at the console's retract rate (unloading the fibril), then the queue rests
+A queue runs its items in order. After each run the piezo returns to that run's start position
+at the console's retract rate (unloading the fibril); between runs the queue then rests
 `rest_s` before the next start. While a queue is running it holds the rig: a run started by
 hand gets 409. A paused queue lets its current run finish and starts nothing new (and holds
 nothing). On a restart of the console a queue that was running is paused, the run it had
@@ -180,6 +180,10 @@ class QueueRunner:
                     self.manager.abort(item.run_id, f"queue {queue_id} was cancelled")
                 except Conflict:
                     pass
+                # Answer with the aborted run's final state, not a stale "running".
+                self.manager.wait_idle(2.0)
+                with self._lock, self.sessions() as s:
+                    self._sync_items(s)
         self.publish({"type": "queue", "event": "cancelled", "queue_id": queue_id})
         self.wake()
 
@@ -310,10 +314,18 @@ class QueueRunner:
             self._close(q, s, QueueStatus.FAILED, "a run did not complete and the queue stops on failure")
             return
         if not any(i.status == "pending" for i in q.items):
+            self._unload()
             self._close(q, s, QueueStatus.COMPLETED, None)
             return
         self._rest_until = float("inf")  # set once the piezo is back at the start position
         self._retract_sent = False
+
+    def _unload(self) -> None:
+        """Back to the last run's start position at the retract rate (the fibril unloaded)."""
+        target = self.manager.last_start_position_m
+        loop = self.manager.loop
+        if target is not None and loop.state is RigState.IDLE and self.manager.active_run_id is None:
+            loop.submit(Retract(target, self.retract_m_per_s))
 
     def _ready_for_next(self, q: RunQueue) -> bool:
         loop = self.manager.loop
@@ -322,9 +334,7 @@ class QueueRunner:
         if self._rest_until == 0.0:
             return loop.state is RigState.IDLE
         if not self._retract_sent:
-            target = self.manager.last_start_position_m
-            if target is not None and loop.state is RigState.IDLE:
-                loop.submit(Retract(target, self.retract_m_per_s))
+            self._unload()
             self._retract_sent = True
             return False
         if loop.state is RigState.RETRACTING or loop.commands:
