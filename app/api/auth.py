@@ -39,7 +39,7 @@ WS_POLICY_VIOLATION = 1008
 def _header(scope: Scope, name: bytes) -> str | None:
     for k, v in scope.get("headers", ()):
         if k == name:
-            return v.decode("latin-1")  # type: ignore[no-any-return]
+            return str(v.decode("latin-1"))
     return None
 
 

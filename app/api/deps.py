@@ -13,7 +13,8 @@ from ..runs.manager import RunManager
 
 
 def get_console(request: Request) -> Console:
-    return request.app.state.console  # type: ignore[no-any-return]
+    console: Console = request.app.state.console
+    return console
 
 
 ConsoleDep = Annotated[Console, Depends(get_console)]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import io
 from collections.abc import Iterator
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import orjson
@@ -132,9 +132,9 @@ def run_data(
     names = [c[0] for c in EXPORT_COLUMNS]
     table = np.column_stack([rows[:, COL[c]] * k for _, c, k in EXPORT_COLUMNS]) if rows.size else np.empty((0, len(names)))
     if format == "json":
-        doc = {"run_id": run.id, "status": run.status, "n": int(rows.shape[0]), "columns": names,
-               "data": {n: np.ascontiguousarray(table[:, i]) for i, n in enumerate(names)}}
-        doc["data"]["seq"] = table[:, 0].astype(np.int64)
+        data: dict[str, Any] = {n: np.ascontiguousarray(table[:, i]) for i, n in enumerate(names)}
+        data["seq"] = table[:, 0].astype(np.int64)
+        doc = {"run_id": run.id, "status": run.status, "n": int(rows.shape[0]), "columns": names, "data": data}
         return Response(orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY), media_type="application/json")
 
     def csv_lines() -> Iterator[bytes]:

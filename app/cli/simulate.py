@@ -26,7 +26,7 @@ from ..simulation import (
 _CHOICES = [k.value for k in ControllerKind] + ["all"]
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "simulate",
         help="simulate a force step on the twin with the paper's controllers",
