@@ -172,6 +172,13 @@ def main() -> int:
     print("per run, max lateness µs / late ticks:")
     for cond in ("without view", "with view"):
         print(f"  {cond:<14}" + "  ".join(f"{x.max() * 1e6:.0f}/{np.count_nonzero(x > period)}" for x in late[cond]))
+    # Paired difference (runs of one pair share the machine's load of that moment).
+    diff = np.array([np.count_nonzero(w > period) - np.count_nonzero(wo > period)
+                     for w, wo in zip(late["with view"], late["without view"])], dtype=float)
+    if diff.size >= 2:
+        half = 2 * diff.std(ddof=1) / np.sqrt(diff.size)
+        print(f"late ticks per run, with minus without view: {diff.mean():+.1f} ± {half:.1f} (mean ± 2 standard errors, "
+              f"{diff.size} pairs)")
     rate = [v["frames"] / v["wall_s"] for v in view_stats if v["wall_s"] > 0]
     print(f"view: {np.mean(rate):.1f} frames/s drawn (limit 30)" if rate else "view: no frames")
     if client_stats:
