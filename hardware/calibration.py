@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
+import unicodedata
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 
 class CalibrationError(ValueError):
@@ -45,11 +46,25 @@ class Calibration(BaseModel):
     travel_max_m: float = Field(100e-6, description="highest calibrated piezo position [m]")
     notes: str = Field("", max_length=2000, description="free text: sensor serials, who calibrated")
 
+    @field_validator("rig_name", "kc_method", "notes")
+    @classmethod
+    def _printable(cls, v: str, info: object) -> str:
+        # Databases refuse some control characters (PostgreSQL: NUL); line breaks are fine in notes.
+        allowed = "\t\n\r" if getattr(info, "field_name", "") == "notes" else ""
+        for ch in v:
+            if ch not in allowed and unicodedata.category(ch) == "Cc":
+                raise ValueError(f"must not contain control characters (found U+{ord(ch):04X})")
+        return v
+
     @model_validator(mode="after")
     def _check(self) -> Calibration:
         _nonzero(self.force_sensitivity_n_per_v, "force_sensitivity_n_per_v")
         _nonzero(self.piezo_command_scale_m_per_v, "piezo_command_scale_m_per_v")
         _nonzero(self.piezo_monitor_scale_m_per_v, "piezo_monitor_scale_m_per_v")
+        for name in ("kc_uncertainty_n_per_m", "force_offset_v", "piezo_command_offset_v", "piezo_monitor_offset_v",
+                     "travel_min_m", "travel_max_m"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} must be finite")
         if not self.travel_min_m < self.travel_max_m:
             raise ValueError(f"calibrated travel is empty: {self.travel_min_m} m .. {self.travel_max_m} m")
         if self.kc_uncertainty_n_per_m >= self.kc_n_per_m:

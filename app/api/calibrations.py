@@ -2,20 +2,25 @@
 
 from __future__ import annotations
 
-from datetime import date, datetime
+from datetime import date
 from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, Query, status
-from pydantic import BaseModel
+from fastapi import APIRouter, HTTPException, Path, Query, status
+from pydantic import AfterValidator, BaseModel
 from sqlalchemy import select
 
 from hardware import Calibration
 
 from .. import calibrations
 from ..storage.models import CalibrationRecord
+from ..text import single_line
 from .deps import SessionDep
+from .problems import DB_ID_MAX, responses
+from .schemas import UtcDatetime
 
 router = APIRouter(prefix="/api/calibrations", tags=["calibrations"])
+
+CalibrationId = Annotated[int, Path(ge=1, le=DB_ID_MAX, description="calibration record id")]
 
 
 class CalibrationRead(BaseModel):
@@ -24,7 +29,7 @@ class CalibrationRead(BaseModel):
     calibrated_on: date
     kc_n_per_m: float
     selected: bool
-    created_at: datetime
+    created_at: UtcDatetime
     record: dict[str, Any]
 
     @classmethod
@@ -36,7 +41,7 @@ class CalibrationRead(BaseModel):
 @router.get("", response_model=list[CalibrationRead])
 def list_calibrations(
     session: SessionDep,
-    rig_name: Annotated[str | None, Query(max_length=100)] = None,
+    rig_name: Annotated[str | None, Query(max_length=100), AfterValidator(single_line)] = None,
 ) -> list[CalibrationRead]:
     """Records, newest calibration first."""
     q = select(CalibrationRecord)
@@ -58,16 +63,16 @@ def add_calibration(
     return CalibrationRead.of(rec)
 
 
-@router.get("/{calibration_id}", response_model=CalibrationRead)
-def get_calibration(calibration_id: int, session: SessionDep) -> CalibrationRead:
+@router.get("/{calibration_id}", response_model=CalibrationRead, responses=responses(404))
+def get_calibration(calibration_id: CalibrationId, session: SessionDep) -> CalibrationRead:
     rec = session.get(CalibrationRecord, calibration_id)
     if rec is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"calibration {calibration_id} does not exist")
     return CalibrationRead.of(rec)
 
 
-@router.post("/{calibration_id}/select", response_model=CalibrationRead)
-def select_calibration(calibration_id: int, session: SessionDep) -> CalibrationRead:
+@router.post("/{calibration_id}/select", response_model=CalibrationRead, responses=responses(404))
+def select_calibration(calibration_id: CalibrationId, session: SessionDep) -> CalibrationRead:
     """Use this record for every new run on its rig (runs keep the record they started with)."""
     rec = calibrations.choose(session, calibration_id)
     session.commit()

@@ -8,10 +8,13 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query
 from fastapi.responses import Response
+from pydantic import AfterValidator
 from sqlalchemy import func, select
 
 from ..storage.models import Run, Sample
+from ..text import single_line
 from .deps import SessionDep
+from .problems import DB_ID_MAX
 
 router = APIRouter(prefix="/api/results", tags=["results"])
 
@@ -86,12 +89,12 @@ def _step_row(a: dict[str, Any]) -> dict[str, Any]:
 def results(
     session: SessionDep,
     kind: Annotated[Literal["step", "creep", "dma"], Query(description="which analysis")],
-    species: Annotated[str | None, Query(max_length=200)] = None,
-    tissue: Annotated[str | None, Query(max_length=200)] = None,
-    label: Annotated[str | None, Query(max_length=200, description="sample label contains")] = None,
-    sample_id: Annotated[int | None, Query(ge=1, le=2**62)] = None,
-    diameter_min_nm: Annotated[float | None, Query(ge=0, le=1e6)] = None,
-    diameter_max_nm: Annotated[float | None, Query(ge=0, le=1e6)] = None,
+    species: Annotated[str | None, Query(max_length=200), AfterValidator(single_line)] = None,
+    tissue: Annotated[str | None, Query(max_length=200), AfterValidator(single_line)] = None,
+    label: Annotated[str | None, Query(max_length=200, description="sample label contains"), AfterValidator(single_line)] = None,
+    sample_id: Annotated[int | None, Query(ge=1, le=DB_ID_MAX)] = None,
+    diameter_min_nm: Annotated[float | None, Query(ge=0, le=1e6, allow_inf_nan=False)] = None,
+    diameter_max_nm: Annotated[float | None, Query(ge=0, le=1e6, allow_inf_nan=False)] = None,
     controller: Annotated[Literal["fb", "2dof", "2dof-mec"] | None, Query()] = None,
     format: Annotated[Literal["json", "csv"], Query()] = "json",
 ) -> Any:
