@@ -120,7 +120,7 @@ class Field {
         const attrs = { id, type: "number", inputmode: "decimal", step: p.type === "integer" ? "1" : "any" };
         if (p.minimum !== undefined) attrs.min = p.minimum;
         if (p.maximum !== undefined) attrs.max = p.maximum;
-        if (p.nullable) attrs.placeholder = "default";
+        if (p.nullable) attrs.placeholder = this.form.nullPlaceholder;
         return el("input", attrs);
       }
       case "array":
@@ -199,8 +199,9 @@ class Field {
 
 /** A form for one object schema; `value()` gives {ok, value}; `showServerErrors` maps 422 locs. */
 export class SchemaForm {
-  constructor(doc, schema, { prefix = "f", omit = [], enumLabels = {}, legend = null, keepEmpty = false, tail = null, labels = {} } = {}) {
+  constructor(doc, schema, { prefix = "f", omit = [], enumLabels = {}, legend = null, keepEmpty = false, tail = null, labels = {}, nullPlaceholder = "default" } = {}) {
     this.labels = labels;
+    this.nullPlaceholder = nullPlaceholder;
     this.doc = doc;
     this.schema = deref(doc, schema);
     this.prefix = prefix;

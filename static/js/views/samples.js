@@ -78,6 +78,7 @@ export function samplesView() {
   }
 
   const root = el("div", { class: "page samples-page" },
+    createForm,
     el("section", { class: "card" },
       el("h2", {}, "Samples ", count),
       el("div", { class: "search-row", role: "search" }, ...Object.values(q)),
@@ -85,7 +86,6 @@ export function samplesView() {
       el("table", { class: "list", id: "samples-table" },
         el("thead", {}, el("tr", {}, ...["label", "species", "tissue", "diameter", "length L0", "runs"].map((h) => el("th", { text: h })))),
         tbody)),
-    createForm,
   );
 
   return {
@@ -98,7 +98,7 @@ export function samplesView() {
       createForm.addEventListener("submit", create);
       search();
       const doc = await schema();
-      form = new SchemaForm(doc, doc.components.schemas.SampleCreate, { prefix: "new-sample" });
+      form = new SchemaForm(doc, doc.components.schemas.SampleCreate, { prefix: "new-sample", nullPlaceholder: "optional" });
       // Label first: it is what the operator types first.
       const label = form.field("label");
       formBox.append(form.formError, label.root, ...form.fields.filter((f) => f !== label).map((f) => f.root));
@@ -126,7 +126,7 @@ export function sampleView(id) {
     head.textContent = `Sample ${s.label}`;
     meta.textContent = `id ${s.id} · registered ${fmtTime(s.created_at)} · updated ${fmtTime(s.updated_at)} · ${s.run_count} runs`;
     if (!form) {
-      form = new SchemaForm(doc, doc.components.schemas.SampleUpdate, { prefix: "edit-sample", keepEmpty: true });
+      form = new SchemaForm(doc, doc.components.schemas.SampleUpdate, { prefix: "edit-sample", keepEmpty: true, nullPlaceholder: "not recorded" });
       const label = form.field("label");
       formBox.append(form.formError, label.root, ...form.fields.filter((f) => f !== label).map((f) => f.root));
     }
