@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import json
+import multiprocessing as mp
 import os
 import random
 import signal
@@ -31,7 +33,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 from urllib.parse import urlsplit
 
 import httpx
@@ -103,18 +105,19 @@ class RestStats:
     latencies: list[float] = field(default_factory=list)
     errors: list[str] = field(default_factory=list)
     by_kind: dict[str, int] = field(default_factory=dict)
+    lat_by_kind: dict[str, list[float]] = field(default_factory=dict)
     saturated: int = 0
 
 
-async def ws_client(url: str, headers: dict[str, str], run_id: asyncio.Future[int], done: asyncio.Event,
-                    stats: WsStats, ready: asyncio.Event) -> None:
+async def ws_client(url: str, headers: dict[str, str], run_id: Callable[[], int], done: Callable[[], bool],
+                    stats: WsStats, ready: Callable[[], None]) -> None:
     """Read every frame until the run ends; check the run's `seq` is continuous."""
     try:
-        async with connect(url, max_size=None, open_timeout=20, additional_headers=headers) as ws:
-            ready.set()
+        async with connect(url, max_size=None, open_timeout=20, ping_timeout=60, additional_headers=headers) as ws:
+            ready()
             give_up: float | None = None  # the client reads until its run's end event, at most 30 s past the run
             while give_up is None or time.monotonic() < give_up:
-                if give_up is None and done.is_set():
+                if give_up is None and done():
                     give_up = time.monotonic() + 30
                 try:
                     raw = await asyncio.wait_for(ws.recv(), 1.0)
@@ -122,9 +125,9 @@ async def ws_client(url: str, headers: dict[str, str], run_id: asyncio.Future[in
                     continue
                 stats.frames += 1
                 msg = orjson.loads(raw)
-                if not run_id.done():
+                rid = run_id()
+                if not rid:
                     continue
-                rid = run_id.result()
                 if msg.get("type") == "ticks" and msg.get("run_id") == rid:
                     stats.tick_frames += 1
                     if msg["seq0"] != stats.next_seq:
@@ -138,7 +141,26 @@ async def ws_client(url: str, headers: dict[str, str], run_id: asyncio.Future[in
                     return
     except Exception as exc:  # noqa: BLE001 — reported, not raised
         stats.error = f"{type(exc).__name__}: {exc}"
-        ready.set()
+        ready()
+
+
+def ws_process(url: str, headers: dict[str, str], n: int, run_id: Any, done: Any, ready: Any, out: Any) -> None:
+    """`n` websocket clients in a process of their own (their own GIL), so the REST load cannot starve them."""
+    stats = [WsStats() for _ in range(n)]
+    opened = 0
+
+    def one_ready() -> None:
+        nonlocal opened
+        opened += 1
+        if opened == n:
+            ready.set()
+
+    async def all_clients() -> None:
+        await asyncio.gather(*[ws_client(url, headers, lambda: int(run_id.value), done.is_set, st, one_ready)
+                               for st in stats])
+
+    asyncio.run(all_clients())
+    out.put([dataclasses.asdict(st) for st in stats])
 
 
 async def rest_load(client: httpx.AsyncClient, rate: float, run_id: int, sample_ids: list[int], done: asyncio.Event,
@@ -169,6 +191,7 @@ async def rest_load(client: httpx.AsyncClient, rate: float, run_id: int, sample_
                 r = await client.post("/api/samples", json={"label": f"load-{run_id}-{counter}-{rng.random():.6f}",
                                                             "length_um": 50.0, "diameter_nm": 200.0})
             stats.latencies.append(time.perf_counter() - t0)
+            stats.lat_by_kind.setdefault(kind, []).append(stats.latencies[-1])
             if r.status_code >= 400:
                 stats.errors.append(f"{kind}: HTTP {r.status_code} {r.text[:200]}")
         except Exception as exc:  # noqa: BLE001
@@ -209,20 +232,22 @@ async def one_run(url: str, token: str | None, duration_s: float, n_clients: int
                                                         "diameter_nm": 200.0})
             r.raise_for_status()
             samples.append(r.json()["id"])
-        run_id: asyncio.Future[int] = asyncio.get_running_loop().create_future()
         done = asyncio.Event()
-        ws_stats = [WsStats() for _ in range(n_clients)]
-        readies = [asyncio.Event() for _ in range(n_clients)]
-        ws_tasks = [asyncio.create_task(ws_client(ws_url, headers, run_id, done, s, e)) for s, e in zip(ws_stats, readies)]
-        for e in readies:
-            await asyncio.wait_for(e.wait(), 30)
+        ctx = mp.get_context("spawn")
+        shared_run_id, ws_done, ws_ready, ws_out = ctx.Value("q", 0), ctx.Event(), ctx.Event(), ctx.Queue()
+        ws_proc = None
+        if n_clients:
+            ws_proc = ctx.Process(target=ws_process, args=(ws_url, headers, n_clients, shared_run_id, ws_done, ws_ready, ws_out))
+            ws_proc.start()
+            if not await asyncio.to_thread(ws_ready.wait, 60):
+                raise RuntimeError("the websocket clients did not connect within 60 s")
 
         protocol = {"kind": "step", "preload_uN": 0.2, "step_uN": 0.5, "step_at_s": min(2.0, duration_s / 2),
                     "duration_s": duration_s}
         r = await client.post("/api/runs", json={"sample_id": samples[0], "protocol": protocol})
         r.raise_for_status()
         run = r.json()
-        run_id.set_result(run["id"])
+        shared_run_id.value = run["id"]
 
         rest = RestStats()
         load = asyncio.create_task(rest_load(client, rate, run["id"], samples, done, rest)) if rate > 0 else None
@@ -233,9 +258,12 @@ async def one_run(url: str, token: str | None, duration_s: float, n_clients: int
                 break
             await asyncio.sleep(0.25)
         done.set()
+        ws_done.set()
         elapsed = await load if load else 0.0
-        if ws_tasks:
-            await asyncio.wait(ws_tasks, timeout=45)
+        ws_stats: list[WsStats] = []
+        if ws_proc is not None:
+            ws_stats = [WsStats(**d) for d in await asyncio.to_thread(ws_out.get, True, 60)]
+            await asyncio.to_thread(ws_proc.join, 10)
 
         data = (await client.get(f"/api/runs/{run['id']}/data", params={"format": "json"})).json()
         seq = np.asarray(data["data"]["seq"], dtype=np.int64)
@@ -252,7 +280,8 @@ async def one_run(url: str, token: str | None, duration_s: float, n_clients: int
                  "achieved_per_s": (len(rest.latencies) / elapsed) if elapsed else 0.0,
                  "p50_ms": float(np.percentile(lat, 50) * 1e3), "p99_ms": float(np.percentile(lat, 99) * 1e3),
                  "max_ms": float(lat.max() * 1e3), "errors": len(rest.errors), "first_errors": rest.errors[:5],
-                 "skipped_client_saturated": rest.saturated, "by_kind": rest.by_kind},
+                 "skipped_client_saturated": rest.saturated, "by_kind": rest.by_kind,
+                 "p50_ms_by_kind": {k: float(np.percentile(v, 50) * 1e3) for k, v in sorted(rest.lat_by_kind.items())}},
         "ws": {"frames_min": min((s.frames for s in ws_stats), default=0),
                "frames_max": max((s.frames for s in ws_stats), default=0),
                "tick_frames_min": min((s.tick_frames for s in ws_stats), default=0),
@@ -299,6 +328,7 @@ def _print(label: str, r: dict[str, Any]) -> None:
         print(f"rest     {rest['requests']} requests, {rest['achieved_per_s']:.1f}/s achieved, p50 {rest['p50_ms']:.1f} ms  "
               f"p99 {rest['p99_ms']:.1f} ms  max {rest['max_ms']:.1f} ms, errors {rest['errors']}, "
               f"skipped (client saturated) {rest['skipped_client_saturated']}")
+        print("         p50 by request: " + ", ".join(f"{k} {v:.0f} ms" for k, v in rest["p50_ms_by_kind"].items()))
         for e in rest["first_errors"]:
             print(f"         error: {e}")
     if r["clients"]:
