@@ -125,7 +125,15 @@ class Hub:
             self.broadcast_once(send_state=(k % max(1, int(self.frame_hz / 5)) == 0))
 
     def broadcast_once(self, send_state: bool = False) -> None:
-        """Send what is new: ticks since the last frame (split at run boundaries), events, state."""
+        """Send what is new: ticks since the last frame (split at run boundaries), events, state.
+
+        Events are taken before the ring's head, so every tick an event speaks of (a run's last
+        tick before its "completed") is sent first; "started" events go out before the ticks.
+        """
+        events = [self._events.popleft() for _ in range(len(self._events))]
+        for msg in events:
+            if msg.get("type") == "run" and msg.get("event") == "started":
+                self._fanout(encode(msg))
         head = self.ring.head
         start = self._sent
         # Ticks the ring has already overwritten are lost to live clients only (the recorder keeps them).
@@ -147,8 +155,9 @@ class Hub:
             if mine < rows.shape[0]:
                 break
         self._sent = start
-        while self._events:
-            self._fanout(encode(self._events.popleft()))
+        for msg in events:
+            if not (msg.get("type") == "run" and msg.get("event") == "started"):
+                self._fanout(encode(msg))
         if send_state:
             self._fanout(encode({"type": "state", **self.state()}))
 
