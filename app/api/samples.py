@@ -1,17 +1,22 @@
-"""/api/samples: register fibril samples, query them, list their runs."""
+"""/api/samples: register fibril samples, query them, list their runs, a nominal fibril model for each."""
 
 from __future__ import annotations
 
 from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Path, Query, status
-from pydantic import AfterValidator
+from pydantic import AfterValidator, BaseModel, Field, ValidationError
 from sqlalchemy import exists, func, select
 from sqlalchemy.exc import IntegrityError
 
+from controller import NominalModel
+from controller.stability import sample_nominal
+
+from .. import calibrations
+from ..errors import NotFound
 from ..storage.models import Run, Sample
 from ..text import single_line
-from .deps import SessionDep
+from .deps import ConsoleDep, SessionDep
 from .problems import DB_ID_MAX, responses
 from .schemas import SampleCreate, SampleDetail, SampleRead, SampleUpdate, run_summary
 
@@ -129,3 +134,48 @@ def delete_sample(sample_id: SampleId, session: SessionDep) -> None:
         session.rollback()
         raise HTTPException(status.HTTP_409_CONFLICT,
                             f"sample {s.label!r} is still named by a run queue and cannot be deleted") from None
+
+
+class SampleNominal(BaseModel):
+    """Nominal fibril model of a sample (the controller's `nominal` fields, SI) and what it was built from."""
+
+    kc_n_per_m: float = Field(description="cantilever spring constant K_c^nom [N/m]: the rig's calibration in use")
+    kf_n_per_m: float = Field(description="fibril spring coefficient K_f^nom = E·A/L0 [N/m]")
+    df_ns_per_m: float = Field(description="fibril damper coefficient D_f^nom [N·s/m] (the paper's D_f/K_f kept)")
+    mf_kg: float = Field(description="fibril mass coefficient M_f^nom [kg] (the paper's M_f/K_f kept)")
+    modulus_MPa: float = Field(description="Young's modulus E the stiffness was computed with [MPa]")
+    kc_source: str = Field(description="where K_c came from: the rig's selected calibration record or its model")
+
+
+@router.get("/{sample_id}/nominal", response_model=SampleNominal, responses=responses(404))
+def sample_nominal_model(
+    sample_id: SampleId,
+    session: SessionDep,
+    console: ConsoleDep,
+    modulus_MPa: Annotated[float, Query(gt=0, le=100_000, allow_inf_nan=False,
+                                        description="Young's modulus of the stiffest region the test reaches [MPa]")] = 300.0,
+) -> SampleNominal:
+    """Nominal model for the controller from the sample's diameter and length: K_f = E·A/L0, A = πd²/4."""
+    s = session.get(Sample, sample_id)
+    if s is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, _NOT_FOUND.format(sample_id))
+    missing = [name for name, v in (("diameter_nm", s.diameter_m), ("length_um", s.length_m)) if not v]
+    if missing:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
+                            [{"loc": ["path", "sample_id"], "type": "value_error",
+                              "msg": f"sample {s.label!r} has no {' and no '.join(missing)}; set it to compute a nominal model"}])
+    try:
+        kc, cal = calibrations.snapshot(session, console.settings.rig_name, console.rig.describe())
+        source = f"calibration record {cal['id']}" if cal.get("source") == "record" else str(cal.get("source"))
+    except NotFound:
+        kc, source = NominalModel().kc_n_per_m, "no calibration selected: the paper's K_c"
+    assert s.diameter_m is not None and s.length_m is not None
+    try:
+        nominal = sample_nominal(s.diameter_m, s.length_m, modulus_MPa * 1e6, kc_n_per_m=kc)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        why = f"{'.'.join(str(p) for p in first['loc'])}: {first['msg']}"
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
+                            [{"loc": ["query", "modulus_MPa"], "type": "value_error",
+                              "msg": f"at {modulus_MPa:g} MPa this sample's nominal model leaves the controller's bounds ({why})"}]) from None
+    return SampleNominal(**nominal.model_dump(), modulus_MPa=modulus_MPa, kc_source=source)
