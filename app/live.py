@@ -26,28 +26,17 @@ import numpy as np
 import orjson
 from numpy.typing import NDArray
 
-from .ticks import COL, Ring
+from .ticks import COL, DISPLAY_COLUMNS, Ring
 
-# (column, display name, scale from SI)
-DISPLAY_COLUMNS: tuple[tuple[str, str, float], ...] = (
-    ("t_s", "t_s", 1.0),
-    ("f_cmd_n", "f_cmd_uN", 1e6),
-    ("f_n", "f_uN", 1e6),
-    ("x_p_cmd_m", "x_p_cmd_um", 1e6),
-    ("x_p_m", "x_p_um", 1e6),
-    ("strain", "strain", 1.0),
-    ("x_ff_m", "x_ff_um", 1e6),
-    ("x_fb_m", "x_fb_um", 1e6),
-    ("f_cmp_n", "f_cmp_uN", 1e6),
-    ("late_s", "late_us", 1e6),
-)
+# Live frames carry every display column but seq (given once per frame as seq0).
+_FRAME_COLUMNS = tuple(c for c in DISPLAY_COLUMNS if c[0] != "seq")
 MAX_TICKS_PER_FRAME = 5000
 
 
 def tick_frame(run_id: int, rows: NDArray[np.float64]) -> dict[str, Any]:
     """A ticks frame in display units for consecutive rows of one run."""
     frame: dict[str, Any] = {"type": "ticks", "run_id": run_id, "seq0": int(rows[0, COL["seq"]]), "n": int(rows.shape[0])}
-    for col, name, scale in DISPLAY_COLUMNS:
+    for name, col, scale in _FRAME_COLUMNS:
         frame[name] = rows[:, COL[col]] * scale
     return frame
 

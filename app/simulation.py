@@ -22,7 +22,7 @@ from controller import ControllerKind, ControllerSettings, Program, StepMetrics,
 from hardware.sim import PaperPlant, SimulatedRig, TwinParams
 
 from .closed_loop import ClosedLoop, StrainReference, run_offline
-from .ticks import COL, Ring
+from .ticks import COL, DISPLAY_COLUMNS, Ring
 
 DEFAULT_FIBRIL_LENGTH_M = 50e-6
 """Initial fibril length L0 used for the strain column of simulated runs [m] (typical gauge length)."""
@@ -170,18 +170,7 @@ def run_document(result: SimulationResult) -> dict[str, Any]:
     return {"controller": exp.controller.value, "model_error": exp.model_error, "metrics": metrics_document(result.metrics)}
 
 
-CSV_COLUMNS: tuple[tuple[str, str, float], ...] = (
-    ("seq", "seq", 1.0),
-    ("t_s", "t_s", 1.0),
-    ("f_cmd_uN", "f_cmd_n", 1e6),
-    ("f_uN", "f_n", 1e6),
-    ("x_p_cmd_um", "x_p_cmd_m", 1e6),
-    ("x_p_um", "x_p_m", 1e6),
-    ("strain", "strain", 1.0),
-    ("x_ff_um", "x_ff_m", 1e6),
-    ("x_fb_um", "x_fb_m", 1e6),
-    ("f_cmp_uN", "f_cmp_n", 1e6),
-)
+CSV_COLUMNS = tuple(c for c in DISPLAY_COLUMNS if c[0] != "late_us")
 """(CSV header, tick column, scale) of the tick export; every header names its unit."""
 
 

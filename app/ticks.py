@@ -22,6 +22,21 @@ COLUMNS: tuple[str, ...] = (
 NCOL = len(COLUMNS)
 COL = {name: i for i, name in enumerate(COLUMNS)}
 
+DISPLAY_COLUMNS: tuple[tuple[str, str, float], ...] = (
+    ("seq", "seq", 1.0),
+    ("t_s", "t_s", 1.0),
+    ("f_cmd_uN", "f_cmd_n", 1e6),
+    ("f_uN", "f_n", 1e6),
+    ("x_p_cmd_um", "x_p_cmd_m", 1e6),
+    ("x_p_um", "x_p_m", 1e6),
+    ("strain", "strain", 1.0),
+    ("x_ff_um", "x_ff_m", 1e6),
+    ("x_fb_um", "x_fb_m", 1e6),
+    ("f_cmp_uN", "f_cmp_n", 1e6),
+    ("late_us", "late_s", 1e6),
+)
+"""(display name, tick column, scale from SI) of every column where ticks leave the console (exports, live frames)."""
+
 pack_row = struct.Struct(f"{NCOL}d").pack_into
 """pack_row(ring.data, byte_offset, *row): write one row in a single call (native float64, as `array('d')`)."""
 

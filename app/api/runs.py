@@ -17,7 +17,7 @@ from ..runs.analysis import analyze_run
 from ..runs.manager import read_rows
 from ..runs.state import RunStatus
 from ..storage.models import Run, RunEvent
-from ..ticks import COL
+from ..ticks import COL, DISPLAY_COLUMNS
 from .deps import ConsoleDep, ManagerDep, SessionDep
 from .problems import DB_ID_MAX, responses
 from .schemas import RunCreate, RunRead, run_read
@@ -26,20 +26,7 @@ router = APIRouter(prefix="/api/runs", tags=["runs"])
 
 RunId = Annotated[int, Path(ge=1, le=DB_ID_MAX, description="run id")]
 
-# Export columns: (name, stored column, scale from SI)
-EXPORT_COLUMNS: tuple[tuple[str, str, float], ...] = (
-    ("seq", "seq", 1.0),
-    ("t_s", "t_s", 1.0),
-    ("f_cmd_uN", "f_cmd_n", 1e6),
-    ("f_uN", "f_n", 1e6),
-    ("x_p_cmd_um", "x_p_cmd_m", 1e6),
-    ("x_p_um", "x_p_m", 1e6),
-    ("strain", "strain", 1.0),
-    ("x_ff_um", "x_ff_m", 1e6),
-    ("x_fb_um", "x_fb_m", 1e6),
-    ("f_cmp_uN", "f_cmp_n", 1e6),
-    ("late_us", "late_s", 1e6),
-)
+EXPORT_COLUMNS = DISPLAY_COLUMNS
 
 
 @router.post("", response_model=RunRead, status_code=status.HTTP_201_CREATED, responses=responses(404, 409))

@@ -227,21 +227,26 @@ class QueueRunner:
         """Look at the queues now (after a change made through the API)."""
         self._wake.set()
 
+    def _finish_item(self, q: RunQueue, item: QueueItem, s: Session) -> Run | None:
+        """If the item's run has ended, record its status on the item, announce it, and return the run."""
+        run = s.get(Run, item.run_id) if item.run_id else None
+        if run is None or not RunStatus(run.status).finished:
+            return None
+        item.status = run.status
+        s.commit()
+        self.publish({"type": "queue", "event": "item_ended", "queue_id": q.id, "position": item.position,
+                      "run_id": run.id, "status": run.status})
+        return run
+
     def _sync_items(self, s: Session) -> None:
         """Runs of paused or cancelled queues still end: record how (a paused queue also stops on failure)."""
         items = s.scalars(select(QueueItem).join(RunQueue).where(
             QueueItem.status == "running", RunQueue.status != QueueStatus.RUNNING.value)).all()
         for q in {item.queue for item in items}:
             for item in q.items:
-                if item.status != "running":
+                run = self._finish_item(q, item, s) if item.status == "running" else None
+                if run is None:
                     continue
-                run = s.get(Run, item.run_id) if item.run_id else None
-                if run is None or not RunStatus(run.status).finished:
-                    continue
-                item.status = run.status
-                s.commit()
-                self.publish({"type": "queue", "event": "item_ended", "queue_id": q.id, "position": item.position,
-                              "run_id": run.id, "status": run.status})
                 failed = run.status != RunStatus.COMPLETED.value
                 if q.status != QueueStatus.PAUSED.value:
                     continue
@@ -271,13 +276,9 @@ class QueueRunner:
             self.manager.held_by = q.id
             running = next((i for i in q.items if i.status == "running"), None)
             if running is not None:
-                run = s.get(Run, running.run_id) if running.run_id else None
-                if run is None or not RunStatus(run.status).finished:
+                run = self._finish_item(q, running, s)
+                if run is None:
                     return
-                running.status = run.status
-                s.commit()
-                self.publish({"type": "queue", "event": "item_ended", "queue_id": q.id, "position": running.position,
-                              "run_id": run.id, "status": run.status})
                 self._after_run(q, s, failed=run.status != RunStatus.COMPLETED.value)
                 return
             if not self._ready_for_next(q):
