@@ -75,9 +75,9 @@ export function xyChart(el, { title, xLabel, yLabel, label, color }) {
   return wrap(el, opts, 0, true);
 }
 
-function wrap(el, opts, ncols, xy = false) {
+export function wrap(el, opts, ncols, xy = false) {
   el.classList.add("chart");
-  const empty = xy ? [null, [[], []]] : Array.from({ length: ncols }, () => []);
+  const empty = xy ? [null, ...opts.series.slice(1).map(() => [[], []])] : Array.from({ length: ncols }, () => []);
   const u = new uPlot(opts, empty, el);
   const chart = {
     u,

@@ -1,8 +1,9 @@
-// A stored run: its data redrawn from the database, metrics, loop timing, snapshots, events, downloads.
+// A stored run: its analysis, its data redrawn from the database, metrics, loop timing, snapshots, events, downloads.
 
 import { api, download } from "../api.js";
 import { COLORS, timeChart, xyChart } from "../charts.js";
 import { CONTROLLER_LABELS, KIND_LABELS, el, fmt, fmtTime, keyResultRows, table, timingRows } from "../ui.js";
+import { analysisPanel } from "./analysis.js";
 
 function snapshot(title, obj) {
   return el("details", { class: "snapshot" }, el("summary", { text: title }), el("pre", { text: JSON.stringify(obj, null, 2) }));
@@ -26,6 +27,7 @@ export function runView(id) {
   const csvBtn = el("a", { href: `/api/runs/${id}/data?format=csv`, class: "button", id: "download-csv", text: "Download CSV" });
   const jsonBtn = el("a", { href: `/api/runs/${id}/data?format=json`, class: "button", id: "download-json", text: "Download JSON" });
   const charts = [];
+  const analysis = analysisPanel(id);
 
   async function load() {
     const run = await api(`/api/runs/${id}`);
@@ -51,8 +53,13 @@ export function runView(id) {
     );
     events.replaceChildren(...run.events.map((e) => el("tr", {},
       el("td", { text: fmtTime(e.created_at) }), el("td", { class: "num", text: e.seq ?? "–" }), el("td", { text: e.kind }), el("td", { text: e.message || "" }))));
-    const data = await api(`/api/runs/${id}/data?format=json`);
-    drawData(data);
+    let data = null;
+    try {
+      data = await api(`/api/runs/${id}/data?format=json`);
+      drawData(data);
+    } finally {
+      analysis.show(run, data);
+    }
   }
 
   function drawData(doc) {
@@ -87,6 +94,7 @@ export function runView(id) {
 
   const root = el("div", { class: "page run-page" },
     el("section", { class: "card" }, head, meta, el("div", { class: "actions" }, csvBtn, jsonBtn), status),
+    analysis.root,
     el("section", { class: "run-charts" }, ...Object.values(boxes)),
     el("section", { class: "card" }, metrics),
     el("section", { class: "card" }, snaps, el("h3", { text: "Events" }),
@@ -102,6 +110,7 @@ export function runView(id) {
     },
     destroy() {
       for (const c of charts) c.destroy();
+      analysis.destroy();
     },
   };
 }

@@ -1,0 +1,129 @@
+// uPlot charts of the analysis: log axes (creep time, DMA frequency) and force–elongation loops;
+// units on every axis and legend entry, sized to their container like the charts of charts.js.
+
+import { wrap } from "./charts.js";
+
+function fmtTick() {
+  return (u, vals) => vals.map((v) => (v == null ? "" : `${+v.toPrecision(6)}`));
+}
+
+function legendValue(u, v) {
+  return v == null ? "–" : (+v.toPrecision(5)).toString();
+}
+
+/** Labels of a log axis at 1, 2 and 5 × 10^k (only 10^k beyond four decades); the grid keeps every split. */
+function logLabels(u, splits) {
+  const lo = Math.min(...splits.filter((v) => v > 0));
+  const hi = Math.max(...splits);
+  const keep = hi / lo > 1e4 ? [1] : [1, 2, 5];
+  return splits.map((v) => {
+    if (!(v > 0)) return null;
+    const m = v / 10 ** Math.floor(Math.log10(v) + 1e-9);
+    const r = Math.round(m);
+    return Math.abs(m - r) < 1e-6 && keep.includes(r) ? v : null;
+  });
+}
+
+/** A log scale around [min, max] (one value: a decade around it). */
+function logRange(u, min, max) {
+  if (!(min > 0) || !(max > 0)) return [0.1, 10];
+  const lo = min === max ? min / 3 : min / 1.25;
+  const hi = min === max ? max * 3 : max * 1.25;
+  return [lo, hi];
+}
+
+/**
+ * Lines over a log x axis, x shared by all series (mode 1); a series with `points` draws markers
+ * only (measured values), the others lines that span the gaps left by the markers' x; `markers`
+ * adds markers to a line.
+ * series: [{label, unit, color, dash, points, markers, scale, width}]
+ */
+export function logXChart(el, { title, xLabel, xUnit, yLabel, y2Label, series }) {
+  const scales = { x: { time: false, distr: 3, log: 10, range: logRange }, y: { auto: true } };
+  const axes = [
+    { label: xLabel, size: 36, labelSize: 16, values: fmtTick(), filter: logLabels },
+    { label: yLabel, size: 70, labelSize: 16, scale: "y", values: fmtTick() },
+  ];
+  if (y2Label) {
+    scales.y2 = { auto: true };
+    axes.push({ label: y2Label, side: 1, size: 64, labelSize: 16, scale: "y2", grid: { show: false }, values: fmtTick() });
+  }
+  const opts = {
+    title,
+    width: 400,
+    height: 220,
+    scales,
+    axes,
+    cursor: { drag: { x: true, y: false } },
+    legend: { live: true },
+    series: [
+      { label: xUnit ? `${xLabel.replace(/\s*\[.*\]$/, "")} [${xUnit}]` : xLabel, value: legendValue },
+      ...series.map((s) => ({
+        label: s.unit ? `${s.label} [${s.unit}]` : s.label,
+        stroke: s.color,
+        width: s.points ? 0 : s.width || 1.75,
+        dash: s.dash,
+        scale: s.scale || "y",
+        spanGaps: !s.points,
+        paths: s.points ? () => null : undefined,
+        points: s.points || s.markers ? { show: true, size: 7, stroke: s.color, fill: s.fill || "#fff", width: 1.5 } : { show: false },
+        value: legendValue,
+      })),
+    ],
+  };
+  return wrap(el, opts, series.length + 1);
+}
+
+/**
+ * Path through every point in data order (mode 2). uPlot's linear builder keeps only the min and max
+ * of each pixel column, which turns a loop whose x goes back and forth into vertical strokes.
+ */
+function inOrder(u, seriesIdx) {
+  const [xs, ys] = u.data[seriesIdx];
+  const path = new Path2D();
+  for (let i = 0; i < xs.length; i++) {
+    const px = u.valToPos(xs[i], "x", true);
+    const py = u.valToPos(ys[i], "y", true);
+    if (i === 0) path.moveTo(px, py);
+    else path.lineTo(px, py);
+  }
+  return { stroke: path, fill: null, clip: null };
+}
+
+/** Force–elongation loops (mode 2): measured ticks in data order and the fitted loop. */
+export function loopChart(el, { title, xLabel, yLabel, series }) {
+  const opts = {
+    title,
+    mode: 2,
+    width: 300,
+    height: 220,
+    scales: { x: { time: false, auto: true }, y: { auto: true } },
+    axes: [
+      { label: xLabel, size: 36, labelSize: 16, values: fmtTick() },
+      { label: yLabel, size: 64, labelSize: 16, values: fmtTick() },
+    ],
+    cursor: { drag: { x: false, y: false }, points: { show: false } },
+    legend: { show: true, live: false },
+    series: [{}, ...series.map((s) => ({
+      label: s.label, stroke: s.color, width: s.width || 1.25, dash: s.dash, paths: inOrder, points: { show: false },
+    }))],
+  };
+  return wrap(el, opts, 0, true);
+}
+
+/**
+ * x values of several series merged onto one sorted axis (uPlot mode 1 data):
+ * parts [{x: [...], y: [...]}] → [xs, ys_1, …] with null where a series has no value.
+ */
+export function mergeOnX(parts) {
+  const xs = [...new Set(parts.flatMap((p) => p.x))].sort((a, b) => a - b);
+  const index = new Map(xs.map((x, i) => [x, i]));
+  const cols = parts.map((p) => {
+    const col = new Array(xs.length).fill(null);
+    p.x.forEach((x, i) => {
+      col[index.get(x)] = p.y[i];
+    });
+    return col;
+  });
+  return [xs, ...cols];
+}
