@@ -4,6 +4,7 @@ import { api, askToken } from "./api.js";
 import { live } from "./live.js";
 import { banner } from "./ui.js";
 import { liveView } from "./views/live.js";
+import { resultsView } from "./views/results.js";
 import { runView } from "./views/run.js";
 import { sampleView, samplesView } from "./views/samples.js";
 
@@ -12,6 +13,7 @@ const ROUTES = [
   [/^#\/samples$/, () => samplesView()],
   [/^#\/samples\/(\d+)$/, (m) => sampleView(Number(m[1]))],
   [/^#\/runs\/(\d+)$/, (m) => runView(Number(m[1]))],
+  [/^#\/results(?:\?(.*))?$/, (m) => resultsView(m[1] || "")],
 ];
 
 let current = null;
@@ -27,7 +29,7 @@ function route() {
       current = make(m);
       main.append(current.root);
       if (current.mounted) current.mounted();
-      const section = hash.split("/")[1];
+      const section = hash.split("/")[1].split("?")[0];
       for (const a of document.querySelectorAll("nav a")) a.classList.toggle("active", a.dataset.nav === (section === "runs" ? "samples" : section));
       return;
     }
