@@ -4,6 +4,7 @@
 import { api, ApiError, schema } from "../api.js";
 import { COLORS, timeChart, xyChart } from "../charts.js";
 import { live } from "../live.js";
+import { nominalHelper } from "../nominal.js";
 import { locWithin, SchemaForm, deref } from "../schemaform.js";
 import { CONTROLLER_LABELS, KIND_LABELS, el, fmt, keyResultRows, table, timingRows } from "../ui.js";
 
@@ -295,6 +296,8 @@ export function liveView() {
     const ctrlSchema = deref(doc, doc.components.schemas.RunCreate.properties.controller);
     ui.ctrlForm = new SchemaForm(doc, ctrlSchema, { prefix: "ctrl", enumLabels: { kind: CONTROLLER_LABELS }, labels: { kind: "Control law" } });
     ctrlBox.append(ui.ctrlForm.root);
+    const nominalBox = ui.ctrlForm.groups.nominal;
+    if (nominalBox) nominalBox.querySelector("legend").after(nominalHelper(ui.ctrlForm, () => (ui.samples && ui.samples[sampleSel.value]) || null));
     ui.ctrlForm.field("kind").input.addEventListener("change", updateControllerNote);
     updateControllerNote();
   }
