@@ -278,6 +278,7 @@ class LoopThread(threading.Thread):
             self._hold_x = self.rig.read()[1] if hold else active.last_command
         if self.state is RigState.RUNNING:
             self.state = RigState.IDLE
+        gc.unfreeze()
         gc.enable()
         payload = dict(data or {})
         if outcome:
