@@ -24,6 +24,19 @@ function logLabels(u, splits) {
   });
 }
 
+/** Ticks of a log axis: every n × 10^k (n = 1 … 9) inside the scale, so the grid shows each one. */
+function logSplits(u, axisIdx, min, max) {
+  const out = [];
+  if (!(min > 0) || !(max > min)) return out;
+  for (let k = Math.floor(Math.log10(min)); k <= Math.ceil(Math.log10(max)); k++) {
+    for (let n = 1; n <= 9; n++) {
+      const v = +(n * 10 ** k).toPrecision(12);
+      if (v >= min && v <= max) out.push(v);
+    }
+  }
+  return out;
+}
+
 /** A log scale around [min, max] (one value: a decade around it). */
 function logRange(u, min, max) {
   if (!(min > 0) || !(max > 0)) return [0.1, 10];
@@ -41,7 +54,7 @@ function logRange(u, min, max) {
 export function logXChart(el, { title, xLabel, xUnit, yLabel, y2Label, series }) {
   const scales = { x: { time: false, distr: 3, log: 10, range: logRange }, y: { auto: true } };
   const axes = [
-    { label: xLabel, size: 36, labelSize: 16, values: fmtTick(), filter: logLabels },
+    { label: xLabel, size: 36, labelSize: 16, values: fmtTick(), splits: logSplits, filter: logLabels },
     { label: yLabel, size: 70, labelSize: 16, scale: "y", values: fmtTick() },
   ];
   if (y2Label) {
