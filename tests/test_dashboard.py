@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import io
-import os
 import re
 import time
 from collections.abc import Iterator
@@ -18,35 +17,10 @@ from conftest import ROOT, ServerProcess, start_server, wait_status
 
 pytestmark = pytest.mark.browser
 
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run"]
 ARTIFACTS = ROOT / "artifacts"
 # A long watchdog: on a loaded test machine a scheduling stall must not fail the runs these tests
 # watch (the watchdog has its own tests); everything else is the console as shipped.
 SERVER_ENV = {"FIBRIL_WATCHDOG_S": "5"}
-
-
-def _need_chromium() -> None:
-    if CHROMIUM.exists():
-        return
-    msg = f"{CHROMIUM} is missing: install Debian's chromium package (apt-get install chromium; .ci/run does)"
-    if os.environ.get("CI"):
-        pytest.fail(msg)
-    pytest.skip(msg)
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
-    _need_chromium()
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        try:
-            yield b
-        finally:
-            b.close()
 
 
 @pytest.fixture(scope="module")
@@ -322,7 +296,6 @@ def test_estop_during_a_run_aborts_it_and_keeps_its_data(tabs: Any, api: httpx.C
 
 def test_token_is_asked_once_and_sent(browser: Any, tmp_path: Path) -> None:
     """With an API token set, the dashboard asks for it once, then streams live and its writes are accepted."""
-    _need_chromium()
     token = "s3cret-token-for-test"
     srv = start_server(tmp_path / "data", {**SERVER_ENV, "FIBRIL_API_TOKEN": token})
     context = browser.new_context(viewport={"width": 1366, "height": 768})

@@ -23,26 +23,13 @@ import pytest
 
 from app.analysis.creep import burgers_compliance, prony_compliance, sls_compliance
 from conftest import ServerProcess, start_server, wait_status
-from test_dashboard import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS, SERVER_ENV, Tab, _need_chromium
+from test_dashboard import ARTIFACTS, SERVER_ENV, Tab
 
 pytestmark = pytest.mark.browser
 
 DMA = {"mean_uN": 2.5, "amplitude_uN": 0.4, "frequencies_hz": [2.0, 5.0], "cycles": 8, "preload_s": 1.0}
 CREEP = {"kind": "creep", "preload_uN": 0.2, "preload_s": 1.0, "hold_uN": 0.8, "ramp_s": 0.05, "hold_s": 4.0, "recovery_s": 2.0}
 STEP = {"kind": "step", "preload_uN": 0.5, "step_uN": 0.5, "step_at_s": 1.0, "duration_s": 2.5}
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
-    _need_chromium()
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        try:
-            yield b
-        finally:
-            b.close()
 
 
 @pytest.fixture(scope="module")
