@@ -29,7 +29,7 @@ class Calibration(BaseModel):
 
     rig_name: str = Field(..., min_length=1, max_length=100, description="rig the record belongs to")
     calibrated_on: _dt.date = Field(..., description="date the calibration was made")
-    kc_n_per_m: float = Field(..., gt=0, le=1e4, description="cantilever spring constant K_c [N/m]")
+    kc_n_per_m: float = Field(..., ge=1e-3, le=1e4, description="cantilever spring constant K_c [N/m] (1 mN/m … 10 kN/m)")
     kc_uncertainty_n_per_m: float = Field(0.0, ge=0, description="standard uncertainty of K_c [N/m]")
     kc_method: str = Field(..., min_length=1, max_length=100, description="how K_c was found, e.g. 'thermal tune'")
     force_sensitivity_n_per_v: float = Field(..., description="force-sensor sensitivity [N/V]")

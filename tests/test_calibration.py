@@ -55,7 +55,8 @@ def test_clamp_to_the_calibrated_travel() -> None:
         ({"force_sensitivity_n_per_v": 0.0}, "force_sensitivity_n_per_v must be finite and non-zero"),
         ({"piezo_monitor_scale_m_per_v": float("inf")}, "piezo_monitor_scale_m_per_v must be finite"),
         ({"kc_uncertainty_n_per_m": 5.0}, "uncertainty must be smaller than K_c"),
-        ({"kc_n_per_m": -1.0}, "greater than 0"),
+        ({"kc_n_per_m": -1.0}, "greater than or equal to 0.001"),
+        ({"kc_n_per_m": 5e-324}, "greater than or equal to 0.001"),
         ({"kc_method": ""}, "at least 1 character"),
     ],
 )
