@@ -11,6 +11,7 @@ from collections.abc import Sequence
 _COMMANDS = (
     "app.cli.simulate",
     "app.cli.serve",
+    "app.cli.calibration",
     "app.cli.rig",
     "app.cli.schema",
     "app.cli.run",

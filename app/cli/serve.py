@@ -55,11 +55,39 @@ def serve(args: argparse.Namespace) -> int:
     from ..api import create_app
 
     settings = _settings(args)
+    problem = _rig_setup_problem(settings)
+    if problem:
+        sys.exit(f"fibril: {problem}")
     app = create_app(settings)
     print(f"fibril console on http://{settings.host}:{settings.port}/ (database {settings.resolved_database_url})", flush=True)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level="info", ws="websockets-sansio",
                 ws_per_message_deflate=False, timeout_graceful_shutdown=3)
     return 0
+
+
+def _rig_setup_problem(settings: Settings) -> str | None:
+    """Why the configured hardware rig cannot be built (checked before the server starts), or None."""
+    if settings.rig_backend == "sim":
+        return None
+    from .. import calibrations
+    from ..storage.db import make_engine, make_session_factory, upgrade
+
+    url = settings.resolved_database_url
+    if url.startswith("sqlite"):
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+    upgrade(url)
+    engine = make_engine(url)
+    try:
+        with make_session_factory(engine)() as s:
+            chosen = calibrations.selected(s, settings.rig_name)
+    finally:
+        engine.dispose()
+    if chosen is None:
+        return (f"rig {settings.rig_name!r} ({settings.rig_backend}) has no selected calibration record; add one with "
+                f"`fibril calibration add FILE --select` (FIBRIL_RIG_NAME names the rig)")
+    if settings.rig_settings_file is None or not settings.rig_settings_file.is_file():
+        return f"the {settings.rig_backend} backend needs FIBRIL_RIG_SETTINGS_FILE: a JSON file of its connection settings"
+    return None
 
 
 def db_upgrade(args: argparse.Namespace) -> int:
