@@ -13,8 +13,19 @@ export const COLORS = {
   late: "#868e96",
 };
 
-function fmtTick() {
+export function fmtTick() {
   return (u, vals) => vals.map((v) => (v == null ? "" : `${+v.toPrecision(6)}`));
+}
+
+/** Scales and axes of a chart: the given x scale and axis, a left y axis and, with y2Label, a right one. */
+export function scalesAndAxes(xScale, xAxis, yLabel, y2Label, ySize = 64) {
+  const scales = { x: xScale, y: { auto: true } };
+  const axes = [xAxis, { label: yLabel, size: ySize, labelSize: 16, scale: "y", values: fmtTick() }];
+  if (y2Label) {
+    scales.y2 = { auto: true };
+    axes.push({ label: y2Label, side: 1, size: 64, labelSize: 16, scale: "y2", grid: { show: false }, values: fmtTick() });
+  }
+  return { scales, axes };
 }
 
 /**
@@ -22,15 +33,8 @@ function fmtTick() {
  * series: [{label, unit, color, dash, scale: "y" | "y2", width}]
  */
 export function timeChart(el, { title, series, yLabel, y2Label }) {
-  const scales = { x: { time: false }, y: { auto: true } };
-  const axes = [
-    { label: "t [s]", size: 36, labelSize: 16, values: fmtTick() },
-    { label: yLabel, size: 64, labelSize: 16, scale: "y", values: fmtTick() },
-  ];
-  if (y2Label) {
-    scales.y2 = { auto: true };
-    axes.push({ label: y2Label, side: 1, size: 64, labelSize: 16, scale: "y2", grid: { show: false }, values: fmtTick() });
-  }
+  const { scales, axes } = scalesAndAxes(
+    { time: false }, { label: "t [s]", size: 36, labelSize: 16, values: fmtTick() }, yLabel, y2Label);
   const opts = {
     title,
     width: 400,

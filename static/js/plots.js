@@ -1,11 +1,7 @@
 // uPlot charts of the analysis: log axes (creep time, DMA frequency) and force–elongation loops;
 // units on every axis and legend entry, sized to their container like the charts of charts.js.
 
-import { wrap } from "./charts.js";
-
-function fmtTick() {
-  return (u, vals) => vals.map((v) => (v == null ? "" : `${+v.toPrecision(6)}`));
-}
+import { fmtTick, scalesAndAxes, wrap } from "./charts.js";
 
 function legendValue(u, v) {
   return v == null ? "–" : (+v.toPrecision(5)).toString();
@@ -52,15 +48,10 @@ function logRange(u, min, max) {
  * series: [{label, unit, color, dash, points, markers, scale, width}]
  */
 export function logXChart(el, { title, xLabel, xUnit, yLabel, y2Label, series }) {
-  const scales = { x: { time: false, distr: 3, log: 10, range: logRange }, y: { auto: true } };
-  const axes = [
+  const { scales, axes } = scalesAndAxes(
+    { time: false, distr: 3, log: 10, range: logRange },
     { label: xLabel, size: 36, labelSize: 16, values: fmtTick(), splits: logSplits, filter: logLabels },
-    { label: yLabel, size: 70, labelSize: 16, scale: "y", values: fmtTick() },
-  ];
-  if (y2Label) {
-    scales.y2 = { auto: true };
-    axes.push({ label: y2Label, side: 1, size: 64, labelSize: 16, scale: "y2", grid: { show: false }, values: fmtTick() });
-  }
+    yLabel, y2Label, 70);
   const opts = {
     title,
     width: 400,
