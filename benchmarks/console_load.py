@@ -24,7 +24,6 @@ import os
 import re
 import shutil
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -39,17 +38,12 @@ import numpy as np
 import orjson
 from websockets.asyncio.client import connect
 
-ROOT = Path(__file__).resolve().parents[1]
+from _serve import serve
+
 GOAL_P99_S = 250e-6
 GOAL_CLIENTS = 3
 GOAL_RPS = 10.0
 REST_PATHS = ("/api/rig", "/api/samples", "/api/runs")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _cpu_s(pid: int) -> float:
@@ -106,27 +100,9 @@ class Console:
 
 
 def start_console(data_dir: Path, viser: bool) -> Console:
-    port = _free_port()
-    env = {k: v for k, v in os.environ.items() if not k.startswith("FIBRIL_")}
-    env.update({"FIBRIL_HOST": "127.0.0.1", "FIBRIL_PORT": str(port), "FIBRIL_DATA_DIR": str(data_dir),
-                "FIBRIL_VISER_PORT": str(_free_port()), "FIBRIL_VISER_ENABLED": "true" if viser else "false"})
     log = data_dir.parent / "console.log"
-    with open(log, "wb") as fh:
-        proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve"], cwd=ROOT, env=env,
-                                stdout=fh, stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise SystemExit(f"the console exited with {proc.returncode}:\n{log.read_text(errors='replace')}")
-        try:
-            if httpx.get(url + "/api/health", timeout=1).status_code == 200:
-                return Console(proc, url, log)
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.1)
-    proc.kill()
-    raise SystemExit("the console did not answer within 60 s")
+    proc, url = serve(data_dir, {"FIBRIL_VISER_ENABLED": "true" if viser else "false"}, log)
+    return Console(proc, url, log)
 
 
 def stop_console(c: Console) -> None:

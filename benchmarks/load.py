@@ -26,7 +26,6 @@ import multiprocessing as mp
 import os
 import random
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -41,14 +40,9 @@ import numpy as np
 import orjson
 from websockets.asyncio.client import connect
 
-ROOT = Path(__file__).resolve().parents[1]
+from _serve import serve
+
 FINISHED = {"completed", "aborted", "failed", "interrupted"}
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _is_loopback(url: str) -> bool:
@@ -58,30 +52,12 @@ def _is_loopback(url: str) -> bool:
 
 def start_server(data_dir: Path, token: str | None, watchdog_s: float | None = None) -> tuple[subprocess.Popen[bytes], str]:
     """A `fibril serve` on a free loopback port; returns the process and its URL once it answers."""
-    port = _free_port()
-    env = {**os.environ, "FIBRIL_DATA_DIR": str(data_dir), "FIBRIL_HOST": "127.0.0.1", "FIBRIL_PORT": str(port),
-           "FIBRIL_VISER_ENABLED": "false"}
-    env.pop("DATABASE_URL", None)
+    env = {"FIBRIL_VISER_ENABLED": "false"}
     if token:
         env["FIBRIL_API_TOKEN"] = token
     if watchdog_s is not None:
         env["FIBRIL_WATCHDOG_S"] = str(watchdog_s)
-    data_dir.mkdir(parents=True, exist_ok=True)
-    log = open(data_dir / "server.log", "wb")  # noqa: SIM115 — kept open for the server's lifetime
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve"], cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise SystemExit(f"server exited with {proc.returncode}; see {data_dir / 'server.log'}")
-        try:
-            if httpx.get(url + "/api/health", timeout=1).status_code == 200:
-                return proc, url
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.1)
-    proc.kill()
-    raise SystemExit("server did not answer within 60 s")
+    return serve(data_dir, env, data_dir.parent / "server.log")
 
 
 @dataclass

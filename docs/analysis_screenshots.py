@@ -13,9 +13,7 @@ The twin runs in real time: the defaults take about three minutes.
 from __future__ import annotations
 
 import argparse
-import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -28,38 +26,16 @@ import httpx
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks._serve import serve  # noqa: E402
+
 from hardware.sim.fibril_analytic import creep_compliance_per_pa, storage_loss_moduli_pa  # noqa: E402
 from hardware.sim.fibril_plant import RealisticFibrilParams  # noqa: E402
 
 CHROMIUM = "/usr/bin/chromium"
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _serve(data_dir: Path) -> tuple[subprocess.Popen[bytes], str]:
-    port = _free_port()
-    env = {**os.environ, "FIBRIL_DATA_DIR": str(data_dir), "FIBRIL_PORT": str(port), "FIBRIL_HOST": "127.0.0.1",
-           "FIBRIL_VISER_PORT": str(_free_port()), "FIBRIL_TWIN_MODEL": "realistic", "FIBRIL_WATCHDOG_S": "5"}
-    env.pop("DATABASE_URL", None)
-    log = open(data_dir / "server.log", "wb")
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve"], cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise SystemExit(f"the console exited: see {data_dir / 'server.log'}")
-        try:
-            if httpx.get(f"{url}/api/health", timeout=1).status_code == 200:
-                return proc, url
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.2)
-    proc.kill()
-    raise SystemExit("the console did not answer within 60 s")
+    return serve(data_dir, {"FIBRIL_TWIN_MODEL": "realistic", "FIBRIL_WATCHDOG_S": "5"}, data_dir / "server.log")
 
 
 def _run(c: httpx.Client, body: dict[str, Any], timeout_s: float) -> dict[str, Any]:
