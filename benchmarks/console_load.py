@@ -7,7 +7,10 @@ machine's own scheduling floor with `cyclictest` (rt-tests) or, where that is mi
 process doing the same absolute-deadline wake-ups. Prints:
 
 - loop lateness p50/p99/p99.9/max and ticks later than one period (the run's stored `late_s` column),
-- the floor's figures on the same scale,
+- the floor's figures on the same scale: cyclictest skips the periods a late wake-up overran, so its
+  late wake-ups are also counted as the ticks a loop that keeps every tick would run late through
+  them (a stall of L makes ⌈L/T⌉ − 1 ticks later than one period T); both loop and floor also show
+  their number of stalls (runs of late ticks, and late wake-ups),
 - per websocket client: frames/s and ticks received vs produced, gaps,
 - REST latency p50/p99 and errors,
 - the console process's CPU use (/proc/<pid>/stat).
@@ -167,7 +170,30 @@ def finish_floor(f: Floor, timeout_s: float) -> dict[str, Any]:
     if us.size == 0:
         return {"tool": f.tool, "error": out.strip()[-500:]}
     late = us * 1e-6
-    return {"tool": f.tool, **_percentiles(late, f.period_s)}
+    figs = {"tool": f.tool, **_percentiles(late, f.period_s)}
+    if f.tool.startswith("cyclictest"):
+        # cyclictest skips the intervals a late wake-up overran: one sample stands for a whole stall.
+        # The loop keeps every tick, so the same stall makes it late for several ticks; count the
+        # floor in those ticks (see tick_equivalent) and keep cyclictest's own count beside it.
+        figs["wakeups_over_period"] = figs["late_over_period"]
+        figs["late_over_period"] = tick_equivalent(late, f.period_s)
+    return figs
+
+
+def tick_equivalent(wake_late_s: np.ndarray, period_s: float) -> int:
+    """Ticks later than one period that a loop keeping every tick would show for these wake-up latencies.
+
+    A wake-up late by L leaves a tick-keeping loop behind by L: it runs that tick L late, the next
+    ≈ L − T late, and so on, so ⌈L/T⌉ − 1 of them are later than one period T.
+    """
+    over = wake_late_s[wake_late_s > period_s]
+    return int(np.sum(np.ceil(over / period_s) - 1))
+
+
+def stall_episodes(late_s: np.ndarray, period_s: float) -> int:
+    """Stalls of a tick-keeping loop: runs of consecutive ticks later than one period (one per stall)."""
+    over = late_s > period_s
+    return int(np.count_nonzero(over[1:] & ~over[:-1]) + (1 if over.size and over[0] else 0))
 
 
 def _percentiles(late_s: np.ndarray, period_s: float) -> dict[str, Any]:
@@ -351,7 +377,8 @@ async def bench(c: Console, args: argparse.Namespace) -> dict[str, Any]:
         "run": {"id": run_id, "kind": args.kind, "status": run["status"], "failure_reason": run.get("failure_reason"),
                 "expected_ticks": run["expected_ticks"],
                 "stored_ticks": produced, "period_s": period_s, "timing": run["timing"]},
-        "loop": _percentiles(late_s, period_s) if late_s.size else {},
+        "loop": {**_percentiles(late_s, period_s), "wakeups_over_period": stall_episodes(late_s, period_s)}
+        if late_s.size else {},
         "floor": floor_fig,
         "clients": per_client,
         "rest": {"requests": int(lat.size) + len(errors), "rps": args.rps,
@@ -387,10 +414,14 @@ def report(fig: dict[str, Any], args: argparse.Namespace) -> None:
         if "p50_s" not in f:
             print(f"{name[:28]:28s}  (no figures: {f.get('error', '')})")
             continue
+        wake = f" ({f['wakeups_over_period']} stalls)" if "wakeups_over_period" in f else ""
         print(f"{name[:28]:28s}{_us(f['p50_s'])} {_us(f['p99_s'])} {_us(f['p999_s'])} {_us(f['max_s'])}   "
-              f"{f['late_over_period']} of {f['ticks']}")
+              f"{f['late_over_period']} of {f['ticks']}{wake}")
     if floor.get("tool"):
         print(f"  floor tool: {floor['tool']}")
+        if "wakeups_over_period" in floor:
+            print("  cyclictest skips the intervals a late wake-up overran; its late wake-ups (stalls) are counted here "
+                  "in the ticks a loop keeping every tick would run late through them (⌈L/T⌉ − 1 per stall of L)")
     print()
     cl = fig["clients"]
     if cl:
