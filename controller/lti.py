@@ -95,6 +95,11 @@ class Filter2:
         self._x1 = 0.0
         self._x2 = 0.0
 
+    @property
+    def coefficients(self) -> tuple[float, float, float, float, float, float, float, float, float]:
+        """(a11, a12, a21, a22, b1, b2, c1, c2, d) exactly as `step` uses them (order < 2 padded with zeros)."""
+        return (self._a11, self._a12, self._a21, self._a22, self._b1, self._b2, self._c1, self._c2, self._d)
+
     def reset(self, u0: float = 0.0) -> None:
         """Put the filter in the steady state for a constant input u0."""
         if u0 == 0.0 or self.ss.a.shape[0] == 0:

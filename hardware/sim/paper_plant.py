@@ -126,6 +126,16 @@ class PaperPlant:
         self.force_n = self.kc * (q - self.x_el - self.x_ext)
 
     @property
+    def coefficients(self) -> tuple[float, ...]:
+        """The 24 update coefficients `advance` uses: piezo rows (Φ00, Φ01, Γ0, Φ10, Φ11, Γ1), then (Φi0…Φi4, Γi) for i = 2, 3, 4."""
+        return self._coef
+
+    @property
+    def state(self) -> tuple[float, float, float, float, float]:
+        """Present state (q, q', x_el, x_el', x_ext) [m, m/s, m, m/s, m], deviations from the slack position."""
+        return (self.q, self.qd, self.x_el, self.v_el, self.x_ext)
+
+    @property
     def elongation_m(self) -> float:
         """True fibril elongation (elastic + plastic) [m]."""
         return self.x_el + self.x_ext
