@@ -21,7 +21,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from controller import ControllerKind, ControllerSettings, Program, StepMetrics, build_controller, step, step_metrics
 from hardware.sim import PaperPlant, SimulatedRig, TwinParams
 
-from .closed_loop import ClosedLoop, StrainReference, run_offline
+from .closed_loop import ClosedLoop, StrainReference
+from .fastsim import Engine, run
 from .ticks import COL, DISPLAY_COLUMNS, Ring
 
 DEFAULT_FIBRIL_LENGTH_M = 50e-6
@@ -53,6 +54,10 @@ class StepExperiment(BaseModel):
     twin: TwinParams = Field(TwinParams(), description="base twin; model_error, seed and force_noise_n above override it")
     settings: ControllerSettings = Field(ControllerSettings(), description="gains and nominal model; `controller` overrides its kind")
     fibril_length_m: float = Field(DEFAULT_FIBRIL_LENGTH_M, gt=0, description="L0 for the strain column [m]")
+    engine: Engine = Field(
+        "compiled", description="'compiled': the numba kernel of app.fastsim where it applies (else Python); "
+        "'python': always ClosedLoop.tick. Both give the same rows"
+    )
 
     @model_validator(mode="after")
     def _check_timing(self) -> StepExperiment:
@@ -114,8 +119,8 @@ def build_loop(exp: StepExperiment) -> ClosedLoop:
 
 
 def simulate(exp: StepExperiment) -> SimulationResult:
-    """Run one experiment as fast as possible and measure its step response."""
-    rows = run_offline(build_loop(exp))
+    """Run one experiment as fast as possible (by `exp.engine`) and measure its step response."""
+    rows = run(build_loop(exp), exp.engine)
     t, f, r = rows[:, COL["t_s"]], rows[:, COL["f_n"]], rows[:, COL["f_cmd_n"]]
     return SimulationResult(exp, rows, step_metrics(t, f, r, exp.step_at_s))
 

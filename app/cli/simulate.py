@@ -45,6 +45,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--csv", metavar="FILE", type=Path, help="write every tick of every run to FILE")
     p.add_argument("--plot", metavar="FILE", help="write the Fig. 7/8 pair as a PNG; with --paper a prefix: PREFIX-case1.png, PREFIX-case2.png")
     p.add_argument("--paper", action="store_true", help="run the paper's Case 1 and Case 2 with all three controllers")
+    p.add_argument("--engine", choices=["compiled", "python"], default="compiled",
+                   help="compiled: the numba kernel (same ticks, faster); python: the console's ClosedLoop.tick (default compiled)")
     p.set_defaults(func=run)
 
 
@@ -57,6 +59,7 @@ def _experiment(args: argparse.Namespace, model_error: float) -> StepExperiment:
         preload_n=args.preload_uN * 1e-6,
         force_noise_n=None if args.noise_nN is None else args.noise_nN * 1e-9,
         seed=args.seed,
+        engine=args.engine,
     )
 
 
