@@ -80,7 +80,7 @@ def noise_sequence(params: TwinParams, n_reads: int) -> tuple[NDArray[np.float64
     for block in raw:
         rng.standard_normal(out=block)
     s = params.sensors
-    return raw[:, 0, :].ravel() * s.force_noise_n, raw[:, 1, :].ravel() * s.position_noise_m
+    return raw[:, 0, :].ravel()[:n_reads] * s.force_noise_n, raw[:, 1, :].ravel()[:n_reads] * s.position_noise_m
 
 
 def _program_arrays(program: Program) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], float]:

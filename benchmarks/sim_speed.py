@@ -1,16 +1,20 @@
-"""Speed of the full simulated closed loop (twin + controller + program + tick record), beside python-control.
+"""Speed of the full simulated closed loop (twin + controller + program + tick record): Python, compiled, python-control.
 
-Ours: `app.closed_loop.run_offline` on the paper's step experiment for each controller, as
-`fibril simulate` runs it (sensor noise and quantisation on). Reference: the same closed loop
-built with python-control (the optional `control` package) as an interconnection of a ZOH-sampled
+Python: `app.closed_loop.run_offline` (the console's `ClosedLoop.tick`) on the paper's step
+experiment for each controller, with sensor noise and quantisation on. Compiled: the same loop in
+the numba kernel of `app.fastsim` (`run_compiled`: coefficient extraction, noise draw and kernel;
+its one-off compile, or load from numba's on-disk cache, is timed apart and printed once).
+Neither figure includes building the loop (`build_loop`). Reference: the same closed loop built
+with python-control (the optional `control` package) as an interconnection of a ZOH-sampled
 plant (`sample_system`), static sensor and travel-clamp blocks and the controller as a discrete
-nonlinear I/O system, run by `input_output_response` on a shorter horizon. Both get the same
+nonlinear I/O system, run by `input_output_response` on a shorter horizon. All three get the same
 noise sequence, so the script also prints how far their force records differ.
 
     .venv/bin/python benchmarks/sim_speed.py [--seconds 20] [--pc-seconds 1] [--repeats 7]
 
-Prints medians over the repeats: ticks per second of wall time, × real time (ticks/s × period),
-and the ratio ours / python-control.
+Prints medians over the repeats: ticks per second of wall time and of the process's CPU time,
+× real time (ticks/s × period), the ratios compiled / python-control and compiled / Python, and
+the largest force difference of the compiled and the python-control records from the Python one.
 """
 
 from __future__ import annotations
@@ -22,41 +26,36 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app.closed_loop import run_offline  # noqa: E402
+from app import fastsim  # noqa: E402
+from app.closed_loop import ClosedLoop, run_offline  # noqa: E402
 from app.simulation import StepExperiment, build_loop  # noqa: E402
 from app.ticks import COL  # noqa: E402
 from controller import ControllerKind  # noqa: E402
 from controller.laws import discretise_estimator, discretise_feedforward  # noqa: E402
 from hardware.sim.paper_plant import continuous_matrices  # noqa: E402
 
-_NOISE_BLOCK = 1024  # the twin draws its noise in blocks of this many (force, position) pairs
-
-
-def _ours(exp: StepExperiment, repeats: int) -> tuple[float, float]:
-    """(median wall seconds, median CPU seconds) of one run_offline of the experiment."""
-    wall, cpu = [], []
+def _timed(exp: StepExperiment, run: Callable[[ClosedLoop], np.ndarray], repeats: int) -> tuple[float, float, np.ndarray]:
+    """(median wall seconds, median CPU seconds, rows of the last run) of `run` on freshly built loops."""
+    wall, cpu, rows = [], [], np.empty(0)
     for _ in range(repeats):
         loop = build_loop(exp)
         t0, c0 = time.perf_counter(), time.thread_time()
-        run_offline(loop)
+        rows = run(loop)
         cpu.append(time.thread_time() - c0)
         wall.append(time.perf_counter() - t0)
-    return statistics.median(wall), statistics.median(cpu)
+    return statistics.median(wall), statistics.median(cpu), rows
 
 
 def _noise(exp: StepExperiment, n: int) -> tuple[np.ndarray, np.ndarray]:
     """The twin's (force, position) noise sequence for n reads, drawn exactly as the twin draws it."""
-    twin = exp.twin_params()
-    rng = np.random.default_rng(twin.seed)
-    blocks = [rng.standard_normal((2, _NOISE_BLOCK)) for _ in range(math.ceil(n / _NOISE_BLOCK))]
-    raw = np.concatenate(blocks, axis=1)[:, :n]
-    return raw[0] * twin.sensors.force_noise_n, raw[1] * twin.sensors.position_noise_m
+    return fastsim.noise_sequence(exp.twin_params(), n)
 
 
 def _quantise(value: float, lsb: float) -> float:
@@ -164,7 +163,7 @@ def _python_control(exp: StepExperiment, n: int, repeats: int) -> tuple[float, f
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run of our loop (default 20)")
+    ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run of the Python and compiled loops (default 20)")
     ap.add_argument("--pc-seconds", type=float, default=1.0, help="simulated seconds per python-control run (default 1)")
     ap.add_argument("--repeats", type=int, default=7, help="runs per figure; medians are printed (default 7)")
     args = ap.parse_args()
@@ -172,32 +171,55 @@ def main() -> int:
         import control
     except ImportError:
         control = None
+    import numba
 
     base = StepExperiment(duration_s=args.seconds, step_at_s=min(2.0, args.seconds / 2))
     period = base.twin.period_s
     n = int(round(args.seconds / period))
+    compile_s = fastsim.compile_kernel()
+    loaded = sum(fastsim._kernel().stats.cache_hits.values()) > 0
     print(f"closed loop on the twin, {n} ticks per run ({args.seconds:g} s simulated), median of {args.repeats}; "
           f"Python {sys.version.split()[0]}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}")
+    print(f"compiled kernel (numba {numba.__version__}): {'loaded from the cache' if loaded else 'compiled'} "
+          f"in {compile_s:.2f} s, once per process, not in the figures")
     if control is not None:
         n_pc = int(round(args.pc_seconds / period))
         print(f"python-control {control.__version__}: input_output_response on {n_pc} ticks, median of {max(1, args.repeats // 2)}")
     print()
-    print("ticks/s of wall time (× real time); CPU: ticks/s of the process's own CPU time, which a busy machine disturbs less")
-    print(f"{'':<10}{'ours':^30}{'python-control':^30}{'ours / p-c':^16}{'max |Δf|':>10}")
-    print(f"{'controller':<10}{'ticks/s':>12}{'× real':>8}{'CPU':>10}{'ticks/s':>12}{'× real':>8}{'CPU':>10}{'wall':>8}{'CPU':>8}{'[nN]':>10}")
+    print("ticks/s of wall time, × real time (wall ticks/s × period), CPU: ticks/s of the process's own CPU time "
+          "(a busy machine disturbs it less)")
+    print(f"{'':<10}{'Python loop':^30}{'compiled':^36}{'python-control' if control else '':^30}")
+    head = f"{'controller':<10}{'ticks/s':>12}{'× real':>8}{'CPU':>10}{'ticks/s':>14}{'× real':>9}{'CPU':>13}"
+    print(head + (f"{'ticks/s':>12}{'× real':>8}{'CPU':>10}" if control else ""))
+    lines = []
     for kind in ControllerKind:
         exp = base.model_copy(update={"controller": kind})
-        wall, cpu = _ours(exp, args.repeats)
-        ours, ours_cpu = n / wall, n / cpu
-        line = f"{kind.value:<10}{ours:>12,.0f}{ours * period:>8,.0f}{ours_cpu:>10,.0f}"
+        py_wall, py_cpu, py_rows = _timed(exp, run_offline, args.repeats)
+        cc_wall, cc_cpu, cc_rows = _timed(exp, fastsim.run_compiled, args.repeats)
+        py, pyc, cc, ccc = n / py_wall, n / py_cpu, n / cc_wall, n / cc_cpu
+        same = bool(np.array_equal(py_rows, cc_rows))
+        df_cc = float(np.max(np.abs(cc_rows[:, COL["f_n"]] - py_rows[:, COL["f_n"]])))
+        line = f"{kind.value:<10}{py:>12,.0f}{py * period:>8,.0f}{pyc:>10,.0f}{cc:>14,.0f}{cc * period:>9,.0f}{ccc:>13,.0f}"
+        ratio = f"{kind.value:<10}{cc / py:>10,.0f}{ccc / pyc:>8,.0f}"
         if control is not None:
             short = exp.model_copy(update={"duration_s": args.pc_seconds, "step_at_s": min(exp.step_at_s, args.pc_seconds / 2)})
             pc_wall, pc_cpu, pc_f = _python_control(short, n_pc, max(1, args.repeats // 2))
             pc, pcc = n_pc / pc_wall, n_pc / pc_cpu
-            ours_f = run_offline(build_loop(short))[:, COL["f_n"]]
-            diff = float(np.max(np.abs(ours_f - pc_f)))
-            line += f"{pc:>12,.0f}{pc * period:>8,.2f}{pcc:>10,.0f}{ours / pc:>8,.0f}{ours_cpu / pcc:>8,.0f}{diff * 1e9:>10.2g}"
+            df_pc = float(np.max(np.abs(run_offline(build_loop(short))[:, COL["f_n"]] - pc_f)))
+            line += f"{pc:>12,.0f}{pc * period:>8,.2f}{pcc:>10,.0f}"
+            ratio += f"{cc / pc:>10,.0f}{ccc / pcc:>8,.0f}{py / pc:>10,.0f}{pyc / pcc:>8,.0f}"
+        else:
+            ratio += f"{'':>36}"
+        ratio += f"{df_cc * 1e9:>12.2g}{'yes' if same else 'no':>6}" + (f"{df_pc * 1e9:>14.2g}" if control is not None else "")
         print(line)
+        lines.append(ratio)
+    print()
+    print("ratios of ticks/s (wall, CPU); largest force difference from the Python loop's record, and whether "
+          "every column of the compiled record equals it")
+    print(f"{'':<10}{'compiled / Python':^18}{'compiled / p-c':^18}{'Python / p-c':^18}{'max |Δf| from Python [nN]':^34}")
+    print(f"{'controller':<10}{'wall':>10}{'CPU':>8}{'wall':>10}{'CPU':>8}{'wall':>10}{'CPU':>8}{'compiled':>12}{'same':>6}{'python-control':>16}")
+    for ratio in lines:
+        print(ratio)
     if control is None:
         print("\n(python-control not installed: `pip install control` for the side-by-side figures)")
     return 0
