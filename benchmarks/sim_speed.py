@@ -188,7 +188,7 @@ def main() -> int:
     print()
     print("ticks/s of wall time, × real time (wall ticks/s × period), CPU: ticks/s of the process's own CPU time "
           "(a busy machine disturbs it less)")
-    print(f"{'':<10}{'Python loop':^30}{'compiled':^36}{'python-control' if control else '':^30}")
+    print(f"{'':<10}{'Python loop':^30}{'compiled':^36}{'python-control' if control else '':^30}".rstrip())
     head = f"{'controller':<10}{'ticks/s':>12}{'× real':>8}{'CPU':>10}{'ticks/s':>14}{'× real':>9}{'CPU':>13}"
     print(head + (f"{'ticks/s':>12}{'× real':>8}{'CPU':>10}" if control else ""))
     lines = []
@@ -216,7 +216,7 @@ def main() -> int:
     print()
     print("ratios of ticks/s (wall, CPU); largest force difference from the Python loop's record, and whether "
           "every column of the compiled record equals it")
-    print(f"{'':<10}{'compiled / Python':^18}{'compiled / p-c':^18}{'Python / p-c':^18}{'max |Δf| from Python [nN]':^34}")
+    print(f"{'':<10}{'compiled / Python':^18}{'compiled / p-c':^18}{'Python / p-c':^18}{'max |Δf| from Python [nN]':^34}".rstrip())
     print(f"{'controller':<10}{'wall':>10}{'CPU':>8}{'wall':>10}{'CPU':>8}{'wall':>10}{'CPU':>8}{'compiled':>12}{'same':>6}{'python-control':>16}")
     for ratio in lines:
         print(ratio)
