@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import app.fastsim as fastsim
+from app.cli import main
 from app.closed_loop import ClosedLoop, run_offline
 from app.simulation import StepExperiment, build_loop, simulate
 from app.ticks import COL, COLUMNS, Ring
@@ -159,3 +160,18 @@ def test_a_new_process_loads_the_kernel_from_the_cache() -> None:
                          timeout=120, check=True)
     doc = json.loads(out.stdout)
     assert (doc["hits"], doc["misses"]) == (1, 0), doc
+
+
+def test_cli_engines_print_the_same_document(capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    """`fibril simulate --engine python` and the default compiled engine report the same figures."""
+    args = ["simulate", "--json", "--duration", "1.0", "--step-at", "0.5", "--model-error", "0.2", "--preload-uN", "1"]
+    assert main([*args, "--engine", "python"]) == 0
+    python = json.loads(capsys.readouterr().out)
+    calls: list[str] = []
+    real = fastsim.run_compiled
+    monkeypatch.setattr(fastsim, "run_compiled", lambda loop: calls.append(loop.controller.kind.value) or real(loop))
+    assert main(args) == 0
+    compiled = json.loads(capsys.readouterr().out)
+    assert calls == ["fb", "2dof", "2dof-mec"]
+    assert compiled == python
+    assert python["runs"][2]["metrics"]["rise_time_s"] < 0.05  # a real step response, not an empty document
