@@ -29,6 +29,28 @@ class StrainReference:
     kc_n_per_m: float
 
 
+@dataclass(frozen=True)
+class LoopPlan:
+    """The parts of a test, built off the loop thread (filters discretised); the loop wires them to its rig and ring.
+
+    Plain picklable objects, so a plan can travel to a loop running in another process.
+    """
+
+    controller: ForceController
+    program: Program
+    strain: StrainReference
+    monitor: LimitMonitor | None = None
+    rupture: RuptureDetector | None = None
+
+    def n_ticks(self, period_s: float) -> int:
+        """Ticks the test lasts at this loop period."""
+        return int(round(self.program.duration_s / period_s))
+
+    def build(self, rig: Rig, ring: Ring) -> ClosedLoop:
+        """The closed loop of this plan on `rig`, recording into `ring` (not started)."""
+        return ClosedLoop(rig, self.controller, self.program, ring, self.strain, self.monitor, self.rupture)
+
+
 class ClosedLoop:
     """A running test: rig + controller + force program, recording every tick into a ring."""
 

@@ -16,6 +16,7 @@ from . import calibrations
 from .live import Hub
 from .rt.loop import LoopThread, configure_interpreter
 from .rt.priority import raise_process_priority
+from .rt.process import Loop, LoopProcess, RigInfo
 from .rt.watchdog import Watchdog
 from .runs.manager import RunManager, SafetyDefaults
 from .runs.queue import QueueRunner
@@ -63,8 +64,11 @@ class Console:
         self.engine: Engine | None = None
         self.sessions: sessionmaker[Session] | None = None
         capacity = int(settings.ring_seconds / settings.loop_period_s)
-        self.ring = Ring(capacity)
-        self.loop: LoopThread | None = None
+        # The loop's own process (settings.loop_process) writes the ring in memory shared with this one.
+        self._loop_process = LoopProcess(capacity, settings.loop_period_s, settings.realtime_priority,
+                                         settings.console_priority, settings.watchdog_s) if settings.loop_process else None
+        self.ring: Ring = self._loop_process.ring if self._loop_process is not None else Ring(capacity)
+        self.loop: Loop | None = None
         self.watchdog: Watchdog | None = None
         self.queue: QueueRunner | None = None
         self.manager: RunManager | None = None
@@ -74,8 +78,11 @@ class Console:
         self.view: RigView | None = None
 
     @property
-    def rig(self) -> Rig:
-        """The rig in use (hardware backends exist once the console has started)."""
+    def rig(self) -> RigInfo:
+        """The rig in use (hardware backends exist once the console has started; in the loop's process, its proxy)."""
+        lp = self._loop_process
+        if lp is not None and lp.rig is not None:
+            return lp.rig
         if self._rig is None:
             raise RuntimeError("the console has not started its rig yet")
         return self._rig
@@ -99,9 +106,15 @@ class Console:
             with self.sessions() as s:
                 chosen = calibrations.selected(s, self.settings.rig_name)
             self._rig = build_rig(self.settings, chosen[1] if chosen else None)
-        self.rig.open()
-        self.loop = LoopThread(self.rig, self.ring, self.settings.loop_period_s, self.settings.realtime_priority)
         st = self.settings
+        assert self._rig is not None
+        if self._loop_process is not None:
+            self._loop_process.start(self._rig)  # the loop's process opens the rig and owns it from now on
+            self._loop_process.wait_ready()
+            self.loop = self._loop_process
+        else:
+            self._rig.open()
+            self.loop = LoopThread(self._rig, self.ring, st.loop_period_s, st.realtime_priority)
         safety = SafetyDefaults(strain_max=st.strain_limit_pct / 100, slew_max_m_per_s=st.slew_max_um_per_s * 1e-6,
                                 retract_m_per_s=st.retract_um_per_s * 1e-6, stuck_ticks=st.stuck_ticks)
         self.manager = RunManager(self.sessions, self.rig, self.loop, self.ring, self.hub.publish,
@@ -110,10 +123,11 @@ class Console:
         self.interrupted_runs = self.manager.recover()
         self.queue = QueueRunner(self.sessions, self.manager, self.hub.publish, safety.retract_m_per_s)
         self.queue.recover()
-        self.loop.start()
-        self.loop.wait_ready()
-        self.watchdog = Watchdog(self.loop, st.watchdog_s)
-        self.watchdog.start()
+        if isinstance(self.loop, LoopThread):
+            self.loop.start()
+            self.loop.wait_ready()
+            self.watchdog = Watchdog(self.loop, st.watchdog_s)  # the loop's process runs its own
+            self.watchdog.start()
         self.manager.start_recorder()
         self.queue.start()
         if st.viser_enabled:
@@ -130,8 +144,8 @@ class Console:
         if self.watchdog is not None:
             self.watchdog.shutdown()
         if self.loop is not None:
-            self.loop.shutdown()
-        if self._rig is not None:
+            self.loop.shutdown()  # the loop's process holds and closes its rig as it ends
+        if self._rig is not None and self._loop_process is None:
             self._rig.stop()
             self._rig.close()
         if self.engine is not None:
@@ -146,12 +160,7 @@ class Console:
             f, x = loop.latest
             rig.update({"force_uN": _finite(f * 1e6), "x_p_um": _finite(x * 1e6), "ticks": loop.ticks,
                         "realtime_priority": loop.priority.get("granted", False)})
-        run = None
-        active = loop._active if loop else None  # noqa: SLF001 — read-only peek for display
-        if loop is not None and active is not None and loop.active_run_id is not None:
-            t = active.k * active.period_s
-            run = {"id": loop.active_run_id, "elapsed_s": t, "total_s": active.n_ticks * active.period_s,
-                   "elapsed_ticks": active.k, "expected_ticks": active.n_ticks, "phase": active.program.phase(t)}
+        run = self.manager.progress() if self.manager is not None else None
         queue = self.queue.state() if self.queue else None
         return {"rig": rig, "run": run, "queue": queue, "view": self.view.info() if self.view else None}
 

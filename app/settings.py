@@ -56,6 +56,8 @@ class Settings(BaseSettings):
     ws_client_queue: int = Field(64, ge=2, le=10_000, description="frames buffered per websocket client before it is skipped")
     writer_interval_s: float = Field(0.1, gt=0, le=0.2, description="how often ticks are flushed to the database [s]")
     ring_seconds: float = Field(120.0, ge=10, le=3600, description="ring buffer length [s of ticks]")
+    loop_process: bool = Field(True, description="run the control loop in a process of its own (no GIL shared with "
+                                                 "the console's other threads); false keeps it a thread of the console")
     realtime_priority: bool = Field(True, description="ask for SCHED_FIFO for the loop thread")
     console_priority: int = Field(5, ge=0, le=98, description="SCHED_FIFO priority of the console's other threads, below "
                                                         "the loop's (0 = ordinary scheduling); see app/rt/priority.py")

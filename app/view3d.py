@@ -248,8 +248,7 @@ def start_view(console: Console) -> RigView:
     kc = float(console.rig.describe().get("kc_n_per_m", 5.0))
 
     def length_m() -> float | None:
-        active = console.loop._active if console.loop else None  # noqa: SLF001 — read-only peek for display
-        return active.strain.length_m if active is not None else None
+        return console.manager.active_length_m if console.manager is not None else None
 
     view = RigView(console.ring, s.viser_host, s.viser_port, kc_n_per_m=kc, length_m=length_m)
     view.start()

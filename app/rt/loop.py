@@ -6,8 +6,11 @@ command the rig, append the tick to the ring. When no test runs it keeps reading
 holding the piezo, so the live view shows the force at rest.
 
 The thread talks to the rest of the console only through two deques (append and popleft are
-atomic under the GIL, so nothing here takes a lock): `commands` in, `events` out. It never
-does I/O, never waits for another thread, and allocates only small tuples.
+atomic under the GIL, so nothing here takes a lock): `commands` in, `events` out, and a small
+`LoopStatus` block it overwrites every tick (heartbeat, tick count, rig state, the active run and
+its progress, the force and position at rest). It never does I/O, never waits for another
+thread, and allocates only small tuples. The same thread runs inside the console process or in a
+process of its own (`app.rt.process`), where the status block and the ring live in shared memory.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from typing import Any
 from controller.safety import OK, REASONS, RUPTURE
 from hardware import Rig
 
-from ..closed_loop import ClosedLoop
+from ..closed_loop import ClosedLoop, LoopPlan
 from ..ticks import Ring
 
 SPIN_NS = 200_000
@@ -42,9 +45,69 @@ class RigState(str, Enum):
     FAULT = "fault"
 
 
+_STATES = tuple(RigState)
+_NO_RUN = -1
+
+
+class LoopStatus:
+    """What the loop publishes every tick, in a 64-byte block (own memory, or shared with other processes).
+
+    int64 slots: heartbeat [perf_counter ns], ticks, rig state, active run id (−1: none), ticks of
+    the active run, commands taken so far (slot 7); float64 slots 5–6: force [N] and piezo position
+    [m] read while no test runs. One
+    writer (the loop); each slot is one aligned 8-byte store, so a reader never sees half a value.
+    """
+
+    SIZE = 64
+
+    def __init__(self, buffer: memoryview | None = None) -> None:
+        raw = memoryview(bytearray(self.SIZE)) if buffer is None else buffer.cast("B")
+        if len(raw) != self.SIZE:
+            raise ValueError(f"a loop status block is {self.SIZE} bytes")
+        self.q = raw.cast("q")
+        self.d = raw.cast("d")
+
+    def init(self) -> None:
+        """Zero everything (no run, idle, nothing read yet); only the writer calls this."""
+        q, d = self.q, self.d
+        q[0] = q[1] = q[4] = q[7] = 0
+        q[2] = 0
+        q[3] = _NO_RUN
+        d[5] = d[6] = float("nan")
+
+    @property
+    def heartbeat_ns(self) -> int:
+        return self.q[0]
+
+    @property
+    def ticks(self) -> int:
+        return self.q[1]
+
+    @property
+    def state(self) -> RigState:
+        return _STATES[self.q[2]]
+
+    @property
+    def active_run_id(self) -> int | None:
+        v = self.q[3]
+        return None if v == _NO_RUN else v
+
+    @property
+    def active_k(self) -> int:
+        return self.q[4]
+
+    @property
+    def latest(self) -> tuple[float, float]:
+        return self.d[5], self.d[6]
+
+    @property
+    def commands_taken(self) -> int:
+        return self.q[7]
+
+
 @dataclass(frozen=True)
 class StartRun:
-    """Start a prepared test (built off the loop thread).
+    """Start a prepared test (its parts built off the loop thread; the loop wires them to its rig and ring).
 
     After a limit the rig holds (`on_limit="hold"`) or moves back to the test's start position
     at `retract_m_per_s` (`"retract"`): the fibril is then at the force it started with, or
@@ -53,7 +116,7 @@ class StartRun:
     """
 
     run_id: int
-    loop: ClosedLoop
+    plan: LoopPlan
     on_limit: str = "hold"
     retract_m_per_s: float = 2e-6
 
@@ -80,6 +143,13 @@ class Rearm:
 
 
 @dataclass(frozen=True)
+class Fault:
+    """End any run as failed and stay in FAULT (from a watchdog outside the loop's process)."""
+
+    reason: str
+
+
+@dataclass(frozen=True)
 class Retract:
     """While idle, move the piezo to `target_m` at `rate_m_per_s` (unloading between queued runs)."""
 
@@ -87,7 +157,7 @@ class Retract:
     rate_m_per_s: float
 
 
-Command = StartRun | AbortRun | EStop | Rearm | Retract
+Command = StartRun | AbortRun | EStop | Rearm | Retract | Fault
 
 
 @dataclass(frozen=True)
@@ -106,7 +176,9 @@ class LoopEvent:
 class LoopThread(threading.Thread):
     """The dedicated control thread."""
 
-    def __init__(self, rig: Rig, ring: Ring, period_s: float, realtime_priority: bool = True) -> None:
+    def __init__(
+        self, rig: Rig, ring: Ring, period_s: float, realtime_priority: bool = True, status: LoopStatus | None = None
+    ) -> None:
         super().__init__(name="fibril-loop", daemon=True)
         self.rig = rig
         self.ring = ring
@@ -114,20 +186,60 @@ class LoopThread(threading.Thread):
         self.realtime_priority = realtime_priority
         self.commands: deque[Command] = deque()
         self.events: deque[LoopEvent] = deque()
-        self.state = RigState.IDLE
-        self.active_run_id: int | None = None
+        self.status = status or LoopStatus()
+        self.status.init()
+        self._state = RigState.IDLE
+        self._active_run_id: int | None = None
         self._active: ClosedLoop | None = None
         self._start: StartRun | None = None
         self._retract_target = float("nan")
         self._retract_step = 0.0
         self._fault_reason: str | None = None
-        self.latest: tuple[float, float] = (float("nan"), float("nan"))
-        self.heartbeat_ns = 0
-        self.ticks = 0
         self.priority: dict[str, Any] = {"requested": realtime_priority, "granted": False, "detail": "not started"}
         self._quit = False
         self._hold_x = float("nan")
         self._ready = threading.Event()
+
+    # -- state, written through to the status block -------------------------------------------
+    @property
+    def state(self) -> RigState:
+        return self._state
+
+    @state.setter
+    def state(self, value: RigState) -> None:
+        self._state = value
+        self.status.q[2] = _STATES.index(value)
+
+    @property
+    def active_run_id(self) -> int | None:
+        return self._active_run_id
+
+    @active_run_id.setter
+    def active_run_id(self, value: int | None) -> None:
+        self._active_run_id = value
+        self.status.q[3] = _NO_RUN if value is None else value
+
+    @property
+    def heartbeat_ns(self) -> int:
+        return self.status.heartbeat_ns
+
+    @property
+    def ticks(self) -> int:
+        return self.status.ticks
+
+    @property
+    def latest(self) -> tuple[float, float]:
+        return self.status.latest
+
+    @property
+    def active_k(self) -> int:
+        """Ticks the active run has done so far."""
+        return self.status.active_k
+
+    @property
+    def pending_commands(self) -> int:
+        """Commands submitted that the loop has not taken yet."""
+        return len(self.commands)
 
     # -- control from other threads --------------------------------------------------------
     def submit(self, command: Command) -> None:
@@ -170,6 +282,7 @@ class LoopThread(threading.Thread):
         t0 = clock() + period_ns
         k = 0
         commands = self.commands
+        sq, sd = self.status.q, self.status.d
         while not self._quit:
             deadline = t0 + k * period_ns
             now = clock()
@@ -179,7 +292,7 @@ class LoopThread(threading.Thread):
             while clock() < deadline:
                 pass
             now = clock()
-            self.heartbeat_ns = now
+            sq[0] = now
             if commands:
                 self._handle_commands(now)
             if self._fault_reason is not None:
@@ -187,6 +300,7 @@ class LoopThread(threading.Thread):
             active = self._active
             if active is not None:
                 code = active.tick((now - deadline) * 1e-9)
+                sq[4] = active.k
                 if code != OK:
                     self._stop_on_code(code, now)
                 elif active.done:
@@ -196,9 +310,10 @@ class LoopThread(threading.Thread):
                 if self.state is RigState.RETRACTING:
                     self._retract_tick()
                 rig.command(self._hold_x)
-                self.latest = (f, x)
+                sd[5] = f
+                sd[6] = x
             k += 1
-            self.ticks = k
+            sq[1] = k
 
     def _retract_tick(self) -> None:
         x, target, step = self._hold_x, self._retract_target, self._retract_step
@@ -210,8 +325,10 @@ class LoopThread(threading.Thread):
 
     def _handle_commands(self, now: int) -> None:
         commands = self.commands
+        q = self.status.q
         while commands:
             cmd = commands.popleft()
+            q[7] += 1
             if isinstance(cmd, StartRun):
                 self._start_run(cmd, now)
             elif isinstance(cmd, AbortRun):
@@ -219,6 +336,8 @@ class LoopThread(threading.Thread):
                     self._end_run("aborted", cmd.reason, now)
             elif isinstance(cmd, EStop):
                 self._estop(cmd, now)
+            elif isinstance(cmd, Fault):
+                self._fault_reason = cmd.reason
             elif isinstance(cmd, Retract):
                 if self.state is RigState.IDLE and self._active is None:
                     self._retract_target = cmd.target_m
@@ -236,15 +355,17 @@ class LoopThread(threading.Thread):
         if self.state is not RigState.IDLE or self._active is not None:
             self.events.append(LoopEvent("rejected", cmd.run_id, self.ring.head, now, reason=f"rig is {self.state.value}"))
             return
-        cmd.loop.start()
+        loop = cmd.plan.build(self.rig, self.ring)
+        loop.start()
         gc.freeze()
         gc.disable()
         self._start = cmd
-        self._active = cmd.loop
+        self._active = loop
+        self.status.q[4] = 0
         self.active_run_id = cmd.run_id
         self.state = RigState.RUNNING
         self.events.append(LoopEvent("started", cmd.run_id, self.ring.head, now,
-                                     data={"x_p0_m": cmd.loop.x_p0, "f0_n": cmd.loop.f0}))
+                                     data={"x_p0_m": loop.x_p0, "f0_n": loop.f0}))
 
     def _stop_on_code(self, code: int, now: int) -> None:
         active = self._active

@@ -21,16 +21,16 @@ from numpy.typing import NDArray
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
-from controller import ControllerSettings, build_controller
+from controller import ControllerSettings, Program, build_controller
 from controller.safety import LimitMonitor, RuptureDetector, SafetyLimits
 from controller.stability import LoopModel, check_stability, fibril_stiffness_n_per_m
-from hardware import Rig
 
 from .. import calibrations
-from ..closed_loop import ClosedLoop, StrainReference
+from ..closed_loop import LoopPlan, StrainReference
 from ..errors import Conflict, NotFound, Unprocessable
 from ..protocols import AnyProtocol, ProtocolError, check_for_rig, protocol_adapter
-from ..rt.loop import AbortRun, EStop, LoopEvent, LoopThread, Rearm, RigState, StartRun
+from ..rt.loop import AbortRun, EStop, LoopEvent, Rearm, RigState, StartRun
+from ..rt.process import Loop, RigInfo
 from ..storage import chunks
 from ..storage.models import Run, RunChunk, RunEvent, Sample, SavedProtocol, utcnow
 from ..ticks import COLUMNS, NCOL, Ring
@@ -61,6 +61,8 @@ class _Active:
     expected: int
     sample: dict[str, Any]
     kc_n_per_m: float
+    program: Program
+    period_s: float
     ring_start: int | None = None
     written: int = 0
 
@@ -79,8 +81,8 @@ class RunManager:
     def __init__(
         self,
         sessions: sessionmaker[Session],
-        rig: Rig,
-        loop: LoopThread,
+        rig: RigInfo,
+        loop: Loop,
         ring: Ring,
         publish: Callable[[dict[str, Any]], None],
         writer_interval_s: float = 0.1,
@@ -150,6 +152,23 @@ class RunManager:
         a = self._active
         return a.run_id if a else None
 
+    def progress(self) -> dict[str, Any] | None:
+        """The running test's progress (display units), None when no test runs on the loop."""
+        a = self._active
+        run_id = self.loop.active_run_id
+        if a is None or run_id != a.run_id:
+            return None
+        k = self.loop.active_k
+        t = k * a.period_s
+        return {"id": run_id, "elapsed_s": t, "total_s": a.expected * a.period_s, "elapsed_ticks": k,
+                "expected_ticks": a.expected, "phase": a.program.phase(t)}
+
+    @property
+    def active_length_m(self) -> float | None:
+        """Initial length L0 of the running test's sample [m]."""
+        a = self._active
+        return a.sample.get("length_m") if a is not None else None
+
     # -- requests from the API -------------------------------------------------------------
     def start(
         self,
@@ -193,21 +212,23 @@ class RunManager:
                     mount(sample.diameter_m, sample.length_m)  # the twin: this sample's fibril
                 rig_info = self.rig.describe()
                 kc, rig_info["calibration_in_use"] = calibrations.snapshot(s, self.rig_name, rig_info)
-                closed = ClosedLoop(self.rig, ctrl, program, self.ring, StrainReference(sample.length_m, kc),
-                                    monitor=LimitMonitor(self._limits(protocol), self.rig.period_s),
-                                    rupture=RuptureDetector())
+                plan = LoopPlan(ctrl, program, StrainReference(sample.length_m, kc),
+                                monitor=LimitMonitor(self._limits(protocol), self.rig.period_s),
+                                rupture=RuptureDetector())
+                n_ticks = plan.n_ticks(self.rig.period_s)
                 proto_doc = protocol.model_dump(mode="json")
                 run = Run(
                     sample_id=sample.id, kind=protocol.kind, status=RunStatus.PENDING.value,
                     controller_kind=controller.kind.value, protocol=proto_doc,
                     controller=controller.model_dump(mode="json"), rig=rig_info, sample_snapshot=sample_snapshot(sample),
-                    columns=list(COLUMNS), period_s=self.rig.period_s, expected_ticks=closed.n_ticks, stored_ticks=0,
+                    columns=list(COLUMNS), period_s=self.rig.period_s, expected_ticks=n_ticks, stored_ticks=0,
                 )
                 s.add(run)
                 s.commit()
                 run_id = run.id
-            self._active = _Active(run_id, protocol.kind, proto_doc, closed.n_ticks, sample_snapshot(sample), kc)
-            self.loop.submit(StartRun(run_id, closed, protocol.on_limit, self.safety.retract_m_per_s))
+            self._active = _Active(run_id, protocol.kind, proto_doc, n_ticks, sample_snapshot(sample), kc,
+                                   program, self.rig.period_s)
+            self.loop.submit(StartRun(run_id, plan, protocol.on_limit, self.safety.retract_m_per_s))
         return run_id
 
     def _check_controller(self, sample: Sample, controller: ControllerSettings) -> None:

@@ -338,7 +338,7 @@ class QueueRunner:
             self._unload()
             self._retract_sent = True
             return False
-        if loop.state is RigState.RETRACTING or loop.commands:
+        if loop.state is RigState.RETRACTING or loop.pending_commands:
             return False
         if self._rest_until == float("inf"):
             self._rest_until = time.monotonic() + q.rest_s

@@ -1,0 +1,403 @@
+"""The control loop in a process of its own, behind the loop thread's interface.
+
+Inside one Python process every thread shares the GIL, so the loop thread waits whenever another
+thread holds it — and on a shared machine that thread may be preempted, or its core taken by the
+hypervisor, for milliseconds. Measured on a 2-core machine beside a console-like load (three
+threads doing JSON and SQLite work): a loop thread in that process had p99 lateness 320–370 µs,
+the same loop in a process of its own 5–20 µs. So the console runs `LoopThread` in a child
+process (spawned, not forked: the console has threads by then) and talks to it like this:
+
+    ring + status   shared memory (a memfd mapped by both): the child writes, the console reads
+    commands        pickled over a pipe; a mailer thread in the child queues them for the loop
+    events          the loop's events, forwarded by the mailer over the same pipe
+    rig calls       `describe()` and `mount()` run in the child on the real rig (request/reply)
+
+The child is `python -m app.rt.process` started with the pipe and the memfd as its only open
+descriptors (not `multiprocessing`'s spawn, which would import the console's main script again).
+
+The child owns the rig: it opens it, runs the loop and its watchdog, and on shutdown (or when the
+console's end of the pipe closes, e.g. the console was killed) holds and closes it. Should the
+child die, the console sees the pipe close, reports the rig in FAULT and fails the active run
+with every tick the ring holds.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import mmap
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any, Protocol
+
+from hardware import Rig, RigLimits
+
+from ..ticks import SharedRing, ring_bytes
+from .loop import (
+    Command,
+    Fault,
+    LoopEvent,
+    LoopStatus,
+    LoopThread,
+    RigState,
+    configure_interpreter,
+)
+from .priority import raise_process_priority
+from .watchdog import Watchdog
+
+log = logging.getLogger(__name__)
+
+_HEAD_AT = LoopStatus.SIZE
+_ROWS_AT = 128
+_MAIL_POLL_S = 0.005
+"""The child's mailer wakes at once for a command, and at least this often to forward events [s]."""
+
+
+def _layout(capacity: int) -> int:
+    """Bytes of the shared block: status (64), ring head (8), padding to 128, rows."""
+    return _ROWS_AT + ring_bytes(capacity)
+
+
+def _views(buf: mmap.mmap, capacity: int) -> tuple[LoopStatus, SharedRing]:
+    mv = memoryview(buf)
+    status = LoopStatus(mv[:LoopStatus.SIZE])
+    ring = SharedRing(capacity, mv[_HEAD_AT:_HEAD_AT + 8], mv[_ROWS_AT:_ROWS_AT + ring_bytes(capacity)])
+    return status, ring
+
+
+class RigInfo(Protocol):
+    """What the console's other parts use of the rig: what it is, and what it reports (never read or command)."""
+
+    backend: str
+    period_s: float
+    limits: RigLimits
+
+    def describe(self) -> dict[str, Any]: ...
+
+
+class RigProxy:
+    """The rig as the console sees it while the loop's process owns it (a `RigInfo`, plus the twin's `mount`)."""
+
+    def __init__(self, loop: LoopProcess, info: dict[str, Any]) -> None:
+        self._loop = loop
+        self.backend: str = info["backend"]
+        self.period_s: float = info["period_s"]
+        self.limits: RigLimits = info["limits"]
+        self.virtual_time: bool = info["virtual_time"]
+
+    def describe(self) -> dict[str, Any]:
+        """The rig's own description (asked of the real rig, so a twin's mounted fibril shows)."""
+        result: dict[str, Any] = self._loop.call("describe")
+        return result
+
+    def mount(self, diameter_m: float, length_m: float) -> bool:
+        """Mount a fibril of this geometry on the twin (False on a rig without one)."""
+        return bool(self._loop.call("mount", diameter_m, length_m))
+
+
+class LoopProcess:
+    """Parent side of the loop's process: the same interface as `LoopThread` for the console."""
+
+    def __init__(self, capacity: int, period_s: float, realtime_priority: bool = True, helper_priority: int = 0,
+                 watchdog_s: float = 0.02) -> None:
+        self.capacity = capacity
+        self.period_s = period_s
+        self.realtime_priority = realtime_priority
+        self.helper_priority = helper_priority
+        self.watchdog_s = watchdog_s
+        self._size = _layout(capacity)
+        self._fd = os.memfd_create("fibril-loop", os.MFD_CLOEXEC)
+        os.ftruncate(self._fd, self._size)
+        self._buf = mmap.mmap(self._fd, self._size)
+        self.status, self.ring = _views(self._buf, capacity)
+        self.events: deque[LoopEvent] = deque()
+        self.priority: dict[str, Any] = {"requested": realtime_priority, "granted": False, "detail": "not started"}
+        self.helper_priority_info: dict[str, Any] = {"requested": False, "granted": False, "detail": "not started"}
+        self.rig: RigProxy | None = None
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._conn: Connection | None = None
+        self._send_lock = threading.Lock()
+        self._calls: dict[int, list[Any]] = {}
+        self._ids = itertools.count(1)
+        self._submitted = 0
+        self._ready = threading.Event()
+        self._closing = False
+        self._dead: str | None = None
+        self._receiver: threading.Thread | None = None
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def start(self, rig: Rig) -> None:
+        """Start the loop's process with `rig` (not yet opened: the child opens it)."""
+        ours, theirs = socket.socketpair()
+        root = str(Path(__file__).resolve().parents[2])
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "app.rt.process", str(theirs.fileno()), str(self._fd)],
+            pass_fds=(theirs.fileno(), self._fd), env=env, stdin=subprocess.DEVNULL)
+        theirs.close()
+        self._conn = Connection(ours.detach())
+        self._send(("start", self.capacity, rig, self.period_s, self.realtime_priority, self.helper_priority,
+                    self.watchdog_s))
+        self._receiver = threading.Thread(target=self._receive, name="fibril-loop-mail", daemon=True)
+        self._receiver.start()
+
+    def wait_ready(self, timeout: float = 30.0) -> bool:
+        """Wait until the child has opened the rig and its loop ticks; raises if it failed to."""
+        ok = self._ready.wait(timeout)
+        if self._dead is not None:
+            raise RuntimeError(f"the control loop's process did not start: {self._dead}")
+        return ok
+
+    def is_alive(self) -> bool:
+        return self._proc is not None and self._proc.poll() is None and self._dead is None
+
+    def shutdown(self, timeout: float = 5.0) -> None:
+        """Stop the loop's process: it holds and closes the rig, then exits."""
+        self._closing = True
+        if self._conn is not None and self._dead is None:
+            try:
+                self._send(("quit",))
+            except OSError:
+                pass
+        if self._proc is not None:
+            try:
+                self._proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                log.error("the control loop's process did not stop in %.0f s; killing it", timeout)
+                self._proc.kill()
+                self._proc.wait(2.0)
+        if self._receiver is not None:
+            self._receiver.join(2.0)
+        if self._conn is not None:
+            self._conn.close()
+
+    def close(self) -> None:
+        """Release the shared memory (after shutdown; views of the ring must not be used afterwards)."""
+        try:
+            self._buf.close()
+        except BufferError:
+            pass  # numpy views still exported; the mapping goes with the process
+        os.close(self._fd)
+
+    # -- the loop's interface ----------------------------------------------------------------
+    def submit(self, command: Command) -> None:
+        """Send a command; the loop takes it at its next tick after the child's mailer queues it."""
+        if self._dead is not None:
+            log.warning("command %s dropped: the control loop's process is gone (%s)", type(command).__name__, self._dead)
+            return
+        with self._send_lock:
+            assert self._conn is not None, "the loop's process has not started"
+            self._conn.send(("cmd", command))
+            self._submitted += 1
+
+    @property
+    def pending_commands(self) -> int:
+        """Commands sent that the loop has not taken yet (in the pipe, or queued in the child)."""
+        return 0 if self._dead is not None else self._submitted - self.status.commands_taken
+
+    def request_fault(self, reason: str) -> None:
+        self.submit(Fault(reason))
+
+    @property
+    def state(self) -> RigState:
+        return RigState.FAULT if self._dead is not None else self.status.state
+
+    @property
+    def active_run_id(self) -> int | None:
+        return self.status.active_run_id
+
+    @property
+    def active_k(self) -> int:
+        return self.status.active_k
+
+    @property
+    def heartbeat_ns(self) -> int:
+        return self.status.heartbeat_ns
+
+    @property
+    def ticks(self) -> int:
+        return self.status.ticks
+
+    @property
+    def latest(self) -> tuple[float, float]:
+        return self.status.latest
+
+    def call(self, method: str, *args: Any, timeout: float = 10.0) -> Any:
+        """Run `method(*args)` on the rig in the loop's process and return its result (or raise its error)."""
+        if self._dead is not None:
+            raise RuntimeError(f"the control loop's process is gone: {self._dead}")
+        call_id = next(self._ids)
+        slot: list[Any] = [threading.Event(), False, None]
+        self._calls[call_id] = slot
+        try:
+            self._send(("call", call_id, method, args))
+            if not slot[0].wait(timeout):
+                raise TimeoutError(f"the rig did not answer {method}() within {timeout:.0f} s")
+        finally:
+            self._calls.pop(call_id, None)
+        if not slot[1]:
+            raise slot[2]
+        return slot[2]
+
+    # -- the pipe --------------------------------------------------------------------------
+    def _send(self, msg: tuple[Any, ...]) -> None:
+        assert self._conn is not None, "the loop's process has not started"
+        with self._send_lock:
+            self._conn.send(msg)
+
+    def _receive(self) -> None:
+        conn = self._conn
+        assert conn is not None
+        reason = "its pipe closed"
+        try:
+            while True:
+                msg = conn.recv()
+                kind = msg[0]
+                if kind == "event":
+                    self.events.append(msg[1])
+                elif kind == "reply":
+                    slot = self._calls.get(msg[1])
+                    if slot is not None:
+                        slot[1], slot[2] = msg[2], msg[3]
+                        slot[0].set()
+                elif kind == "ready":
+                    info = msg[1]
+                    self.priority = info["priority"]
+                    self.helper_priority_info = info["helper_priority"]
+                    self.rig = RigProxy(self, info)
+                    self._ready.set()
+                elif kind == "failed":
+                    reason = msg[1]
+                    break
+                elif kind == "closed":
+                    return
+        except (EOFError, OSError) as exc:
+            reason = f"its pipe closed ({type(exc).__name__})"
+        self._on_death(reason)
+
+    def _on_death(self, reason: str) -> None:
+        """The child is gone without being asked to stop: FAULT, and the active run fails with what the ring holds."""
+        code = None
+        if self._proc is not None:
+            try:
+                code = self._proc.wait(1.0)
+            except subprocess.TimeoutExpired:
+                pass
+        self._dead = f"{reason}; exit code {code}"
+        for slot in list(self._calls.values()):
+            slot[1], slot[2] = False, RuntimeError(f"the control loop's process is gone: {self._dead}")
+            slot[0].set()
+        self._ready.set()
+        if self._closing:
+            return
+        log.error("the control loop's process ended unexpectedly: %s", self._dead)
+        now = time.perf_counter_ns()
+        message = f"the control loop's process ended unexpectedly ({self._dead}); the rig is in FAULT"
+        run_id = self.status.active_run_id
+        if run_id is not None:
+            self.events.append(LoopEvent("ended", run_id, self.ring.head, now, status="failed", reason=message,
+                                         data={"outcome": "fault"}))
+        self.events.append(LoopEvent("fault", None, self.ring.head, now, reason=message))
+
+
+# -- the child ---------------------------------------------------------------------------------
+def main(argv: list[str]) -> None:
+    """Entry point of the loop's process: `python -m app.rt.process PIPE_FD MEMFD`."""
+    # Ctrl+C in the console's terminal reaches the whole process group: the console ends this
+    # process itself (or its pipe closes), so that it first ends the run cleanly.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    conn = Connection(int(argv[1]))
+    fd = int(argv[2])
+    msg = conn.recv()
+    if msg[0] != "start":
+        return
+    _, capacity, rig, period_s, realtime_priority, helper_priority, watchdog_s = msg
+    buf = mmap.mmap(fd, _layout(capacity))
+    os.close(fd)
+    _run_child(conn, buf, capacity, rig, period_s, realtime_priority, helper_priority, watchdog_s)
+
+
+def _run_child(conn: Connection, buf: mmap.mmap, capacity: int, rig: Rig, period_s: float, realtime_priority: bool,
+               helper_priority: int, watchdog_s: float) -> None:
+    configure_interpreter()
+    helper = raise_process_priority(helper_priority) if realtime_priority else {
+        "requested": False, "granted": False, "detail": "not requested"}
+    status, ring = _views(buf, capacity)
+    try:
+        rig.open()
+        loop = LoopThread(rig, ring, period_s, realtime_priority, status)
+        loop.start()
+        loop.wait_ready()
+    except Exception as exc:  # noqa: BLE001 — reported to the console, which refuses to start
+        conn.send(("failed", f"{type(exc).__name__}: {exc}"))
+        return
+    watchdog = Watchdog(loop, watchdog_s)
+    watchdog.start()
+    conn.send(("ready", {"priority": loop.priority, "helper_priority": helper, "backend": rig.backend,
+                         "period_s": rig.period_s, "limits": rig.limits,
+                         "virtual_time": bool(getattr(rig, "virtual_time", False))}))
+    try:
+        _mail(conn, loop, rig)
+    finally:
+        watchdog.shutdown()
+        loop.shutdown()
+        rig.stop()
+        rig.close()
+        _forward(conn, loop.events)
+        try:
+            conn.send(("closed",))
+        except OSError:
+            pass
+
+
+def _mail(conn: Connection, loop: LoopThread, rig: Rig) -> None:
+    """Queue the console's commands for the loop, answer rig calls, forward the loop's events."""
+    while True:
+        try:
+            if conn.poll(_MAIL_POLL_S):
+                msg = conn.recv()
+                kind = msg[0]
+                if kind == "cmd":
+                    loop.submit(msg[1])
+                elif kind == "call":
+                    _answer(conn, rig, msg[1], msg[2], msg[3])
+                elif kind == "quit":
+                    return
+            _forward(conn, loop.events)
+        except (EOFError, OSError):
+            return  # the console is gone: stop the loop and hold the rig
+
+
+def _answer(conn: Connection, rig: Rig, call_id: int, method: str, args: tuple[Any, ...]) -> None:
+    if method not in ("describe", "mount"):
+        conn.send(("reply", call_id, False, AttributeError(f"the rig does not offer {method}() to the console")))
+        return
+    fn = getattr(rig, method, None)
+    if fn is None:
+        conn.send(("reply", call_id, True, False if method == "mount" else None))
+        return
+    try:
+        conn.send(("reply", call_id, True, fn(*args)))
+    except Exception as exc:  # noqa: BLE001 — the caller gets the rig's error
+        conn.send(("reply", call_id, False, exc))
+
+
+def _forward(conn: Connection, events: deque[LoopEvent]) -> None:
+    while events:
+        conn.send(("event", events.popleft()))
+
+
+Loop = LoopThread | LoopProcess
+"""Either form of the control loop, as the console's other parts see it."""
+
+
+if __name__ == "__main__":
+    main(sys.argv)
