@@ -13,7 +13,7 @@ process doing the same absolute-deadline wake-ups. Prints:
   their number of stalls (runs of late ticks, and late wake-ups),
 - per websocket client: frames/s and ticks received vs produced, gaps,
 - REST latency p50/p99 and errors,
-- the console process's CPU use (/proc/<pid>/stat).
+- the console's CPU use, its loop's process included (/proc/<pid>/stat).
 
     .venv/bin/python benchmarks/console_load.py --seconds 20 --clients 3 --rps 10
 """
@@ -49,11 +49,34 @@ GOAL_RPS = 10.0
 REST_PATHS = ("/api/rig", "/api/samples", "/api/runs")
 
 
-def _cpu_s(pid: int) -> float:
-    """User + system CPU time of a process so far [s] (fields 14 and 15 of /proc/<pid>/stat)."""
+def _stat(pid: int) -> list[str]:
+    """Fields of /proc/<pid>/stat from the third on (after the command name)."""
     stat = Path(f"/proc/{pid}/stat").read_text()
-    fields = stat[stat.rindex(")") + 2:].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return stat[stat.rindex(")") + 2:].split()
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU time so far of a process and its running children (the loop's process) [s]."""
+    total = 0
+    for p in [pid, *_children(pid)]:
+        try:
+            fields = _stat(p)
+        except OSError:
+            continue
+        total += int(fields[11]) + int(fields[12])  # utime, stime (fields 14 and 15)
+    return total / os.sysconf("SC_CLK_TCK")
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if int(_stat(int(entry.name))[1]) == pid:
+                    kids.append(int(entry.name))
+            except OSError:
+                continue
+    return kids
 
 
 def _machine_busy_s() -> float:

@@ -23,6 +23,7 @@ with every tick the ring holds.
 
 from __future__ import annotations
 
+import ctypes
 import itertools
 import logging
 import mmap
@@ -330,6 +331,7 @@ def _run_child(conn: Connection, buf: mmap.mmap, capacity: int, rig: Rig, period
     configure_interpreter()
     helper = raise_process_priority(helper_priority) if realtime_priority else {
         "requested": False, "granted": False, "detail": "not requested"}
+    memory = lock_memory() if realtime_priority else {"requested": False, "granted": False, "detail": "not requested"}
     status, ring = _views(buf, capacity)
     try:
         rig.open()
@@ -341,7 +343,8 @@ def _run_child(conn: Connection, buf: mmap.mmap, capacity: int, rig: Rig, period
         return
     watchdog = Watchdog(loop, watchdog_s)
     watchdog.start()
-    conn.send(("ready", {"priority": loop.priority, "helper_priority": helper, "backend": rig.backend,
+    conn.send(("ready", {"priority": {**loop.priority, "memory_locked": memory}, "helper_priority": helper,
+                         "backend": rig.backend,
                          "period_s": rig.period_s, "limits": rig.limits,
                          "virtual_time": bool(getattr(rig, "virtual_time", False))}))
     try:
@@ -356,6 +359,23 @@ def _run_child(conn: Connection, buf: mmap.mmap, capacity: int, rig: Rig, period
             conn.send(("closed",))
         except OSError:
             pass
+
+
+def lock_memory() -> dict[str, Any]:
+    """Lock the process's memory in RAM, present and future (mlockall), so no tick waits for a page fault.
+
+    Locking also populates every mapped page now, the shared ring included, instead of at the
+    first tick that writes to it.
+    """
+    mcl_current, mcl_future = 1, 2
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.mlockall(mcl_current | mcl_future) != 0:
+            err = ctypes.get_errno()
+            return {"requested": True, "granted": False, "detail": f"mlockall refused: {os.strerror(err)}"}
+    except (OSError, AttributeError) as exc:
+        return {"requested": True, "granted": False, "detail": f"mlockall unavailable: {exc}"}
+    return {"requested": True, "granted": True, "detail": "mlockall(MCL_CURRENT | MCL_FUTURE)"}
 
 
 def _mail(conn: Connection, loop: LoopThread, rig: Rig) -> None:
