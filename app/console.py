@@ -66,7 +66,8 @@ class Console:
         capacity = int(settings.ring_seconds / settings.loop_period_s)
         # The loop's own process (settings.loop_process) writes the ring in memory shared with this one.
         self._loop_process = LoopProcess(capacity, settings.loop_period_s, settings.realtime_priority,
-                                         settings.console_priority, settings.watchdog_s) if settings.loop_process else None
+                                         settings.console_priority, settings.watchdog_s,
+                                         settings.loop_priority, settings.loop_spin_ns) if settings.loop_process else None
         self.ring: Ring = self._loop_process.ring if self._loop_process is not None else Ring(capacity)
         self.loop: Loop | None = None
         self.watchdog: Watchdog | None = None
@@ -114,7 +115,8 @@ class Console:
             self.loop = self._loop_process
         else:
             self._rig.open()
-            self.loop = LoopThread(self._rig, self.ring, st.loop_period_s, st.realtime_priority)
+            self.loop = LoopThread(self._rig, self.ring, st.loop_period_s, st.realtime_priority,
+                                   fifo_priority=st.loop_priority, spin_ns=st.loop_spin_ns)
         safety = SafetyDefaults(strain_max=st.strain_limit_pct / 100, slew_max_m_per_s=st.slew_max_um_per_s * 1e-6,
                                 retract_m_per_s=st.retract_um_per_s * 1e-6, stuck_ticks=st.stuck_ticks)
         self.manager = RunManager(self.sessions, self.rig, self.loop, self.ring, self.hub.publish,

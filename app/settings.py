@@ -59,6 +59,10 @@ class Settings(BaseSettings):
     loop_process: bool = Field(True, description="run the control loop in a process of its own (no GIL shared with "
                                                  "the console's other threads); false keeps it a thread of the console")
     realtime_priority: bool = Field(True, description="ask for SCHED_FIFO for the loop thread")
+    loop_priority: int = Field(80, ge=2, le=98, description="SCHED_FIFO priority of the loop thread (above "
+                                                        "console_priority); see README \"Loop lateness under load\"")
+    loop_spin_us: float | None = Field(None, ge=0, le=1000, description="spin this long before each deadline instead of "
+                                       "sleeping [µs]; unset: 200 (see app/rt/loop.py SPIN_NS)")
     console_priority: int = Field(5, ge=0, le=98, description="SCHED_FIFO priority of the console's other threads, below "
                                                         "the loop's (0 = ordinary scheduling); see app/rt/priority.py")
     viser_enabled: bool = Field(True, description="serve the live 3D rig view")
@@ -81,6 +85,18 @@ class Settings(BaseSettings):
             if not re.fullmatch(r"https?://[^/\s*]+", origin):
                 raise ValueError(f"allowed origin {origin!r} must be scheme://host[:port] (no wildcard, no path)")
         return v
+
+    @property
+    def loop_spin_ns(self) -> int | None:
+        """loop_spin_us in ns (None: the loop chooses by its priority)."""
+        return None if self.loop_spin_us is None else int(round(self.loop_spin_us * 1000))
+
+    @model_validator(mode="after")
+    def _loop_above_the_rest(self) -> Settings:
+        if self.console_priority >= self.loop_priority:
+            raise ValueError(f"console_priority ({self.console_priority}) must stay below loop_priority "
+                             f"({self.loop_priority}): the loop must preempt the console's other threads")
+        return self
 
     @model_validator(mode="after")
     def _safe_bind(self) -> Settings:

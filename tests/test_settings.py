@@ -63,6 +63,12 @@ def test_environment_variables(no_fibril_env: None, tmp_path: Path, monkeypatch:
     monkeypatch.setenv("FIBRIL_RIG_BACKEND", "imaginary")
     with pytest.raises(ValidationError, match="rig_backend"):
         Settings()
+    monkeypatch.setenv("FIBRIL_RIG_BACKEND", "sim")
+    monkeypatch.setenv("FIBRIL_CONSOLE_PRIORITY", "80")
+    with pytest.raises(ValidationError, match="console_priority .* must stay below loop_priority"):
+        Settings()
+    monkeypatch.setenv("FIBRIL_LOOP_PRIORITY", "90")
+    assert (Settings().console_priority, Settings().loop_priority) == (80, 90)
 
 
 def test_cli_options_override_the_environment(no_fibril_env: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -32,7 +32,9 @@ from ..closed_loop import ClosedLoop, LoopPlan
 from ..ticks import Ring
 
 SPIN_NS = 200_000
-"""The last stretch before a deadline is spun, not slept: sleep wakes up too late by up to ~100 µs."""
+"""The last stretch before a deadline is spun, not slept: sleep wakes up late (p50 ≈ 23 µs even at
+SCHED_FIFO on these VMs). Measured in the loop's own process at 3 clients + 10 GET/s: p99 27–55 µs
+with this spin (console CPU ≈ 32 % of a core), 64–167 µs sleeping all the way (≈ 14 %)."""
 
 
 class RigState(str, Enum):
@@ -177,13 +179,17 @@ class LoopThread(threading.Thread):
     """The dedicated control thread."""
 
     def __init__(
-        self, rig: Rig, ring: Ring, period_s: float, realtime_priority: bool = True, status: LoopStatus | None = None
+        self, rig: Rig, ring: Ring, period_s: float, realtime_priority: bool = True, status: LoopStatus | None = None,
+        fifo_priority: int = 80, spin_ns: int | None = None,
     ) -> None:
         super().__init__(name="fibril-loop", daemon=True)
         self.rig = rig
         self.ring = ring
         self.period_s = period_s
         self.realtime_priority = realtime_priority
+        self.fifo_priority = fifo_priority
+        self._spin_setting = spin_ns
+        self.spin_ns = SPIN_NS
         self.commands: deque[Command] = deque()
         self.events: deque[LoopEvent] = deque()
         self.status = status or LoopStatus()
@@ -265,13 +271,15 @@ class LoopThread(threading.Thread):
             self.priority = {"requested": False, "granted": False, "detail": "not requested"}
             return
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
-            self.priority = {"requested": True, "granted": True, "detail": "SCHED_FIFO 10"}
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.fifo_priority))
+            self.priority = {"requested": True, "granted": True, "detail": f"SCHED_FIFO {self.fifo_priority}"}
         except (PermissionError, OSError, AttributeError) as exc:
             self.priority = {"requested": True, "granted": False, "detail": f"refused: {exc}"}
 
     def run(self) -> None:
         self._set_priority()
+        self.spin_ns = spin_ns = self._spin_setting if self._spin_setting is not None else SPIN_NS
+        self.priority["spin_us"] = spin_ns / 1000
         rig = self.rig
         period_ns = int(round(self.period_s * 1e9))
         clock = time.perf_counter_ns
@@ -287,8 +295,8 @@ class LoopThread(threading.Thread):
             deadline = t0 + k * period_ns
             now = clock()
             remaining = deadline - now
-            if remaining > SPIN_NS:
-                sleep((remaining - SPIN_NS) * 1e-9)
+            if remaining > spin_ns:
+                sleep((remaining - spin_ns) * 1e-9)
             while clock() < deadline:
                 pass
             now = clock()

@@ -108,11 +108,13 @@ class LoopProcess:
     """Parent side of the loop's process: the same interface as `LoopThread` for the console."""
 
     def __init__(self, capacity: int, period_s: float, realtime_priority: bool = True, helper_priority: int = 0,
-                 watchdog_s: float = 0.02) -> None:
+                 watchdog_s: float = 0.02, loop_priority: int = 80, spin_ns: int | None = None) -> None:
         self.capacity = capacity
         self.period_s = period_s
         self.realtime_priority = realtime_priority
         self.helper_priority = helper_priority
+        self.loop_priority = loop_priority
+        self.spin_ns = spin_ns
         self.watchdog_s = watchdog_s
         self._size = _layout(capacity)
         self._fd = os.memfd_create("fibril-loop", os.MFD_CLOEXEC)
@@ -145,8 +147,8 @@ class LoopProcess:
             pass_fds=(theirs.fileno(), self._fd), env=env, stdin=subprocess.DEVNULL)
         theirs.close()
         self._conn = Connection(ours.detach())
-        self._send(("start", self.capacity, rig, self.period_s, self.realtime_priority, self.helper_priority,
-                    self.watchdog_s))
+        self._send(("start", self.capacity, rig, self.period_s, self.realtime_priority, self.loop_priority,
+                    self.spin_ns, self.helper_priority, self.watchdog_s))
         self._receiver = threading.Thread(target=self._receive, name="fibril-loop-mail", daemon=True)
         self._receiver.start()
 
@@ -320,14 +322,15 @@ def main(argv: list[str]) -> None:
     msg = conn.recv()
     if msg[0] != "start":
         return
-    _, capacity, rig, period_s, realtime_priority, helper_priority, watchdog_s = msg
+    _, capacity, rig, period_s, realtime_priority, loop_priority, spin_ns, helper_priority, watchdog_s = msg
     buf = mmap.mmap(fd, _layout(capacity))
     os.close(fd)
-    _run_child(conn, buf, capacity, rig, period_s, realtime_priority, helper_priority, watchdog_s)
+    _run_child(conn, buf, capacity, rig, period_s, realtime_priority, loop_priority, spin_ns, helper_priority,
+               watchdog_s)
 
 
 def _run_child(conn: Connection, buf: mmap.mmap, capacity: int, rig: Rig, period_s: float, realtime_priority: bool,
-               helper_priority: int, watchdog_s: float) -> None:
+               loop_priority: int, spin_ns: int | None, helper_priority: int, watchdog_s: float) -> None:
     configure_interpreter()
     helper = raise_process_priority(helper_priority) if realtime_priority else {
         "requested": False, "granted": False, "detail": "not requested"}
@@ -335,7 +338,7 @@ def _run_child(conn: Connection, buf: mmap.mmap, capacity: int, rig: Rig, period
     status, ring = _views(buf, capacity)
     try:
         rig.open()
-        loop = LoopThread(rig, ring, period_s, realtime_priority, status)
+        loop = LoopThread(rig, ring, period_s, realtime_priority, status, loop_priority, spin_ns)
         loop.start()
         loop.wait_ready()
     except Exception as exc:  # noqa: BLE001 — reported to the console, which refuses to start
