@@ -107,6 +107,29 @@ class LoopStatus:
         return self.q[7]
 
 
+class StatusReadings:
+    """What any form of the loop shows of its `status` block (the loop thread itself, or a process's parent side)."""
+
+    status: LoopStatus
+
+    @property
+    def heartbeat_ns(self) -> int:
+        return self.status.heartbeat_ns
+
+    @property
+    def ticks(self) -> int:
+        return self.status.ticks
+
+    @property
+    def latest(self) -> tuple[float, float]:
+        return self.status.latest
+
+    @property
+    def active_k(self) -> int:
+        """Ticks the active run has done so far."""
+        return self.status.active_k
+
+
 @dataclass(frozen=True)
 class StartRun:
     """Start a prepared test (its parts built off the loop thread; the loop wires them to its rig and ring).
@@ -175,7 +198,7 @@ class LoopEvent:
     data: dict[str, Any] = field(default_factory=dict)
 
 
-class LoopThread(threading.Thread):
+class LoopThread(StatusReadings, threading.Thread):
     """The dedicated control thread."""
 
     def __init__(
@@ -224,23 +247,6 @@ class LoopThread(threading.Thread):
     def active_run_id(self, value: int | None) -> None:
         self._active_run_id = value
         self.status.q[3] = _NO_RUN if value is None else value
-
-    @property
-    def heartbeat_ns(self) -> int:
-        return self.status.heartbeat_ns
-
-    @property
-    def ticks(self) -> int:
-        return self.status.ticks
-
-    @property
-    def latest(self) -> tuple[float, float]:
-        return self.status.latest
-
-    @property
-    def active_k(self) -> int:
-        """Ticks the active run has done so far."""
-        return self.status.active_k
 
     @property
     def pending_commands(self) -> int:

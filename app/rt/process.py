@@ -49,6 +49,7 @@ from .loop import (
     LoopStatus,
     LoopThread,
     RigState,
+    StatusReadings,
     configure_interpreter,
 )
 from .priority import raise_process_priority
@@ -104,7 +105,7 @@ class RigProxy:
         return bool(self._loop.call("mount", diameter_m, length_m))
 
 
-class LoopProcess:
+class LoopProcess(StatusReadings):
     """Parent side of the loop's process: the same interface as `LoopThread` for the console."""
 
     def __init__(self, capacity: int, period_s: float, realtime_priority: bool = True, helper_priority: int = 0,
@@ -216,22 +217,6 @@ class LoopProcess:
     @property
     def active_run_id(self) -> int | None:
         return self.status.active_run_id
-
-    @property
-    def active_k(self) -> int:
-        return self.status.active_k
-
-    @property
-    def heartbeat_ns(self) -> int:
-        return self.status.heartbeat_ns
-
-    @property
-    def ticks(self) -> int:
-        return self.status.ticks
-
-    @property
-    def latest(self) -> tuple[float, float]:
-        return self.status.latest
 
     def call(self, method: str, *args: Any, timeout: float = 10.0) -> Any:
         """Run `method(*args)` on the rig in the loop's process and return its result (or raise its error)."""
