@@ -66,8 +66,8 @@ class Console:
         capacity = int(settings.ring_seconds / settings.loop_period_s)
         # The loop's own process (settings.loop_process) writes the ring in memory shared with this one.
         self._loop_process = LoopProcess(capacity, settings.loop_period_s, settings.realtime_priority,
-                                         settings.console_priority, settings.watchdog_s,
-                                         settings.loop_priority, settings.loop_spin_ns) if settings.loop_process else None
+                                         settings.console_priority, settings.loop_priority,
+                                         settings.loop_spin_ns) if settings.loop_process else None
         self.ring: Ring = self._loop_process.ring if self._loop_process is not None else Ring(capacity)
         self.loop: Loop | None = None
         self.watchdog: Watchdog | None = None
@@ -128,8 +128,8 @@ class Console:
         if isinstance(self.loop, LoopThread):
             self.loop.start()
             self.loop.wait_ready()
-            self.watchdog = Watchdog(self.loop, st.watchdog_s)  # the loop's process runs its own
-            self.watchdog.start()
+        self.watchdog = Watchdog(self.loop, st.watchdog_s)
+        self.watchdog.start()
         self.manager.start_recorder()
         self.queue.start()
         if st.viser_enabled:

@@ -44,14 +44,26 @@ class FaultyTwin(SimulatedRig):
 
 
 class StallingTwin(SimulatedRig):
-    """The twin whose link hangs once for `stall_s` (like a stuck driver call)."""
+    """The twin whose link hangs once for `stall_s` (like a stuck driver call), `stall_after` reads after arming.
 
-    def __init__(self, params: TwinParams, stall_after: int, stall_s: float) -> None:
+    `arm_on_move_m`: arm itself at the first command that moves the piezo more than this from the
+    one before (a run's step), for a rig that lives where a test cannot reach it.
+    """
+
+    def __init__(self, params: TwinParams, stall_after: int, stall_s: float, arm_on_move_m: float | None = None) -> None:
         super().__init__(params)
         self.stall_after = stall_after
         self.stall_s = stall_s
+        self.arm_on_move_m = arm_on_move_m
         self.armed = False
         self.count = 0
+        self._last_cmd: float | None = None
+
+    def command(self, x_p_m: float) -> None:
+        last, self._last_cmd = self._last_cmd, x_p_m
+        if self.arm_on_move_m is not None and last is not None and abs(x_p_m - last) > self.arm_on_move_m:
+            self.armed = True
+        super().command(x_p_m)
 
     def read(self) -> tuple[float, float]:
         if self.armed:
@@ -214,14 +226,20 @@ def test_estop_holds_within_two_ticks_needs_rearm_and_keeps_the_data(make_consol
     assert again.status == "completed"
 
 
-def test_watchdog_fails_a_stalled_run_and_stops_the_rig(make_console) -> None:  # type: ignore[no-untyped-def]
-    rig = StallingTwin(TwinParams(), stall_after=300, stall_s=0.08)
-    c = make_console(rig, watchdog_s=0.02)
+@pytest.mark.parametrize("in_process", [False, True], ids=["loop thread", "loop process"])
+def test_watchdog_fails_a_stalled_run_and_stops_the_rig(make_console, in_process: bool,  # type: ignore[no-untyped-def]
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    rig = StallingTwin(TwinParams(), stall_after=50, stall_s=0.08, arm_on_move_m=0.1e-6)  # 50 ticks into the step
+    if in_process:
+        # The loop's process unpickles this test's rig class: let it import this module.
+        monkeypatch.setenv("PYTHONPATH", str(Path(__file__).resolve().parent))
+    c = make_console(rig, watchdog_s=0.02, loop_process=in_process)
     assert c.loop is not None and c.manager is not None
-    rig.armed = True
-    run = _wait_end(c, _start(c, StepProtocol(step_uN=0.5, step_at_s=0.2, duration_s=3.0)))
+    run = _wait_end(c, _start(c, StepProtocol(step_uN=0.5, step_at_s=1.0, duration_s=3.0)))
     assert run.status == "failed" and "watchdog" in (run.failure_reason or "")
-    assert c.loop.state.value == "fault" and rig.held
+    assert c.loop.state.value == "fault"
+    if not in_process:
+        assert rig.held  # the watchdog stopped the rig itself (in a process, the loop does on the fault)
     rows = _assert_ticks_complete(c, run)
     assert rows.shape[0] < run.expected_ticks
     assert c.watchdog is not None and c.watchdog.trips == 1

@@ -203,7 +203,7 @@ class LoopThread(StatusReadings, threading.Thread):
 
     def __init__(
         self, rig: Rig, ring: Ring, period_s: float, realtime_priority: bool = True, status: LoopStatus | None = None,
-        fifo_priority: int = 80, spin_ns: int | None = None,
+        fifo_priority: int = 80, spin_ns: int | None = None, events: deque[LoopEvent] | None = None,
     ) -> None:
         super().__init__(name="fibril-loop", daemon=True)
         self.rig = rig
@@ -214,7 +214,7 @@ class LoopThread(StatusReadings, threading.Thread):
         self._spin_setting = spin_ns
         self.spin_ns = SPIN_NS
         self.commands: deque[Command] = deque()
-        self.events: deque[LoopEvent] = deque()
+        self.events: deque[LoopEvent] = deque() if events is None else events
         self.status = status or LoopStatus()
         self.status.init()
         self._state = RigState.IDLE
@@ -268,8 +268,13 @@ class LoopThread(StatusReadings, threading.Thread):
         return self._ready.wait(timeout)
 
     def request_fault(self, reason: str) -> None:
-        """From the watchdog: the loop stalled; end any run as failed at the next tick and stay in FAULT."""
+        """The loop stalled: end any run as failed at the next tick and stay in FAULT."""
         self._fault_reason = reason
+
+    def trip(self, reason: str) -> None:
+        """From the watchdog: stop commanding the rig now (whatever the loop is stuck in), then fault."""
+        self.rig.stop()
+        self.request_fault(reason)
 
     # -- the thread ------------------------------------------------------------------------
     def _set_priority(self) -> None:

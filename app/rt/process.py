@@ -12,10 +12,15 @@ process (spawned, not forked: the console has threads by then) and talks to it l
     events          the loop's events, forwarded by the mailer over the same pipe
     rig calls       `describe()` and `mount()` run in the child on the real rig (request/reply)
 
+The loop thread is the only thread of the child that runs on its own: the mailer sleeps in the
+kernel until a message arrives or the loop wakes it (a byte on a pipe when it queues an event),
+so no other thread asks the child's GIL periodically. The watchdog runs in the console, reading
+the heartbeat from shared memory.
+
 The child is `python -m app.rt.process` started with the pipe and the memfd as its only open
 descriptors (not `multiprocessing`'s spawn, which would import the console's main script again).
 
-The child owns the rig: it opens it, runs the loop and its watchdog, and on shutdown (or when the
+The child owns the rig: it opens it, runs the loop, and on shutdown (or when the
 console's end of the pipe closes, e.g. the console was killed) holds and closes it. Should the
 child die, the console sees the pipe close, reports the rig in FAULT and fails the active run
 with every tick the ring holds.
@@ -35,7 +40,7 @@ import sys
 import threading
 import time
 from collections import deque
-from multiprocessing.connection import Connection
+from multiprocessing.connection import Connection, wait
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -53,14 +58,11 @@ from .loop import (
     configure_interpreter,
 )
 from .priority import raise_process_priority
-from .watchdog import Watchdog
 
 log = logging.getLogger(__name__)
 
 _HEAD_AT = LoopStatus.SIZE
 _ROWS_AT = 128
-_MAIL_POLL_S = 0.005
-"""The child's mailer wakes at once for a command, and at least this often to forward events [s]."""
 
 
 def _layout(capacity: int) -> int:
@@ -109,14 +111,13 @@ class LoopProcess(StatusReadings):
     """Parent side of the loop's process: the same interface as `LoopThread` for the console."""
 
     def __init__(self, capacity: int, period_s: float, realtime_priority: bool = True, helper_priority: int = 0,
-                 watchdog_s: float = 0.02, loop_priority: int = 80, spin_ns: int | None = None) -> None:
+                 loop_priority: int = 80, spin_ns: int | None = None) -> None:
         self.capacity = capacity
         self.period_s = period_s
         self.realtime_priority = realtime_priority
         self.helper_priority = helper_priority
         self.loop_priority = loop_priority
         self.spin_ns = spin_ns
-        self.watchdog_s = watchdog_s
         self._size = _layout(capacity)
         self._fd = os.memfd_create("fibril-loop", os.MFD_CLOEXEC)
         os.ftruncate(self._fd, self._size)
@@ -149,7 +150,7 @@ class LoopProcess(StatusReadings):
         theirs.close()
         self._conn = Connection(ours.detach())
         self._send(("start", self.capacity, rig, self.period_s, self.realtime_priority, self.loop_priority,
-                    self.spin_ns, self.helper_priority, self.watchdog_s))
+                    self.spin_ns, self.helper_priority))
         self._receiver = threading.Thread(target=self._receive, name="fibril-loop-mail", daemon=True)
         self._receiver.start()
 
@@ -207,7 +208,8 @@ class LoopProcess(StatusReadings):
         """Commands sent that the loop has not taken yet (in the pipe, or queued in the child)."""
         return 0 if self._dead is not None else self._submitted - self.status.commands_taken
 
-    def request_fault(self, reason: str) -> None:
+    def trip(self, reason: str) -> None:
+        """From the watchdog: the loop takes the fault (and stops the rig) before it commands the rig again."""
         self.submit(Fault(reason))
 
     @property
@@ -307,38 +309,50 @@ def main(argv: list[str]) -> None:
     msg = conn.recv()
     if msg[0] != "start":
         return
-    _, capacity, rig, period_s, realtime_priority, loop_priority, spin_ns, helper_priority, watchdog_s = msg
+    _, capacity, rig, period_s, realtime_priority, loop_priority, spin_ns, helper_priority = msg
     buf = mmap.mmap(fd, _layout(capacity))
     os.close(fd)
-    _run_child(conn, buf, capacity, rig, period_s, realtime_priority, loop_priority, spin_ns, helper_priority,
-               watchdog_s)
+    _run_child(conn, buf, capacity, rig, period_s, realtime_priority, loop_priority, spin_ns, helper_priority)
+
+
+class _WakingDeque(deque[LoopEvent]):
+    """The loop's event queue in the child: each append also wakes the mailer (one byte on a pipe, no lock)."""
+
+    def __init__(self, wake_fd: int) -> None:
+        super().__init__()
+        self._wake_fd = wake_fd
+
+    def append(self, event: LoopEvent) -> None:
+        super().append(event)
+        try:
+            os.write(self._wake_fd, b"\0")
+        except BlockingIOError:
+            pass  # the mailer has a wake-up pending already
 
 
 def _run_child(conn: Connection, buf: mmap.mmap, capacity: int, rig: Rig, period_s: float, realtime_priority: bool,
-               loop_priority: int, spin_ns: int | None, helper_priority: int, watchdog_s: float) -> None:
+               loop_priority: int, spin_ns: int | None, helper_priority: int) -> None:
     configure_interpreter()
     helper = raise_process_priority(helper_priority) if realtime_priority else {
         "requested": False, "granted": False, "detail": "not requested"}
     memory = lock_memory() if realtime_priority else {"requested": False, "granted": False, "detail": "not requested"}
     status, ring = _views(buf, capacity)
+    wake_r, wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
     try:
         rig.open()
-        loop = LoopThread(rig, ring, period_s, realtime_priority, status, loop_priority, spin_ns)
+        loop = LoopThread(rig, ring, period_s, realtime_priority, status, loop_priority, spin_ns, _WakingDeque(wake_w))
         loop.start()
         loop.wait_ready()
     except Exception as exc:  # noqa: BLE001 — reported to the console, which refuses to start
         conn.send(("failed", f"{type(exc).__name__}: {exc}"))
         return
-    watchdog = Watchdog(loop, watchdog_s)
-    watchdog.start()
     conn.send(("ready", {"priority": {**loop.priority, "memory_locked": memory}, "helper_priority": helper,
                          "backend": rig.backend,
                          "period_s": rig.period_s, "limits": rig.limits,
                          "virtual_time": bool(getattr(rig, "virtual_time", False))}))
     try:
-        _mail(conn, loop, rig)
+        _mail(conn, loop, rig, wake_r)
     finally:
-        watchdog.shutdown()
         loop.shutdown()
         rig.stop()
         rig.close()
@@ -366,11 +380,21 @@ def lock_memory() -> dict[str, Any]:
     return {"requested": True, "granted": True, "detail": "mlockall(MCL_CURRENT | MCL_FUTURE)"}
 
 
-def _mail(conn: Connection, loop: LoopThread, rig: Rig) -> None:
-    """Queue the console's commands for the loop, answer rig calls, forward the loop's events."""
+def _mail(conn: Connection, loop: LoopThread, rig: Rig, wake_fd: int) -> None:
+    """Queue the console's commands for the loop, answer rig calls, forward the loop's events.
+
+    Sleeps in the kernel until the console sends something or the loop queues an event.
+    """
     while True:
         try:
-            if conn.poll(_MAIL_POLL_S):
+            ready = wait([conn, wake_fd])
+            if wake_fd in ready:
+                try:
+                    os.read(wake_fd, 4096)
+                except BlockingIOError:
+                    pass
+            _forward(conn, loop.events)
+            if conn in ready:
                 msg = conn.recv()
                 kind = msg[0]
                 if kind == "cmd":
@@ -379,7 +403,6 @@ def _mail(conn: Connection, loop: LoopThread, rig: Rig) -> None:
                     _answer(conn, rig, msg[1], msg[2], msg[3])
                 elif kind == "quit":
                     return
-            _forward(conn, loop.events)
         except (EOFError, OSError):
             return  # the console is gone: stop the loop and hold the rig
 

@@ -5,17 +5,33 @@ from __future__ import annotations
 import threading
 import time
 
-from .loop import LoopThread, RigState
+from typing import Protocol
+
+from .loop import RigState
+
+
+class Watched(Protocol):
+    """What the watchdog needs of a loop (the loop thread, or the loop's process seen from the console)."""
+
+    @property
+    def state(self) -> RigState: ...
+
+    @property
+    def heartbeat_ns(self) -> int: ...
+
+    def trip(self, reason: str) -> None: ...
 
 
 class Watchdog(threading.Thread):
     """Polls the loop's heartbeat; past `deadline_s` without a tick during a run it trips once.
 
-    Tripping calls `rig.stop()` from this thread (the piezo holds, whatever the loop is stuck
-    in) and asks the loop to end the run as failed; the rig then needs an explicit re-arm.
+    Tripping stops the rig and asks the loop to end the run as failed (`trip`); the rig then needs
+    an explicit re-arm. For the loop thread, `rig.stop()` is called from this thread, so the piezo
+    holds whatever the loop is stuck in; for the loop's process the watchdog runs in the console
+    and sends the fault, which the loop takes before it commands the rig again.
     """
 
-    def __init__(self, loop: LoopThread, deadline_s: float = 0.02, poll_s: float = 0.002) -> None:
+    def __init__(self, loop: Watched, deadline_s: float = 0.02, poll_s: float = 0.002) -> None:
         super().__init__(name="fibril-watchdog", daemon=True)
         self.loop = loop
         self.deadline_ns = int(deadline_s * 1e9)
@@ -34,9 +50,8 @@ class Watchdog(threading.Thread):
             if armed and loop.heartbeat_ns and stalled_ns > self.deadline_ns:
                 armed = False
                 self.trips += 1
-                loop.rig.stop()
-                loop.request_fault(f"watchdog: the control loop stalled for {stalled_ns / 1e6:.1f} ms "
-                                   f"(limit {self.deadline_ns / 1e6:.0f} ms); the rig stopped commanding")
+                loop.trip(f"watchdog: the control loop stalled for {stalled_ns / 1e6:.1f} ms "
+                          f"(limit {self.deadline_ns / 1e6:.0f} ms); the rig stopped commanding")
 
     def shutdown(self) -> None:
         self._stop_event.set()
