@@ -481,6 +481,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--floor-priority", type=int, default=80, help="SCHED_FIFO priority of cyclictest (default 80)")
     p.add_argument("--no-viser", action="store_true", help="run the console without its 3D view")
     p.add_argument("--json", type=Path, help="also write the figures to this file")
+    p.add_argument("--repeat", type=int, default=1, metavar="N",
+                   help="N runs, each on a fresh console, then a summary of the late ticks of loop and floor over all")
     p.add_argument("--fifo-console", type=int, default=0, metavar="PRIO",
                    help="diagnostic: put the console's other threads on SCHED_FIFO PRIO (below the loop's) so the "
                         "GIL's holder is not preempted by other processes")
@@ -492,16 +494,46 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.seconds < 2:
         p.error("--seconds must be at least 2")
-    with tempfile.TemporaryDirectory(prefix="fibril-bench-") as tmp:
-        console = start_console(Path(tmp) / "data", viser=not args.no_viser)
-        try:
-            fig = asyncio.run(bench(console, args))
-        finally:
-            stop_console(console)
-    report(fig, args)
+    if args.repeat < 1:
+        p.error("--repeat must be at least 1")
+    figs = []
+    for i in range(args.repeat):
+        if args.repeat > 1:
+            print(f"=== run {i + 1} of {args.repeat}", flush=True)
+        with tempfile.TemporaryDirectory(prefix="fibril-bench-") as tmp:
+            console = start_console(Path(tmp) / "data", viser=not args.no_viser)
+            try:
+                fig = asyncio.run(bench(console, args))
+            finally:
+                stop_console(console)
+        report(fig, args)
+        print(flush=True)
+        figs.append(fig)
+    if args.repeat > 1:
+        summary(figs)
     if args.json:
-        args.json.write_text(json.dumps(fig, indent=2))
+        args.json.write_text(json.dumps(figs[0] if len(figs) == 1 else figs, indent=2))
     return 0
+
+
+def summary(figs: list[dict[str, Any]]) -> None:
+    """Late ticks of loop and floor over repeated runs: per run, in total, and how often the loop stayed at or under."""
+    pairs = [(f["loop"].get("late_over_period"), f["floor"].get("late_over_period"), f["loop"].get("p99_s"))
+             for f in figs]
+    pairs = [(a, b, c) for a, b, c in pairs if a is not None and b is not None and c is not None]
+    if not pairs:
+        print("summary: no run gave loop and floor figures")
+        return
+    loop_late = [a for a, _, _ in pairs]
+    floor_late = [b for _, b, _ in pairs]
+    p99 = [c for _, _, c in pairs]
+    at_or_under = sum(a <= b for a, b, _ in pairs)
+    print(f"summary of {len(pairs)} runs: loop p99 median {statistics.median(p99) * 1e6:.0f} µs "
+          f"(max {max(p99) * 1e6:.0f}); late ticks loop vs floor per run: "
+          + ", ".join(f"{a}/{b}" for a, b, _ in pairs))
+    print(f"  in total: loop {sum(loop_late)}, floor {sum(floor_late)} "
+          f"(medians {statistics.median(loop_late):g} / {statistics.median(floor_late):g}); "
+          f"loop at or under the floor in {at_or_under} of {len(pairs)} runs")
 
 
 if __name__ == "__main__":
