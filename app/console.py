@@ -111,7 +111,9 @@ class Console:
         assert self._rig is not None
         if self._loop_process is not None:
             self._loop_process.start(self._rig)  # the loop's process opens the rig and owns it from now on
-            self._loop_process.wait_ready()
+            if not self._loop_process.wait_ready():
+                self._loop_process.shutdown()
+                raise RuntimeError("the control loop's process did not report ready within 30 s")
             self.loop = self._loop_process
         else:
             self._rig.open()
