@@ -61,6 +61,12 @@ from .priority import raise_process_priority
 
 log = logging.getLogger(__name__)
 
+SINGLE_THREADED_NUMERICS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+"""No BLAS worker pool in the loop's process: its workers would be real-time threads too, and a
+pool spinning for work at SCHED_FIFO never yields its core to the other threads of its priority
+(seen: the twin's set-up stuck in expm at 95 % CPU while a second console did the same on the
+other core). The loop's numerics are 2×2 to 6×6 matrices."""
+
 _HEAD_AT = LoopStatus.SIZE
 _ROWS_AT = 128
 
@@ -143,7 +149,8 @@ class LoopProcess(StatusReadings):
         """Start the loop's process with `rig` (not yet opened: the child opens it)."""
         ours, theirs = socket.socketpair()
         root = str(Path(__file__).resolve().parents[2])
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p),
+               **SINGLE_THREADED_NUMERICS}
         self._proc = subprocess.Popen(
             [sys.executable, "-m", "app.rt.process", str(theirs.fileno()), str(self._fd)],
             pass_fds=(theirs.fileno(), self._fd), env=env, stdin=subprocess.DEVNULL)
@@ -333,13 +340,17 @@ class _WakingDeque(deque[LoopEvent]):
 def _run_child(conn: Connection, buf: mmap.mmap, capacity: int, rig: Rig, period_s: float, realtime_priority: bool,
                loop_priority: int, spin_ns: int | None, helper_priority: int) -> None:
     configure_interpreter()
-    helper = raise_process_priority(helper_priority) if realtime_priority else {
-        "requested": False, "granted": False, "detail": "not requested"}
-    memory = lock_memory() if realtime_priority else {"requested": False, "granted": False, "detail": "not requested"}
     status, ring = _views(buf, capacity)
     wake_r, wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
     try:
-        rig.open()
+        rig.open()  # before real-time priority: opening may compute (the twin discretises its plant) or wait on a link
+    except Exception as exc:  # noqa: BLE001 — reported to the console, which refuses to start
+        conn.send(("failed", f"{type(exc).__name__}: {exc}"))
+        return
+    not_asked = {"requested": False, "granted": False, "detail": "not requested"}
+    helper = raise_process_priority(helper_priority) if realtime_priority else not_asked
+    memory = lock_memory() if realtime_priority else not_asked
+    try:
         loop = LoopThread(rig, ring, period_s, realtime_priority, status, loop_priority, spin_ns, _WakingDeque(wake_w))
         loop.start()
         loop.wait_ready()
