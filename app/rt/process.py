@@ -2,14 +2,14 @@
 
 Inside one Python process every thread shares the GIL, so the loop thread waits whenever another
 thread holds it — and on a shared machine that thread may be preempted, or its core taken by the
-hypervisor, for milliseconds. Measured on a 2-core machine beside a console-like load (three
-threads doing JSON and SQLite work): a loop thread in that process had p99 lateness 320–370 µs,
-the same loop in a process of its own 5–20 µs. So the console runs `LoopThread` in a child
-process (spawned, not forked: the console has threads by then) and talks to it like this:
+hypervisor, for milliseconds. Measured on a 2-core machine (benchmarks/console_load.py, 3
+websocket clients + 10 GET/s): loop p99 lateness 130–277 µs as a thread of the console, median
+4 µs (at most 96) in a process of its own. So the console runs `LoopThread` in a child process
+started afresh (not forked: the console has threads by then) and talks to it like this:
 
     ring + status   shared memory (a memfd mapped by both): the child writes, the console reads
-    commands        pickled over a pipe; a mailer thread in the child queues them for the loop
-    events          the loop's events, forwarded by the mailer over the same pipe
+    commands        pickled over a socket pair; a mailer thread in the child queues them for the loop
+    events          the loop's events, forwarded by the mailer over the same socket
     rig calls       `describe()` and `mount()` run in the child on the real rig (request/reply)
 
 The loop thread is the only thread of the child that runs on its own: the mailer sleeps in the
@@ -17,12 +17,12 @@ kernel until a message arrives or the loop wakes it (a byte on a pipe when it qu
 so no other thread asks the child's GIL periodically. The watchdog runs in the console, reading
 the heartbeat from shared memory.
 
-The child is `python -m app.rt.process` started with the pipe and the memfd as its only open
+The child is `python -m app.rt.process` started with the socket and the memfd as its only open
 descriptors (not `multiprocessing`'s spawn, which would import the console's main script again).
 
 The child owns the rig: it opens it, runs the loop, and on shutdown (or when the
-console's end of the pipe closes, e.g. the console was killed) holds and closes it. Should the
-child die, the console sees the pipe close, reports the rig in FAULT and fails the active run
+console's end of the socket closes, e.g. the console was killed) holds and closes it. Should the
+child die, the console sees the socket close, reports the rig in FAULT and fails the active run
 with every tick the ring holds.
 """
 
