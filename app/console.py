@@ -67,7 +67,7 @@ class Console:
         # The loop's own process (settings.loop_process) writes the ring in memory shared with this one.
         self._loop_process = LoopProcess(capacity, settings.loop_period_s, settings.realtime_priority,
                                          settings.console_priority, settings.loop_priority,
-                                         settings.loop_spin_ns) if settings.loop_process else None
+                                         settings.loop_spin_ns, settings.resolved_loop_cpu()) if settings.loop_process else None
         self.ring: Ring = self._loop_process.ring if self._loop_process is not None else Ring(capacity)
         self.loop: Loop | None = None
         self.watchdog: Watchdog | None = None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ipaddress
+import os
 import re
 from functools import lru_cache
 from pathlib import Path
@@ -61,6 +62,9 @@ class Settings(BaseSettings):
     realtime_priority: bool = Field(True, description="ask for SCHED_FIFO for the loop thread")
     loop_priority: int = Field(80, ge=2, le=98, description="SCHED_FIFO priority of the loop thread (above "
                                                         "console_priority); see README \"Loop lateness under load\"")
+    loop_cpu: int | Literal["auto", "none"] = Field(
+        "auto", description="CPU of the loop's process, the console's other threads keeping to the others: a CPU number, "
+                            "'auto' (the last CPU the console may use, when it may use two or more) or 'none'")
     loop_spin_us: float | None = Field(None, ge=0, le=1000, description="spin this long before each deadline instead of "
                                        "sleeping [µs]; unset: 200 (see app/rt/loop.py SPIN_NS)")
     console_priority: int = Field(5, ge=0, le=98, description="SCHED_FIFO priority of the console's other threads, below "
@@ -85,6 +89,23 @@ class Settings(BaseSettings):
             if not re.fullmatch(r"https?://[^/\s*]+", origin):
                 raise ValueError(f"allowed origin {origin!r} must be scheme://host[:port] (no wildcard, no path)")
         return v
+
+    def resolved_loop_cpu(self) -> int | None:
+        """The CPU the loop's process is pinned to, None for no pinning."""
+        allowed = sorted(os.sched_getaffinity(0))
+        if self.loop_cpu == "none" or not self.loop_process:
+            return None
+        if self.loop_cpu == "auto":
+            return allowed[-1] if len(allowed) >= 2 else None
+        return self.loop_cpu
+
+    @model_validator(mode="after")
+    def _loop_cpu_available(self) -> Settings:
+        allowed = sorted(os.sched_getaffinity(0))
+        if isinstance(self.loop_cpu, int) and (self.loop_cpu not in allowed or len(allowed) < 2):
+            raise ValueError(f"loop_cpu {self.loop_cpu}: the console may use CPUs {allowed}; the loop needs one of them and "
+                             "the console at least one other (or set 'auto' or 'none')")
+        return self
 
     @property
     def loop_spin_ns(self) -> int | None:

@@ -125,9 +125,9 @@ class Console:
         return self.url.replace("http://", "ws://") + "/ws/live"
 
 
-def start_console(data_dir: Path, viser: bool) -> Console:
+def start_console(data_dir: Path, viser: bool, settings: dict[str, str] | None = None) -> Console:
     log = data_dir.parent / "console.log"
-    proc, url = serve(data_dir, {"FIBRIL_VISER_ENABLED": "true" if viser else "false"}, log)
+    proc, url = serve(data_dir, {"FIBRIL_VISER_ENABLED": "true" if viser else "false", **(settings or {})}, log)
     return Console(proc, url, log)
 
 
@@ -481,6 +481,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--floor-priority", type=int, default=80, help="SCHED_FIFO priority of cyclictest (default 80)")
     p.add_argument("--no-viser", action="store_true", help="run the console without its 3D view")
     p.add_argument("--json", type=Path, help="also write the figures to this file")
+    p.add_argument("--set", action="append", default=[], metavar="FIBRIL_NAME=VALUE", type=_setting,
+                   help="a console setting for the run (repeatable), e.g. --set FIBRIL_LOOP_SPIN_US=0")
     p.add_argument("--repeat", type=int, default=1, metavar="N",
                    help="N runs, each on a fresh console, then a summary of the late ticks of loop and floor over all")
     p.add_argument("--fifo-console", type=int, default=0, metavar="PRIO",
@@ -501,7 +503,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.repeat > 1:
             print(f"=== run {i + 1} of {args.repeat}", flush=True)
         with tempfile.TemporaryDirectory(prefix="fibril-bench-") as tmp:
-            console = start_console(Path(tmp) / "data", viser=not args.no_viser)
+            console = start_console(Path(tmp) / "data", viser=not args.no_viser, settings=dict(args.set))
             try:
                 fig = asyncio.run(bench(console, args))
             finally:
@@ -514,6 +516,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         args.json.write_text(json.dumps(figs[0] if len(figs) == 1 else figs, indent=2))
     return 0
+
+
+def _setting(text: str) -> tuple[str, str]:
+    name, sep, value = text.partition("=")
+    if not sep or not name.startswith("FIBRIL_"):
+        raise argparse.ArgumentTypeError(f"expected FIBRIL_NAME=VALUE, got {text!r}")
+    return name, value
 
 
 def summary(figs: list[dict[str, Any]]) -> None:

@@ -86,6 +86,11 @@ def test_the_loop_runs_in_its_own_real_time_process(server: ServerProcess) -> No
     policies = {os.sched_getscheduler(int(t.name)) for t in Path(f"/proc/{pid}/task").iterdir()}
     if rig["realtime_priority"]:
         assert os.SCHED_FIFO in policies, "the loop thread of the child runs at SCHED_FIFO"
+    cpus = os.sched_getaffinity(0)
+    if len(cpus) >= 2:  # FIBRIL_LOOP_CPU=auto: the loop on the last CPU, the console's threads on the others
+        assert os.sched_getaffinity(pid) == {max(cpus)}
+        console_cpus = {c for t in Path(f"/proc/{server.proc.pid}/task").iterdir() for c in os.sched_getaffinity(int(t.name))}
+        assert console_cpus == cpus - {max(cpus)}
 
 
 def test_estop_reaches_the_loop_process_within_two_ticks(server: ServerProcess) -> None:

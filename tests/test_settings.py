@@ -69,6 +69,14 @@ def test_environment_variables(no_fibril_env: None, tmp_path: Path, monkeypatch:
         Settings()
     monkeypatch.setenv("FIBRIL_LOOP_PRIORITY", "90")
     assert (Settings().console_priority, Settings().loop_priority) == (80, 90)
+    cpus = sorted(os.sched_getaffinity(0))
+    monkeypatch.setenv("FIBRIL_LOOP_CPU", str(max(cpus) + 1))
+    with pytest.raises(ValidationError, match="loop_cpu .* the console may use CPUs"):
+        Settings()
+    monkeypatch.setenv("FIBRIL_LOOP_CPU", "none")
+    assert Settings().resolved_loop_cpu() is None
+    monkeypatch.setenv("FIBRIL_LOOP_CPU", "auto")
+    assert Settings().resolved_loop_cpu() == (cpus[-1] if len(cpus) >= 2 else None)
 
 
 def test_cli_options_override_the_environment(no_fibril_env: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

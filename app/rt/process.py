@@ -117,13 +117,14 @@ class LoopProcess(StatusReadings):
     """Parent side of the loop's process: the same interface as `LoopThread` for the console."""
 
     def __init__(self, capacity: int, period_s: float, realtime_priority: bool = True, helper_priority: int = 0,
-                 loop_priority: int = 80, spin_ns: int | None = None) -> None:
+                 loop_priority: int = 80, spin_ns: int | None = None, cpu: int | None = None) -> None:
         self.capacity = capacity
         self.period_s = period_s
         self.realtime_priority = realtime_priority
         self.helper_priority = helper_priority
         self.loop_priority = loop_priority
         self.spin_ns = spin_ns
+        self.cpu = cpu
         self._size = _layout(capacity)
         self._fd = os.memfd_create("fibril-loop", os.MFD_CLOEXEC)
         os.ftruncate(self._fd, self._size)
@@ -157,7 +158,13 @@ class LoopProcess(StatusReadings):
         theirs.close()
         self._conn = Connection(ours.detach())
         self._send(("start", self.capacity, rig, self.period_s, self.realtime_priority, self.loop_priority,
-                    self.spin_ns, self.helper_priority))
+                    self.spin_ns, self.helper_priority, self.cpu))
+        if self.cpu is not None:
+            # The console's own threads keep off the loop's core.
+            others = os.sched_getaffinity(0) - {self.cpu}
+            if others:
+                for task in Path("/proc/self/task").iterdir():
+                    os.sched_setaffinity(int(task.name), others)
         self._receiver = threading.Thread(target=self._receive, name="fibril-loop-mail", daemon=True)
         self._receiver.start()
 
@@ -316,9 +323,11 @@ def main(argv: list[str]) -> None:
     msg = conn.recv()
     if msg[0] != "start":
         return
-    _, capacity, rig, period_s, realtime_priority, loop_priority, spin_ns, helper_priority = msg
+    _, capacity, rig, period_s, realtime_priority, loop_priority, spin_ns, helper_priority, cpu = msg
     buf = mmap.mmap(fd, _layout(capacity))
     os.close(fd)
+    if cpu is not None:
+        os.sched_setaffinity(0, {cpu})
     _run_child(conn, buf, capacity, rig, period_s, realtime_priority, loop_priority, spin_ns, helper_priority)
 
 
