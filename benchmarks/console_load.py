@@ -4,7 +4,8 @@ Starts `fibril serve` (twin, fresh SQLite in a temporary directory) on 127.0.0.1
 step) test of `--seconds`, with `--clients` websocket clients reading /ws/live and `--rps` GETs per
 second of /api/rig, /api/samples and /api/runs. Beside it, in the same time window, it measures the
 machine's own scheduling floor with `cyclictest` (rt-tests) or, where that is missing, a small Python
-process doing the same absolute-deadline wake-ups. Prints:
+process doing the same absolute-deadline wake-ups; cyclictest runs on the CPU the loop's process is
+pinned to (`--floor-cpu`), so both see the same core's stalls. Prints:
 
 - loop lateness p50/p99/p99.9/max and ticks later than one period (the run's stored `late_s` column),
 - the floor's figures on the same scale: cyclictest skips the periods a late wake-up overran, so its
@@ -65,6 +66,19 @@ def _cpu_s(pid: int) -> float:
             continue
         total += int(fields[11]) + int(fields[12])  # utime, stime (fields 14 and 15)
     return total / os.sysconf("SC_CLK_TCK")
+
+
+def loop_cpu(console_pid: int) -> int | None:
+    """The CPU the console's loop process is pinned to (None: not pinned, or the loop is a thread of the console)."""
+    for pid in _children(console_pid):
+        try:
+            if b"app.rt.process" not in Path(f"/proc/{pid}/cmdline").read_bytes():
+                continue
+            cpus = os.sched_getaffinity(pid)
+        except OSError:
+            continue
+        return next(iter(cpus)) if len(cpus) == 1 else None
+    return None
 
 
 def _children(pid: int) -> list[int]:
@@ -165,12 +179,14 @@ class Floor:
     period_s: float
 
 
-def start_floor(seconds: float, period_s: float, priority: int) -> Floor:
-    """Measure wake-up lateness of a plain periodic thread at the loop's period, for `seconds`."""
+def start_floor(seconds: float, period_s: float, priority: int, cpu: int | None = None) -> Floor:
+    """Measure wake-up lateness of a plain periodic thread at the loop's period, for `seconds` (on `cpu` if given)."""
     n = int(seconds / period_s)
     exe = shutil.which("cyclictest")
     if exe:
         cmd = [exe, "-t1", "-p", str(priority), "-i", str(int(period_s * 1e6)), "-l", str(n), "-q", "-h", "20000"]
+        if cpu is not None:
+            cmd[1:1] = ["-a", str(cpu)]
         return Floor(" ".join(Path(cmd[0]).name if i == 0 else a for i, a in enumerate(cmd)),
                      subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True), period_s)
     cmd = [sys.executable, "-c", _PY_FLOOR, str(int(period_s * 1e9)), str(n)]
@@ -329,7 +345,9 @@ async def bench(c: Console, args: argparse.Namespace) -> dict[str, Any]:
         tasks = [asyncio.create_task(cl.run(c.ws_url)) for cl in clients]
         await asyncio.wait_for(asyncio.gather(*(cl.connected.wait() for cl in clients)), 30)
 
-        floor = start_floor(args.seconds, period_s, args.floor_priority)
+        floor_cpu = None if args.floor_cpu == "none" else loop_cpu(c.proc.pid) if args.floor_cpu == "loop" \
+            else int(args.floor_cpu)
+        floor = start_floor(args.seconds, period_s, args.floor_priority, floor_cpu)
         spy = None
         if args.py_spy:
             # Samples the thread holding the GIL (--gil) without pausing the console (--nonblocking).
@@ -479,6 +497,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rps", type=float, default=10.0, help="REST GETs per second (default 10)")
     p.add_argument("--kind", choices=("creep", "step"), default="creep", help="protocol of the run (default creep)")
     p.add_argument("--floor-priority", type=int, default=80, help="SCHED_FIFO priority of cyclictest (default 80)")
+    p.add_argument("--floor-cpu", default="loop", metavar="loop|none|N",
+                   help="CPU of cyclictest: the one the loop's process is pinned to (default), none, or a number")
     p.add_argument("--no-viser", action="store_true", help="run the console without its 3D view")
     p.add_argument("--json", type=Path, help="also write the figures to this file")
     p.add_argument("--set", action="append", default=[], metavar="FIBRIL_NAME=VALUE", type=_setting,
