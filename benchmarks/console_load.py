@@ -229,6 +229,23 @@ def tick_equivalent(wake_late_s: np.ndarray, period_s: float) -> int:
     return int(np.sum(np.ceil(over / period_s) - 1))
 
 
+def stall_list(late_s: np.ndarray, period_s: float) -> list[dict[str, float]]:
+    """Each stall of a tick-keeping loop: its first tick's lateness [s] and how many ticks ran later than one period."""
+    over = late_s > period_s
+    out = []
+    i = 0
+    while i < over.size:
+        if over[i]:
+            j = i
+            while j < over.size and over[j]:
+                j += 1
+            out.append({"first_late_s": float(late_s[i]), "late_ticks": j - i})
+            i = j
+        else:
+            i += 1
+    return out
+
+
 def stall_episodes(late_s: np.ndarray, period_s: float) -> int:
     """Stalls of a tick-keeping loop: runs of consecutive ticks later than one period (one per stall)."""
     over = late_s > period_s
@@ -418,8 +435,8 @@ async def bench(c: Console, args: argparse.Namespace) -> dict[str, Any]:
         "run": {"id": run_id, "kind": args.kind, "status": run["status"], "failure_reason": run.get("failure_reason"),
                 "expected_ticks": run["expected_ticks"],
                 "stored_ticks": produced, "period_s": period_s, "timing": run["timing"]},
-        "loop": {**_percentiles(late_s, period_s), "wakeups_over_period": stall_episodes(late_s, period_s)}
-        if late_s.size else {},
+        "loop": {**_percentiles(late_s, period_s), "wakeups_over_period": stall_episodes(late_s, period_s),
+                 "stalls": stall_list(late_s, period_s)} if late_s.size else {},
         "floor": floor_fig,
         "clients": per_client,
         "rest": {"requests": int(lat.size) + len(errors), "rps": args.rps,
