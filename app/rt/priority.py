@@ -20,10 +20,26 @@ from pathlib import Path
 from typing import Any
 
 
+def single_threaded_numerics() -> None:
+    """Shrink this process's BLAS/OpenMP worker pools to one thread (the caller's own).
+
+    A worker pool that spins for work at SCHED_FIFO never yields its core to the thread waiting
+    for it at the same priority: seen here as a console stuck in scipy's expm at 95 % CPU once its
+    threads were on SCHED_FIFO and kept to one core. The console's matrices are 2×2 to 6×6.
+    """
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1)
+
+
 def raise_process_priority(priority: int) -> dict[str, Any]:
-    """Put every thread of this process (and so the threads it starts later) at SCHED_FIFO `priority`."""
+    """Put every thread of this process (and so the threads it starts later) at SCHED_FIFO `priority`.
+
+    BLAS worker pools are shrunk to one thread first (`single_threaded_numerics`).
+    """
     if priority <= 0:
         return {"requested": False, "granted": False, "detail": "not requested"}
+    single_threaded_numerics()
     tids = [int(p.name) for p in Path("/proc/self/task").iterdir()] if Path("/proc/self/task").is_dir() else [0]
     try:
         for tid in tids:

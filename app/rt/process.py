@@ -57,7 +57,7 @@ from .loop import (
     StatusReadings,
     configure_interpreter,
 )
-from .priority import raise_process_priority
+from .priority import raise_process_priority, single_threaded_numerics
 
 log = logging.getLogger(__name__)
 
@@ -160,7 +160,9 @@ class LoopProcess(StatusReadings):
         self._send(("start", self.capacity, rig, self.period_s, self.realtime_priority, self.loop_priority,
                     self.spin_ns, self.helper_priority, self.cpu))
         if self.cpu is not None:
-            # The console's own threads keep off the loop's core.
+            # The console's own threads keep off the loop's core (one core may be all they have:
+            # no BLAS pool spinning there).
+            single_threaded_numerics()
             others = os.sched_getaffinity(0) - {self.cpu}
             if others:
                 for task in Path("/proc/self/task").iterdir():
