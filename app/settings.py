@@ -66,7 +66,7 @@ class Settings(BaseSettings):
         "auto", description="CPU of the loop's process, the console's other threads keeping to the others: a CPU number, "
                             "'auto' (the last CPU the console may use, when it may use two or more) or 'none'")
     loop_spin_us: float | None = Field(None, ge=0, le=1000, description="spin this long before each deadline instead of "
-                                       "sleeping [µs]; unset: 200 (see app/rt/loop.py SPIN_NS)")
+                                       "sleeping [µs]; unset: 60 (see app/rt/loop.py SPIN_NS)")
     console_priority: int = Field(5, ge=0, le=98, description="SCHED_FIFO priority of the console's other threads, below "
                                                         "the loop's (0 = ordinary scheduling); see app/rt/priority.py")
     viser_enabled: bool = Field(True, description="serve the live 3D rig view")
