@@ -59,8 +59,7 @@ class LoopStatus:
 
     int64 slots: heartbeat [perf_counter ns], ticks, rig state, active run id (−1: none), ticks of
     the active run, commands taken so far (slot 7); float64 slots 5–6: force [N] and piezo position
-    [m] read while no test runs. One
-    writer (the loop); each slot is one aligned 8-byte store, so a reader never sees half a value.
+    [m] read while no test runs. One writer (the loop); each slot is one aligned 8-byte store, so a reader never sees half a value.
     """
 
     SIZE = 64
@@ -75,8 +74,7 @@ class LoopStatus:
     def init(self) -> None:
         """Zero everything (no run, idle, nothing read yet); only the writer calls this."""
         q, d = self.q, self.d
-        q[0] = q[1] = q[4] = q[7] = 0
-        q[2] = 0
+        q[0] = q[1] = q[2] = q[4] = q[7] = 0  # state 0 is IDLE
         q[3] = _NO_RUN
         d[5] = d[6] = float("nan")
 
@@ -214,8 +212,7 @@ class LoopThread(StatusReadings, threading.Thread):
         self.period_s = period_s
         self.realtime_priority = realtime_priority
         self.fifo_priority = fifo_priority
-        self._spin_setting = spin_ns
-        self.spin_ns = SPIN_NS
+        self.spin_ns = SPIN_NS if spin_ns is None else spin_ns
         self.commands: deque[Command] = deque()
         self.events: deque[LoopEvent] = deque() if events is None else events
         self.status = status or LoopStatus()
@@ -292,7 +289,7 @@ class LoopThread(StatusReadings, threading.Thread):
 
     def run(self) -> None:
         self._set_priority()
-        self.spin_ns = spin_ns = self._spin_setting if self._spin_setting is not None else SPIN_NS
+        spin_ns = self.spin_ns
         self.priority["spin_us"] = spin_ns / 1000
         rig = self.rig
         period_ns = int(round(self.period_s * 1e9))

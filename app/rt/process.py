@@ -113,6 +113,19 @@ class RigProxy:
         return bool(self._loop.call("mount", diameter_m, length_m))
 
 
+class _Reply:
+    """The answer to one rig call, filled in by the receiver thread."""
+
+    def __init__(self) -> None:
+        self.done = threading.Event()
+        self.ok = False
+        self.value: Any = None
+
+    def set(self, ok: bool, value: Any) -> None:
+        self.ok, self.value = ok, value
+        self.done.set()
+
+
 class LoopProcess(StatusReadings):
     """Parent side of the loop's process: the same interface as `LoopThread` for the console."""
 
@@ -137,7 +150,7 @@ class LoopProcess(StatusReadings):
         self._proc: subprocess.Popen[bytes] | None = None
         self._conn: Connection | None = None
         self._send_lock = threading.Lock()
-        self._calls: dict[int, list[Any]] = {}
+        self._calls: dict[int, _Reply] = {}
         self._ids = itertools.count(1)
         self._submitted = 0
         self._ready = threading.Event()
@@ -241,17 +254,17 @@ class LoopProcess(StatusReadings):
         if self._dead is not None:
             raise RuntimeError(f"the control loop's process is gone: {self._dead}")
         call_id = next(self._ids)
-        slot: list[Any] = [threading.Event(), False, None]
+        slot = _Reply()
         self._calls[call_id] = slot
         try:
             self._send(("call", call_id, method, args))
-            if not slot[0].wait(timeout):
+            if not slot.done.wait(timeout):
                 raise TimeoutError(f"the rig did not answer {method}() within {timeout:.0f} s")
         finally:
             self._calls.pop(call_id, None)
-        if not slot[1]:
-            raise slot[2]
-        return slot[2]
+        if not slot.ok:
+            raise slot.value
+        return slot.value
 
     # -- the pipe --------------------------------------------------------------------------
     def _send(self, msg: tuple[Any, ...]) -> None:
@@ -272,8 +285,7 @@ class LoopProcess(StatusReadings):
                 elif kind == "reply":
                     slot = self._calls.get(msg[1])
                     if slot is not None:
-                        slot[1], slot[2] = msg[2], msg[3]
-                        slot[0].set()
+                        slot.set(msg[2], msg[3])
                 elif kind == "ready":
                     info = msg[1]
                     self.priority = info["priority"]
@@ -299,8 +311,7 @@ class LoopProcess(StatusReadings):
                 pass
         self._dead = f"{reason}; exit code {code}"
         for slot in list(self._calls.values()):
-            slot[1], slot[2] = False, RuntimeError(f"the control loop's process is gone: {self._dead}")
-            slot[0].set()
+            slot.set(False, RuntimeError(f"the control loop's process is gone: {self._dead}"))
         self._ready.set()
         if self._closing:
             return
