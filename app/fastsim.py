@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 from controller import Hold, Program, Ramp, Sine, TwoDofController
 from hardware.sim import PaperPlant, SimulatedRig, TwinParams
+from hardware.sim.twin import NOISE_BLOCK
 
 from .closed_loop import ClosedLoop, run_offline
 from .ticks import COL, NCOL
@@ -35,8 +36,6 @@ from .ticks import COL, NCOL
 Engine = Literal["compiled", "python"]
 """How an offline test runs: the compiled kernel where it applies (else Python), or always `ClosedLoop.tick`."""
 
-NOISE_BLOCK = 1024
-"""The twin draws its sensor noise in blocks of this many (force, position) pairs."""
 
 _ROW = ("seq", "t_s", "f_cmd_n", "f_n", "x_p_cmd_m", "x_p_m", "strain", "x_ff_m", "x_fb_m", "f_cmp_n", "late_s")
 _MODE = {(False, False): 0, (True, False): 1, (True, True): 2}  # (use_ff, use_mec): FB only, 2-DOF, 2-DOF + MEC

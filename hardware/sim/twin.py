@@ -17,7 +17,8 @@ from ..rig import RigLimits
 from .fibril_plant import FibrilPlant, RealisticFibrilParams
 from .paper_plant import LinearFibrilParams, PaperPlant, PiezoParams
 
-_NOISE_BLOCK = 1024
+NOISE_BLOCK = 1024
+"""The twin draws its sensor noise in blocks of this many (force, position) pairs."""
 
 
 class SensorParams(BaseModel):
@@ -103,7 +104,7 @@ class SimulatedRig:
             )
         self.plant.reset(p.slack_position_m)
         self._rng = np.random.default_rng(p.seed)
-        self._noise = np.empty((2, _NOISE_BLOCK))
+        self._noise = np.empty((2, NOISE_BLOCK))
         self._refill()
         # Plain floats for the per-tick path (pydantic attribute access costs more).
         self._force_lsb = p.sensors.force_lsb_n
@@ -128,7 +129,7 @@ class SimulatedRig:
         if plant is None:
             raise RuntimeError("rig not open")
         i = self._ni
-        if i >= _NOISE_BLOCK:
+        if i >= NOISE_BLOCK:
             self._refill()
             i = 0
         self._ni = i + 1
