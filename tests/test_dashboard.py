@@ -268,12 +268,22 @@ def test_estop_during_a_run_aborts_it_and_keeps_its_data(tabs: Any, api: httpx.C
     page.select_option("#sample-select", str(sid))
     page.fill("#p-step-step_at_s", "0.5")
     page.fill("#p-step-duration_s", "30")
+    previous: int | None = None
     for how in ("shortcut", "button"):
         page.wait_for_selector("#rig-badge[data-state=idle]")
         page.click("#start-btn")
         page.wait_for_selector("#live-status[data-state=running]")
+        # The page's counters may still show the previous run for a frame: wait for this run's 300 ticks first.
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            live = api.get("/api/rig").json().get("run") or {}
+            if live.get("id") not in (None, previous) and live.get("elapsed_ticks", 0) > 300:
+                break
+            time.sleep(0.05)
         page.wait_for_function("Number(document.querySelector('#live-received').dataset.count) > 300")
         run_id = int(page.get_attribute("#live-run", "data-run-id") or 0)
+        assert run_id == live.get("id") and run_id != previous
+        previous = run_id
         if how == "shortcut":
             page.focus("#p-step-preload_uN")
             page.keyboard.press("Control+Space")
