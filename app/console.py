@@ -163,7 +163,9 @@ class Console:
         if loop is not None:
             f, x = loop.latest
             rig.update({"force_uN": _finite(f * 1e6), "x_p_um": _finite(x * 1e6), "ticks": loop.ticks,
-                        "realtime_priority": loop.priority.get("granted", False)})
+                        "realtime_priority": loop.priority.get("granted", False),
+                        # tick k is due at epoch + k·period on the host's CLOCK_MONOTONIC (to line up other clocks)
+                        "loop_epoch_monotonic_ns": loop.epoch_ns})
         run = self.manager.progress() if self.manager is not None else None
         queue = self.queue.state() if self.queue else None
         return {"rig": rig, "run": run, "queue": queue, "view": self.view.info() if self.view else None}

@@ -93,6 +93,24 @@ def test_the_loop_runs_in_its_own_real_time_process(server: ServerProcess) -> No
         assert console_cpus == cpus - {max(cpus)}
 
 
+def test_the_loops_deadlines_are_on_the_hosts_monotonic_clock(server: ServerProcess) -> None:
+    """/api/rig's epoch and a run's first deadline place the loop's ticks on this machine's CLOCK_MONOTONIC."""
+    with server.client() as c:
+        before = time.monotonic_ns()
+        rig = c.get("/api/rig").json()["rig"]
+        after = time.monotonic_ns()
+        epoch, k, period_ns = rig["loop_epoch_monotonic_ns"], rig["ticks"], round(rig["period_s"] * 1e9)
+        assert epoch + (k - 1) * period_ns <= after, "tick k−1 has run, so it was due before the answer came"
+        assert epoch + k * period_ns >= before - 50_000_000, "tick k had not run yet: due after the request (or just)"
+        posted = time.monotonic_ns()
+        run_id = _creep(c, hold_s=0.5)
+        run = wait_status(c, run_id, {"completed"})
+    first = next(e["data"] for e in run["events"] if e["kind"] == "started")["first_deadline_ns"]  # type: ignore[index]
+    assert (first - epoch) % period_ns == 0, "the run's first tick is one of the loop's ticks"
+    assert posted < first + period_ns, "the run's first tick came after it was asked for"
+    assert first - posted < 2_000_000_000
+
+
 def test_estop_reaches_the_loop_process_within_two_ticks(server: ServerProcess) -> None:
     with server.client() as c:
         run_id = _creep(c)

@@ -227,6 +227,7 @@ class LoopThread(StatusReadings, threading.Thread):
         self.priority: dict[str, Any] = {"requested": realtime_priority, "granted": False, "detail": "not started"}
         self._quit = False
         self._hold_x = float("nan")
+        self.epoch_ns = 0  # deadline of tick 0 on CLOCK_MONOTONIC [ns]; tick k is due at epoch_ns + k·period
         self._ready = threading.Event()
 
     # -- state, written through to the status block -------------------------------------------
@@ -297,8 +298,8 @@ class LoopThread(StatusReadings, threading.Thread):
         sleep = time.sleep
         _, x = rig.read()
         self._hold_x = x
+        t0 = self.epoch_ns = clock() + period_ns
         self._ready.set()
-        t0 = clock() + period_ns
         k = 0
         commands = self.commands
         sq, sd = self.status.q, self.status.d
@@ -383,8 +384,9 @@ class LoopThread(StatusReadings, threading.Thread):
         self.status.q[4] = 0
         self.active_run_id = cmd.run_id
         self.state = RigState.RUNNING
+        first_deadline_ns = self.epoch_ns + self.status.q[1] * int(round(self.period_s * 1e9))
         self.events.append(LoopEvent("started", cmd.run_id, self.ring.head, now,
-                                     data={"x_p0_m": loop.x_p0, "f0_n": loop.f0}))
+                                     data={"x_p0_m": loop.x_p0, "f0_n": loop.f0, "first_deadline_ns": first_deadline_ns}))
 
     def _stop_on_code(self, code: int, now: int) -> None:
         active = self._active

@@ -145,6 +145,7 @@ class LoopProcess(StatusReadings):
         self.status, self.ring = _views(self._buf, capacity)
         self.events: deque[LoopEvent] = deque()
         self.priority: dict[str, Any] = {"requested": realtime_priority, "granted": False, "detail": "not started"}
+        self.epoch_ns = 0  # the loop's tick 0 deadline on CLOCK_MONOTONIC [ns], from its process
         self.helper_priority_info: dict[str, Any] = {"requested": False, "granted": False, "detail": "not started"}
         self.rig: RigProxy | None = None
         self._proc: subprocess.Popen[bytes] | None = None
@@ -289,6 +290,7 @@ class LoopProcess(StatusReadings):
                 elif kind == "ready":
                     info = msg[1]
                     self.priority = info["priority"]
+                    self.epoch_ns = info["epoch_ns"]
                     self.helper_priority_info = info["helper_priority"]
                     self.rig = RigProxy(self, info)
                     self._ready.set()
@@ -380,6 +382,7 @@ def _run_child(conn: Connection, buf: mmap.mmap, capacity: int, rig: Rig, period
         conn.send(("failed", f"{type(exc).__name__}: {exc}"))
         return
     conn.send(("ready", {"priority": {**loop.priority, "memory_locked": memory}, "helper_priority": helper,
+                         "epoch_ns": loop.epoch_ns,
                          "backend": rig.backend,
                          "period_s": rig.period_s, "limits": rig.limits,
                          "virtual_time": bool(getattr(rig, "virtual_time", False))}))
