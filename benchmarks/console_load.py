@@ -177,11 +177,46 @@ class Floor:
     tool: str
     proc: subprocess.Popen[str]
     period_s: float
+    aligned: bool = False  # on the loop's own deadlines (floor.c): lateness per tick, paired with the loop's
 
 
-def start_floor(seconds: float, period_s: float, priority: int, cpu: int | None = None) -> Floor:
-    """Measure wake-up lateness of a plain periodic thread at the loop's period, for `seconds` (on `cpu` if given)."""
+_FLOOR_C = Path(__file__).with_name("floor.c")
+
+
+def build_floor(out_dir: Path) -> Path | None:
+    """Compile floor.c into `out_dir` (None: no C compiler, or it failed; the reason is printed)."""
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        print("floor: no C compiler found; falling back to cyclictest", flush=True)
+        return None
+    exe = out_dir / "floor"
+    r = subprocess.run([cc, "-O2", "-Wall", "-o", str(exe), str(_FLOOR_C)], capture_output=True, text=True)
+    if r.returncode != 0:
+        print(f"floor: building floor.c failed, falling back to cyclictest:\n{r.stderr}", flush=True)
+        return None
+    return exe
+
+
+def start_floor(seconds: float, period_s: float, priority: int, cpu: int | None = None,
+                aligned: tuple[Path, int] | None = None) -> Floor:
+    """Measure wake-up lateness of a plain periodic thread at the loop's period, for `seconds` (on `cpu` if given).
+
+    `aligned` = (floor executable, the loop's epoch [CLOCK_MONOTONIC ns]): wake at the loop's own
+    deadlines from 0.1 s from now for `seconds` + 3 s, keeping every tick like the loop does.
+    Otherwise cyclictest, or where that is missing a Python sleep loop, at its own phase.
+    """
     n = int(seconds / period_s)
+    if aligned is not None:
+        exe, epoch_ns = aligned
+        period_ns = int(round(period_s * 1e9))
+        first_k = (time.monotonic_ns() + 100_000_000 - epoch_ns) // period_ns + 1
+        n_aligned = int((seconds + 3.0) / period_s)
+        cmd = [str(exe), str(epoch_ns), str(period_ns), str(first_k), str(n_aligned), str(priority),
+               str(-1 if cpu is None else cpu)]
+        where = f", CPU {cpu}" if cpu is not None else ""
+        return Floor(f"C thread on the loop's deadlines (floor.c, FIFO {priority}{where})",
+                     subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), period_s,
+                     aligned=True)
     exe = shutil.which("cyclictest")
     if exe:
         cmd = [exe, "-t1", "-p", str(priority), "-i", str(int(period_s * 1e6)), "-l", str(n), "-q", "-h", "20000"]
@@ -194,9 +229,28 @@ def start_floor(seconds: float, period_s: float, priority: int, cpu: int | None 
                  subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), period_s)
 
 
-def finish_floor(f: Floor, timeout_s: float) -> dict[str, Any]:
-    """Floor figures [s]: p50/p99/p99.9/max lateness and wake-ups later than one period."""
-    out, _ = f.proc.communicate(timeout=timeout_s)
+def finish_floor(f: Floor, timeout_s: float, run_first_k: int | None = None, run_ticks: int = 0) -> dict[str, Any]:
+    """Floor figures [s]: p50/p99/p99.9/max lateness and wake-ups later than one period.
+
+    An aligned floor is cut to the run's own ticks (`run_first_k` = the loop's tick index of the
+    run's first tick): its tick i then had the same deadline as the run's tick i.
+    """
+    out, err = f.proc.communicate(timeout=timeout_s)
+    if f.aligned:
+        lines = out.split()
+        if f.proc.returncode != 0 or not lines:
+            return {"tool": f.tool, "error": (err or out).strip()[-500:]}
+        first_k = int(lines[0])
+        late_all = np.array([int(x) for x in lines[1:]], dtype=float) * 1e-9
+        if run_first_k is None:
+            return {"tool": f.tool, "error": "the run's first deadline is unknown; cannot pair the ticks"}
+        i0 = run_first_k - first_k
+        if i0 < 0 or i0 + run_ticks > late_all.size:
+            return {"tool": f.tool, "error": f"the floor covered ticks {first_k}..{first_k + late_all.size - 1}, "
+                                             f"the run {run_first_k}..{run_first_k + run_ticks - 1}"}
+        late = late_all[i0:i0 + run_ticks]
+        return {"tool": f.tool, **_percentiles(late, f.period_s), "wakeups_over_period": stall_episodes(late, f.period_s),
+                "stalls": stall_list(late, f.period_s), "late_s": late}
     if f.tool.startswith("cyclictest"):
         hist = [(int(a), int(b)) for a, b in re.findall(r"^(\d+)\s+(\d+)\s*$", out, re.M)]
         overflow_m = re.search(r"Histogram Overflows:\s*(\d+)", out)
@@ -217,6 +271,22 @@ def finish_floor(f: Floor, timeout_s: float) -> dict[str, Any]:
         figs["wakeups_over_period"] = figs["late_over_period"]
         figs["late_over_period"] = tick_equivalent(late, f.period_s)
     return figs
+
+
+def paired(loop_late_s: np.ndarray, floor_late_s: np.ndarray, period_s: float) -> dict[str, Any]:
+    """Tick by tick on the same deadlines: which late ticks of the loop the machine's floor shared.
+
+    A tick only the loop ran more than a period late either fell in a stall the floor also felt
+    (the floor late too, by less than a period: e.g. two stalls with a gap between them the floor
+    got first) or is the console's own: the floor on time (≤ GOAL_P99_S late) at that deadline.
+    """
+    lo, fl = loop_late_s > period_s, floor_late_s > period_s
+    own = np.flatnonzero(lo & ~fl)
+    return {"both": int(np.count_nonzero(lo & fl)), "loop_only": int(own.size), "floor_only": int(np.count_nonzero(fl & ~lo)),
+            "loop_only_floor_on_time": int(np.count_nonzero(floor_late_s[own] <= GOAL_P99_S)),
+            "loop_only_ticks": [{"seq": int(i), "loop_late_s": float(loop_late_s[i]), "floor_late_s": float(floor_late_s[i])}
+                                for i in own[:50]],
+            "extra_late_s_median": float(np.median(loop_late_s[lo] - floor_late_s[lo])) if lo.any() else None}
 
 
 def tick_equivalent(wake_late_s: np.ndarray, period_s: float) -> int:
@@ -356,7 +426,8 @@ async def bench(c: Console, args: argparse.Namespace) -> dict[str, Any]:
         r = await http.post("/api/samples", json={"label": "benchmark fibril", "length_um": 50.0, "diameter_nm": 200.0})
         r.raise_for_status()
         sample_id = r.json()["id"]
-        period_s = (await http.get("/api/rig")).json()["rig"]["period_s"]
+        rig = (await http.get("/api/rig")).json()["rig"]
+        period_s = rig["period_s"]
 
         clients = [WsClient(i) for i in range(args.clients)]
         tasks = [asyncio.create_task(cl.run(c.ws_url)) for cl in clients]
@@ -364,7 +435,10 @@ async def bench(c: Console, args: argparse.Namespace) -> dict[str, Any]:
 
         floor_cpu = None if args.floor_cpu == "none" else loop_cpu(c.proc.pid) if args.floor_cpu == "loop" \
             else int(args.floor_cpu)
-        floor = start_floor(args.seconds, period_s, args.floor_priority, floor_cpu)
+        aligned = (args.floor_exe, rig["loop_epoch_monotonic_ns"]) if args.floor_exe else None
+        floor = start_floor(args.seconds, period_s, args.floor_priority, floor_cpu, aligned)
+        if aligned is not None:
+            await asyncio.sleep(0.2)  # its first deadline is 0.1 s ahead: the run's first tick must come after it
         spy = None
         if args.py_spy:
             # Samples the thread holding the GIL (--gil) without pausing the console (--nonblocking).
@@ -407,7 +481,6 @@ async def bench(c: Console, args: argparse.Namespace) -> dict[str, Any]:
             await asyncio.wait(tasks, timeout=5)
         for t in tasks:
             t.cancel()
-        floor_fig = await asyncio.to_thread(finish_floor, floor, 60)
         if spy is not None:
             await asyncio.to_thread(spy.wait, 60)
 
@@ -417,8 +490,15 @@ async def bench(c: Console, args: argparse.Namespace) -> dict[str, Any]:
                 break
             await asyncio.sleep(0.1)
         data = (await http.get(f"/api/runs/{run_id}/data", params={"format": "json"})).json()
+        late_s = np.asarray(data["data"]["late_us"], dtype=float) * 1e-6
+        started = next((e["data"] for e in run["events"] if e["kind"] == "started"), None) or {}
+        first_k = None
+        if "first_deadline_ns" in started:
+            first_k = (started["first_deadline_ns"] - rig["loop_epoch_monotonic_ns"]) // int(round(period_s * 1e9))
+        floor_fig = await asyncio.to_thread(finish_floor, floor, 60, first_k, late_s.size)
+        if args.lateness_npz:
+            np.savez(args.lateness_npz, loop_late_s=late_s, floor_late_s=floor_fig.get("late_s", np.empty(0)))
 
-    late_s = np.asarray(data["data"]["late_us"], dtype=float) * 1e-6
     produced = int(run["stored_ticks"])
     duration = produced * period_s
     per_client = []
@@ -437,7 +517,8 @@ async def bench(c: Console, args: argparse.Namespace) -> dict[str, Any]:
                 "stored_ticks": produced, "period_s": period_s, "timing": run["timing"]},
         "loop": {**_percentiles(late_s, period_s), "wakeups_over_period": stall_episodes(late_s, period_s),
                  "stalls": stall_list(late_s, period_s)} if late_s.size else {},
-        "floor": floor_fig,
+        "floor": {k: v for k, v in floor_fig.items() if k != "late_s"},
+        "paired": paired(late_s, floor_fig["late_s"], period_s) if "late_s" in floor_fig else None,
         "clients": per_client,
         "rest": {"requests": int(lat.size) + len(errors), "rps": args.rps,
                  "p50_s": float(np.percentile(lat, 50)) if lat.size else None,
@@ -477,9 +558,18 @@ def report(fig: dict[str, Any], args: argparse.Namespace) -> None:
               f"{f['late_over_period']} of {f['ticks']}{wake}")
     if floor.get("tool"):
         print(f"  floor tool: {floor['tool']}")
-        if "wakeups_over_period" in floor:
+        if "wakeups_over_period" in floor and floor["tool"].startswith("cyclictest"):
             print("  cyclictest skips the intervals a late wake-up overran; its late wake-ups (stalls) are counted here "
                   "in the ticks a loop keeping every tick would run late through them (⌈L/T⌉ − 1 per stall of L)")
+    pair = fig.get("paired")
+    if pair:
+        print(f"  tick by tick on the same deadlines: late in both {pair['both']}, only the loop {pair['loop_only']} "
+              f"(with the floor on time, ≤ {GOAL_P99_S * 1e6:.0f} µs late: {pair['loop_only_floor_on_time']}), "
+              f"only the floor {pair['floor_only']}"
+              + (f"; the loop's late ticks were a median {pair['extra_late_s_median'] * 1e6:.0f} µs later than the floor's"
+                 if pair["extra_late_s_median"] is not None else ""))
+        for t in pair["loop_only_ticks"][:5]:
+            print(f"    loop only: seq {t['seq']}: loop {t['loop_late_s'] * 1e6:.0f} µs late, floor {t['floor_late_s'] * 1e6:.0f} µs")
     print()
     cl = fig["clients"]
     if cl:
@@ -513,11 +603,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--clients", type=int, default=10, help="websocket clients (default 10)")
     p.add_argument("--rps", type=float, default=10.0, help="REST GETs per second (default 10)")
     p.add_argument("--kind", choices=("creep", "step"), default="creep", help="protocol of the run (default creep)")
-    p.add_argument("--floor-priority", type=int, default=80, help="SCHED_FIFO priority of cyclictest (default 80)")
+    p.add_argument("--floor", choices=("aligned", "cyclictest"), default="aligned",
+                   help="the scheduling floor: a C thread on the loop's own deadlines (floor.c, built with cc; "
+                        "default), or cyclictest at its own phase")
+    p.add_argument("--floor-priority", type=int, default=80, help="SCHED_FIFO priority of the floor (default 80)")
     p.add_argument("--floor-cpu", default="loop", metavar="loop|none|N",
-                   help="CPU of cyclictest: the one the loop's process is pinned to (default), none, or a number")
+                   help="CPU of the floor: the one the loop's process is pinned to (default), none, or a number")
     p.add_argument("--no-viser", action="store_true", help="run the console without its 3D view")
     p.add_argument("--json", type=Path, help="also write the figures to this file")
+    p.add_argument("--lateness-npz", type=Path, metavar="OUT",
+                   help="also save the lateness of every tick of the loop and the aligned floor [s] (numpy .npz)")
     p.add_argument("--set", action="append", default=[], metavar="FIBRIL_NAME=VALUE", type=_setting,
                    help="a console setting for the run (repeatable), e.g. --set FIBRIL_LOOP_SPIN_US=0")
     p.add_argument("--repeat", type=int, default=1, metavar="N",
@@ -536,6 +631,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.repeat < 1:
         p.error("--repeat must be at least 1")
     figs = []
+    build_dir = tempfile.TemporaryDirectory(prefix="fibril-floor-")
+    args.floor_exe = build_floor(Path(build_dir.name)) if args.floor == "aligned" else None
     for i in range(args.repeat):
         if args.repeat > 1:
             print(f"=== run {i + 1} of {args.repeat}", flush=True)
@@ -580,6 +677,12 @@ def summary(figs: list[dict[str, Any]]) -> None:
     print(f"  in total: loop {sum(loop_late)}, floor {sum(floor_late)} "
           f"(medians {statistics.median(loop_late):g} / {statistics.median(floor_late):g}); "
           f"loop at or under the floor in {at_or_under} of {len(pairs)} runs")
+    paired_runs = [f["paired"] for f in figs if f.get("paired")]
+    if paired_runs:
+        print(f"  tick by tick ({len(paired_runs)} runs on the loop's deadlines): late only in the loop "
+              f"{sum(p['loop_only'] for p in paired_runs)}, of them with the floor on time "
+              f"{sum(p['loop_only_floor_on_time'] for p in paired_runs)}; late only in the floor "
+              f"{sum(p['floor_only'] for p in paired_runs)}")
 
 
 if __name__ == "__main__":
