@@ -304,6 +304,50 @@ def test_estop_during_a_run_aborts_it_and_keeps_its_data(tabs: Any, api: httpx.C
     assert page.input_value("#p-step-preload_uN") == "0"  # the shortcut typed nothing into the field
 
 
+def test_a_new_runs_counter_does_not_show_the_previous_run(tabs: Any, api: httpx.Client) -> None:
+    """Right after Start, the tick counter is the new run's, even before any of its frames arrive."""
+    _ensure_idle(api)
+    sid = _sample(api, "counter")
+    tab = tabs()
+    held: list[Any] = []
+    hold = {"on": False}
+
+    page_ws: dict[str, Any] = {}
+
+    def relay(ws: Any) -> None:  # the page's /ws/live through a relay that can hold the console's frames
+        page_ws["ws"] = ws
+        server = ws.connect_to_server()
+        server.on_message(lambda m: held.append(m) if hold["on"] else ws.send(m))
+        ws.on_message(server.send)
+
+    tab.page.route_web_socket(re.compile(r".*/ws/live$"), relay)
+    page = tab.open("#/live")
+    _wait_form(page)
+    first = api.post("/api/runs", json={"sample_id": sid, "protocol": {
+        "kind": "step", "preload_uN": 0.1, "step_uN": 0.3, "step_at_s": 0.2, "duration_s": 30}}).json()["id"]
+    page.wait_for_function("Number(document.querySelector('#live-received').dataset.count) > 300")
+    assert int(page.get_attribute("#live-run", "data-run-id") or 0) == first
+    api.post(f"/api/runs/{first}/abort")
+    wait_status(api, first, {"aborted"})
+    page.wait_for_selector("#live-status[data-state=aborted]")
+    page.wait_for_selector("#rig-badge[data-state=idle]")
+    assert _count(page) > 300
+
+    hold["on"] = True  # from here the page gets no frame: it knows of the new run only from Start's answer
+    page.select_option("#sample-select", str(sid))
+    page.fill("#p-step-duration_s", "30")
+    page.click("#start-btn")
+    page.wait_for_function(f"document.querySelector('#live-run').dataset.runId !== '{first}'")
+    second = int(page.get_attribute("#live-run", "data-run-id") or 0)
+    assert _count(page) == 0, "the counter still shows the previous run's ticks"
+    while held:  # hand over what was held, in order (frames arriving meanwhile join the queue), then relay again
+        page_ws["ws"].send(held.pop(0))
+    hold["on"] = False
+    page.wait_for_function("Number(document.querySelector('#live-received').dataset.count) > 0")
+    api.post(f"/api/runs/{second}/abort")
+    wait_status(api, second, {"aborted"})
+
+
 def test_token_is_asked_once_and_sent(browser: Any, tmp_path: Path) -> None:
     """With an API token set, the dashboard asks for it once, then streams live and its writes are accepted."""
     token = "s3cret-token-for-test"

@@ -319,6 +319,9 @@ export function liveView() {
     startBtn.disabled = true;
     try {
       const run = await api("/api/runs", { method: "POST", body });
+      // The counters and charts belong to the new run from now on, not to the previous one
+      // until its first frame (a no-op if that frame came before this answer).
+      live.startRun(run.id);
       ui.runTitle.textContent = `run ${run.id} (${run.kind})`;
       ui.runTitle.dataset.runId = String(run.id);
       setStatus(run.status);
