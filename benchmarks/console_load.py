@@ -549,7 +549,7 @@ def report(fig: dict[str, Any], args: argparse.Namespace) -> None:
         print(f"  the run ended early: {run['failure_reason']}")
     print()
     print(f"{'lateness [µs]':28s}{'p50':>10s}{'p99':>10s}{'p99.9':>10s}{'max':>10s}   ticks > 1 period")
-    for name, f in (("console loop", loop), (f"floor: {floor.get('tool', '?')[:40]}", floor)):
+    for name, f in (("console loop", loop), ("machine floor", floor)):
         if "p50_s" not in f:
             print(f"{name[:28]:28s}  (no figures: {f.get('error', '')})")
             continue
