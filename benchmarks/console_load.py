@@ -93,10 +93,27 @@ def _children(pid: int) -> list[int]:
     return kids
 
 
-def _machine_busy_s() -> float:
-    """CPU time all processes have used so far, summed over cores [s] (/proc/stat, without idle and iowait)."""
-    v = [int(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
-    return (sum(v[:8]) - v[3] - v[4]) / os.sysconf("SC_CLK_TCK")
+def _others_cpu_s(exclude: set[int]) -> dict[int, float]:
+    """User + system CPU time so far of every process except `exclude` [s], by PID (/proc/<pid>/stat).
+
+    Per process rather than /proc/stat's machine total: that total is sampled at the scheduler's
+    tick and misses most of a loop that runs for tens of µs at each millisecond, while a process's
+    own figures are exact, so "machine minus console" came out below zero.
+    """
+    out = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit() and int(entry.name) not in exclude:
+            try:
+                fields = _stat(int(entry.name))
+            except OSError:
+                continue
+            out[int(entry.name)] = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return out
+
+
+def _others_delta_s(before: dict[int, float], after: dict[int, float]) -> float:
+    """CPU the other processes used between two snapshots (those started meanwhile count in full)."""
+    return sum(v - before.get(pid, 0.0) for pid, v in after.items())
 
 
 def _fifo_threads(pid: int, priority: int) -> int:
@@ -456,8 +473,8 @@ async def bench(c: Console, args: argparse.Namespace) -> dict[str, Any]:
         if args.nice_console is not None:
             print(f"diagnostic: {_renice_threads(c.proc.pid, args.nice_console)} console threads at nice "
                   f"{args.nice_console}", flush=True)
-        cpu0, busy0, t0 = _cpu_s(c.proc.pid), _machine_busy_s(), time.monotonic()
-        me0 = time.process_time()
+        ours = {os.getpid(), c.proc.pid, *_children(c.proc.pid), *_children(os.getpid())}
+        cpu0, others0, t0 = _cpu_s(c.proc.pid), _others_cpu_s(ours), time.monotonic()
         r = await http.post("/api/runs", json={"sample_id": sample_id, "protocol": protocol(args.kind, args.seconds)})
         r.raise_for_status()
         run_id = r.json()["id"]
@@ -473,8 +490,8 @@ async def bench(c: Console, args: argparse.Namespace) -> dict[str, Any]:
             if time.monotonic() > deadline:
                 raise SystemExit(f"run {run_id} did not end within {args.seconds + 60:.0f} s")
             await asyncio.sleep(0.2)
-        cpu1, busy1, t1 = _cpu_s(c.proc.pid), _machine_busy_s(), time.monotonic()
-        me1 = time.process_time()
+        ours |= {*_children(c.proc.pid), *_children(os.getpid())}
+        cpu1, others1, t1 = _cpu_s(c.proc.pid), _others_cpu_s(ours), time.monotonic()
         stop.set()
         await rest
         if tasks:
@@ -527,7 +544,7 @@ async def bench(c: Console, args: argparse.Namespace) -> dict[str, Any]:
                  "skipped_8_in_flight": len(skipped)},
         "cpu": {"console_cpu_s": cpu1 - cpu0, "wall_s": t1 - t0, "percent_of_one_core": 100 * (cpu1 - cpu0) / (t1 - t0),
                 "cores": os.cpu_count(), "run_s": duration,
-                "others_cores": ((busy1 - busy0) - (cpu1 - cpu0) - (me1 - me0)) / (t1 - t0),
+                "others_cores": _others_delta_s(others0, others1) / (t1 - t0),
                 "loadavg": Path("/proc/loadavg").read_text().split()[:3]},
     }
 
@@ -585,7 +602,7 @@ def report(fig: dict[str, Any], args: argparse.Namespace) -> None:
           + (f", {rest['skipped_8_in_flight']} not sent (8 already waiting)" if rest["skipped_8_in_flight"] else ""))
     cpu = fig["cpu"]
     print(f"console CPU: {cpu['console_cpu_s']:.1f} s over {cpu['wall_s']:.1f} s = {cpu['percent_of_one_core']:.0f} % of one core")
-    print(f"rest of the machine: {cpu['others_cores']:.2f} of {cpu['cores']} cores busy with other processes "
+    print(f"rest of the machine: {cpu['others_cores']:.2f} of {cpu['cores']} cores used by other processes "
           f"(besides the console and this script); load average {' '.join(cpu['loadavg'])}")
     print()
     if "p99_s" in loop and "late_over_period" in floor:
