@@ -4,12 +4,12 @@ Nothing here does I/O or knows about threads, HTTP, the database or any device.
 """
 
 from .commands import Hold, Program, Ramp, Segment, Sine, creep, ramp, sine, step
-from .laws import ForceController, TwoDofController, build_controller
+from .laws import ControllerDesignError, ForceController, TwoDofController, build_controller
 from .metrics import StepMetrics, WindowError, step_metrics
 from .params import ControllerKind, ControllerSettings, NominalModel, PIGains
 
 __all__ = [
-    "ControllerKind", "ControllerSettings", "ForceController", "Hold", "NominalModel", "PIGains",
+    "ControllerDesignError", "ControllerKind", "ControllerSettings", "ForceController", "Hold", "NominalModel", "PIGains",
     "Program", "Ramp", "Segment", "Sine", "StepMetrics", "TwoDofController", "WindowError",
     "build_controller", "creep", "ramp", "sine", "step", "step_metrics",
 ]

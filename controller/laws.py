@@ -21,6 +21,8 @@ from __future__ import annotations
 
 from typing import Protocol
 
+import numpy as np
+
 from .lti import DiscreteSS, Filter2, inverse, zoh
 from .params import ControllerKind, ControllerSettings, NominalModel
 from .pi import PI
@@ -53,6 +55,29 @@ def discretise_estimator(nom: NominalModel, period_s: float) -> DiscreteSS:
     the discrete zeros of the feed-forward, close to exp(p·T_s) of eq. 9's continuous poles.
     """
     return inverse(discretise_feedforward(nom, period_s))
+
+
+class ControllerDesignError(ValueError):
+    """The nominal model gives filters the loop cannot run: coefficients not finite, or a pole outside the unit circle."""
+
+
+# A pole this far outside the unit circle is numerical rounding of a marginal one (a pure damper's
+# integrator in the feed-forward), not growth: 1e-9 per tick is 1e-3 after a 1000 s test at 1 kHz.
+_MARGINAL = 1e-9
+
+
+def check_filter(ss: DiscreteSS, name: str) -> None:
+    """Raise ControllerDesignError if `ss` has non-finite coefficients or an unstable pole (|z| > 1)."""
+    parts = (ss.a, ss.b, ss.c, np.asarray([ss.d]))
+    if not all(np.all(np.isfinite(p)) for p in parts):
+        raise ControllerDesignError(f"the {name} of this nominal model has coefficients that are not finite numbers "
+                                    f"at T = {ss.period_s * 1e3:g} ms (a parameter at an extreme the "
+                                    "discretisation cannot resolve)")
+    if ss.a.shape[0]:
+        radius = float(np.max(np.abs(ss.poles)))
+        if radius > 1.0 + _MARGINAL:
+            raise ControllerDesignError(f"the {name} of this nominal model is unstable at T = {ss.period_s * 1e3:g} ms "
+                                        f"(pole at |z| = {radius:.4g}); it would diverge within the test")
 
 
 class ForceController(Protocol):
@@ -94,8 +119,18 @@ class TwoDofController:
         self.use_ff = settings.kind is not ControllerKind.FB
         self.use_mec = settings.kind is ControllerKind.TWO_DOF_MEC
         self.pi = PI(settings.gains.kp_m_per_n, settings.gains.ki_m_per_n_s, period_s)
-        self.ff = Filter2(discretise_feedforward(settings.nominal, period_s))
-        self.estimator = Filter2(discretise_estimator(settings.nominal, period_s))
+        try:
+            with np.errstate(all="ignore"):  # overflow at an extreme parameter shows as non-finite coefficients below
+                ff = discretise_feedforward(settings.nominal, period_s)
+                estimator = discretise_estimator(settings.nominal, period_s)
+        except ValueError as exc:  # numpy's LinAlgError is one
+            raise ControllerDesignError(f"this nominal model cannot be discretised at T = {period_s * 1e3:g} ms ({exc})") from exc
+        if self.use_ff:
+            check_filter(ff, "feed-forward (eq. 5–7)")
+        if self.use_mec:
+            check_filter(estimator, "MEC force estimator (eq. 9, the inverse of the discretised feed-forward)")
+        self.ff = Filter2(ff)
+        self.estimator = Filter2(estimator)
         # Bound once: the loop calls these every tick.
         self._feedforward = self.ff.step
         self._estimate = self.estimator.step

@@ -85,6 +85,22 @@ def test_bad_requests_answer_4xx_and_change_nothing(server: ServerProcess) -> No
         r = c.post("/api/samples", json={"label": "fibril A"})
         assert r.status_code == 409
 
+        # A nominal model within the fields' bounds whose filters the loop cannot run: a cantilever
+        # of 1000 N/m puts the MEC estimator's poles outside the unit circle; a vanishing mass leaves
+        # the feed-forward without finite coefficients. Both refused before anything is stored.
+        for nominal, word in (({"kc_n_per_m": 1000.0}, "unstable"), ({"mf_kg": 5e-324}, "not finite")):
+            r = c.post("/api/runs", json={"sample_id": a["id"], "protocol": _step(),
+                                          "controller": {"kind": "2dof-mec", "nominal": nominal}})
+            assert r.status_code == 422 and _locs(r) == [["body", "controller", "nominal"]], r.text
+            assert word in r.json()["detail"][0]["msg"], r.text
+        assert _stored(server, c) == before
+
+        # The same on a sample with a diameter, whose runs also go through the loop's stability check.
+        diam = _sample(c, label="fibril with a diameter", length_um=40.0, diameter_nm=200.0)
+        before = _stored(server, c)
+        r = c.post("/api/runs", json={"sample_id": diam["id"], "protocol": _step(),
+                                      "controller": {"kind": "2dof-mec", "nominal": {"mf_kg": 5e-324}}})
+        assert r.status_code == 422 and _locs(r) == [["body", "controller", "nominal"]], r.text
         assert _stored(server, c) == before
         health = c.get("/api/health").json()
         assert health["loop_alive"] is True and c.get("/api/rig").json()["rig"]["state"] == "idle"

@@ -9,7 +9,7 @@ from scipy import signal
 from app.closed_loop import ClosedLoop, StrainReference, run_offline
 from app.simulation import StepExperiment, simulate
 from app.ticks import Ring
-from controller import ControllerKind, ControllerSettings, Hold, Program, build_controller
+from controller import ControllerDesignError, ControllerKind, ControllerSettings, Hold, Program, build_controller
 from controller.laws import estimator_tf, feedforward_tf
 from controller.pi import PI
 from hardware import RigLimits
@@ -164,3 +164,30 @@ def test_simulated_fb_has_no_ff_and_no_compensation_columns() -> None:
     assert np.all(res.column("x_ff_m") == 0.0) and np.all(res.column("f_cmp_n") == 0.0)
     res2 = simulate(StepExperiment(controller=ControllerKind.TWO_DOF, duration_s=0.5, step_at_s=0.2))
     assert np.any(res2.column("x_ff_m") != 0.0) and np.all(res2.column("f_cmp_n") == 0.0)
+
+
+@pytest.mark.parametrize("nominal", [
+    {}, {"kc_n_per_m": 50.0}, {"kc_n_per_m": 1000.0}, {"df_ns_per_m": 1e-6}, {"mf_kg": 1e-9}, {"mf_kg": 1.0},
+])
+def test_mec_is_refused_exactly_when_its_estimator_would_diverge(nominal: dict[str, float]) -> None:
+    """The MEC's estimator inverts the ZOH feed-forward, so its poles are that filter's zeros: outside the unit circle, refused."""
+    settings = ControllerSettings(kind=ControllerKind.TWO_DOF_MEC, nominal=nominal)  # type: ignore[arg-type]
+    num, den = feedforward_tf(settings.nominal)
+    numd, _, _ = signal.cont2discrete((num, den), TS, method="zoh")  # transfer-function form, not our realisation
+    diverges = float(np.max(np.abs(np.roots(np.ravel(numd))))) > 1.0
+    if diverges:
+        with pytest.raises(ControllerDesignError, match="estimator .* unstable"):
+            build_controller(settings, TS, *WIDE)
+        fb = build_controller(settings.model_copy(update={"kind": ControllerKind.FB}), TS, *WIDE)
+        assert fb.kind is ControllerKind.FB  # feedback alone does not use the nominal model's filters
+    else:
+        ctrl = build_controller(settings, TS, *WIDE)
+        ctrl.reset(0.0, 0.0)
+        xs = [ctrl.step(1e-6, 0.0, 1e-7) for _ in range(2000)]  # 2 s of a constant error and position
+        assert np.all(np.isfinite(xs))
+
+
+def test_a_nominal_model_without_finite_filters_is_refused() -> None:
+    settings = ControllerSettings(kind=ControllerKind.TWO_DOF, nominal={"mf_kg": 5e-324})  # type: ignore[arg-type]
+    with pytest.raises(ControllerDesignError, match="not finite"):
+        build_controller(settings, TS, *WIDE)

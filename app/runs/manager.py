@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
-from controller import ControllerSettings, Program, build_controller
+from controller import ControllerDesignError, ControllerSettings, Program, build_controller
 from controller.safety import LimitMonitor, RuptureDetector, SafetyLimits
 from controller.stability import LoopModel, check_stability, fibril_stiffness_n_per_m
 
@@ -205,8 +205,14 @@ class RunManager:
                 except ProtocolError as exc:
                     raise Unprocessable(exc.loc, exc.message) from exc
                 program = protocol.program()
+                try:
+                    ctrl = build_controller(controller, self.rig.period_s, self.rig.limits.x_min_m,
+                                            self.rig.limits.x_max_m)
+                except ControllerDesignError as exc:
+                    raise Unprocessable(("body", "controller", "nominal"),
+                                        f"refused: {exc}. Choose a nominal model closer to this rig (K_c) and fibril "
+                                        "(K_f, D_f, M_f), or another controller") from exc
                 self._check_controller(sample, controller)
-                ctrl = build_controller(controller, self.rig.period_s, self.rig.limits.x_min_m, self.rig.limits.x_max_m)
                 mount = getattr(self.rig, "mount", None)
                 if mount is not None and sample.diameter_m and sample.length_m:
                     mount(sample.diameter_m, sample.length_m)  # the twin: this sample's fibril
@@ -238,8 +244,12 @@ class RunManager:
         e_lo, e_hi = self.safety.modulus_range_pa
         k_lo = fibril_stiffness_n_per_m(sample.diameter_m, sample.length_m, e_lo)
         k_hi = fibril_stiffness_n_per_m(sample.diameter_m, sample.length_m, e_hi)
-        report = check_stability(controller, k_lo, k_hi,
-                                 loop=LoopModel(period_s=self.rig.period_s, kc_n_per_m=None))
+        try:
+            report = check_stability(controller, k_lo, k_hi,
+                                     loop=LoopModel(period_s=self.rig.period_s, kc_n_per_m=None))
+        except ValueError as exc:  # numpy's LinAlgError included: the linearised loop has no finite matrix
+            raise Unprocessable(("body", "controller"), f"refused: the stability check cannot evaluate this controller "
+                                f"for this fibril ({exc}); choose a nominal model closer to the fibril") from exc
         if not report.stable:
             raise Unprocessable(("body", "controller"), f"refused: {report.message}. Choose a nominal model closer to "
                                 f"this fibril (K_f = E·A/L0 is {k_lo:.3g}–{k_hi:.3g} N/m for E = "
