@@ -157,5 +157,9 @@ def test_bad_queue_items_are_rejected_before_anything_starts(server: ServerProce
         r = c.post("/api/queue", json={"items": [{"sample_id": no_len, "protocol": STEP}]})
         assert r.status_code == 422 and "length" in str(r.json())
         assert c.post("/api/queue", json={"items": [{"sample_id": 999, "protocol": STEP}]}).status_code == 404
+        unstable_mec = {"kind": "2dof-mec", "nominal": {"kc_n_per_m": 1000.0}}  # its estimator's poles leave the unit circle
+        r = c.post("/api/queue", json={"items": [{"sample_id": sid, "protocol": STEP},
+                                                  {"sample_id": sid, "protocol": STEP, "controller": unstable_mec}]})
+        assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "items", 1, "controller", "nominal"], r.text
         assert c.get("/api/queue").json() == []
         assert c.get("/api/runs").json() == []

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
-from controller import ControllerDesignError, ControllerSettings, Program, build_controller
+from controller import ControllerDesignError, ControllerSettings, Program, TwoDofController, build_controller
 from controller.safety import LimitMonitor, RuptureDetector, SafetyLimits
 from controller.stability import LoopModel, check_stability, fibril_stiffness_n_per_m
 
@@ -73,6 +73,15 @@ def sample_snapshot(s: Sample) -> dict[str, Any]:
         "id": s.id, "label": s.label, "species": s.species, "tissue": s.tissue, "donor_age": s.donor_age,
         "diameter_m": s.diameter_m, "length_m": s.length_m, "notes": s.notes,
     }
+
+
+def controller_for_rig(controller: ControllerSettings, rig: RigInfo, loc: tuple[str | int, ...]) -> TwoDofController:
+    """The controller built for this rig's period and travel; 422 at `loc` + nominal if its filters cannot run."""
+    try:
+        return build_controller(controller, rig.period_s, rig.limits.x_min_m, rig.limits.x_max_m)
+    except ControllerDesignError as exc:
+        raise Unprocessable(loc + ("nominal",), f"refused: {exc}. Choose a nominal model closer to this rig (K_c) "
+                            "and fibril (K_f, D_f, M_f), or another controller") from exc
 
 
 class RunManager:
@@ -205,13 +214,7 @@ class RunManager:
                 except ProtocolError as exc:
                     raise Unprocessable(exc.loc, exc.message) from exc
                 program = protocol.program()
-                try:
-                    ctrl = build_controller(controller, self.rig.period_s, self.rig.limits.x_min_m,
-                                            self.rig.limits.x_max_m)
-                except ControllerDesignError as exc:
-                    raise Unprocessable(("body", "controller", "nominal"),
-                                        f"refused: {exc}. Choose a nominal model closer to this rig (K_c) and fibril "
-                                        "(K_f, D_f, M_f), or another controller") from exc
+                ctrl = controller_for_rig(controller, self.rig, ("body", "controller"))
                 self._check_controller(sample, controller)
                 mount = getattr(self.rig, "mount", None)
                 if mount is not None and sample.diameter_m and sample.length_m:

@@ -26,7 +26,7 @@ from ..protocols import ProtocolError, check_for_rig, protocol_adapter
 from ..rt.loop import Retract, RigState
 from ..sequences import QueueCreate
 from ..storage.models import QueueItem, Run, RunQueue, Sample, SavedProtocol, utcnow
-from .manager import RunManager
+from .manager import RunManager, controller_for_rig
 from .state import RunStatus
 
 log = logging.getLogger(__name__)
@@ -114,6 +114,7 @@ class QueueRunner:
                     check_for_rig(protocol, rig.limits.force_max_n, rig.period_s, loc + ("protocol",))
                 except ProtocolError as exc:
                     raise Unprocessable(exc.loc, exc.message) from exc
+                controller_for_rig(it.controller, rig, loc + ("controller",))
                 items.append(QueueItem(position=i, sample_id=sample.id, protocol=protocol.model_dump(mode="json"),
                                        controller=it.controller.model_dump(mode="json"), status="pending"))
             q = RunQueue(name=body.name, status=QueueStatus.PENDING.value, rest_s=body.rest_s,
