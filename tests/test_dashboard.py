@@ -257,6 +257,17 @@ def test_invalid_protocol_value_shows_the_server_message_by_the_field(tabs: Any,
     assert page.text_content('[data-error-for="frequencies_hz"]') == f"value 2: {expected['detail'][0]['msg']}"
     assert len(api.get("/api/runs").json()) == runs_before
 
+    # A nominal model the MEC cannot run (a 1000 N/m cantilever puts its estimator's poles outside the
+    # unit circle): the server's reason shows on the controller form.
+    page.fill("#p-dma-frequencies_hz", "1, 5")
+    page.select_option("#ctrl-kind", "2dof-mec")
+    page.fill("#ctrl-nominal-kc_n_per_m", "1000")
+    page.click("#start-btn")
+    ctrl_error = page.locator("#controller-form .form-error").first
+    page.wait_for_function("[...document.querySelectorAll('#controller-form .form-error')].some(e => e.textContent.includes('unstable'))")
+    assert "MEC force estimator" in (ctrl_error.text_content() or "")
+    assert len(api.get("/api/runs").json()) == runs_before
+
 
 def test_estop_during_a_run_aborts_it_and_keeps_its_data(tabs: Any, api: httpx.Client) -> None:
     """Ctrl+Space (even while typing in a field) and the E-STOP button end runs as aborted; every tick so far is stored."""
