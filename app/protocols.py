@@ -143,6 +143,7 @@ protocol_adapter: TypeAdapter[StepProtocol | CreepProtocol | DmaProtocol | RampP
 AnyProtocol = StepProtocol | CreepProtocol | DmaProtocol | RampProtocol
 
 MIN_TICKS_PER_CYCLE = 20
+MIN_PHASE_TICKS = 10  # a hold, a recovery or a ramp shorter than this many ticks has nothing to measure
 
 
 def check_for_rig(p: AnyProtocol, force_max_n: float, period_s: float, loc: tuple[str | int, ...] = ("protocol",)) -> None:
@@ -162,3 +163,21 @@ def check_for_rig(p: AnyProtocol, force_max_n: float, period_s: float, loc: tupl
                                     f"{f:g} Hz gives fewer than {MIN_TICKS_PER_CYCLE} ticks per cycle at a {period_s * 1e3:g} ms loop; use at most {f_max:g} Hz")
     if isinstance(p, (StepProtocol,)) and p.duration_s < 10 * period_s:
         raise ProtocolError(loc + ("duration_s",), "duration_s is shorter than 10 loop periods")
+    shortest = MIN_PHASE_TICKS * period_s
+    if isinstance(p, CreepProtocol):
+        if p.hold_s < shortest:
+            raise ProtocolError(loc + ("hold_s",), f"hold_s is shorter than {MIN_PHASE_TICKS} loop periods ({shortest:g} s)")
+        if 0 < p.recovery_s < shortest:
+            raise ProtocolError(loc + ("recovery_s",),
+                                f"recovery_s is shorter than {MIN_PHASE_TICKS} loop periods ({shortest:g} s); use 0 for none")
+    if isinstance(p, RampProtocol) and not p.rate_uN_per_s * UN > 0:
+        raise ProtocolError(loc + ("rate_uN_per_s",), f"rate_uN_per_s {p.rate_uN_per_s:g} is too small to run")
+    if isinstance(p, RampProtocol) and (p.end_uN - p.start_uN) / p.rate_uN_per_s < shortest:
+        raise ProtocolError(loc + ("rate_uN_per_s",), f"the ramp from start_uN to end_uN at this rate lasts less than "
+                            f"{MIN_PHASE_TICKS} loop periods ({shortest:g} s)")
+    try:
+        program = p.program()
+    except ValueError as exc:  # e.g. a force or rate so small that it is zero in newtons
+        raise ProtocolError(loc, f"the protocol gives no force program the loop can run: {exc}") from exc
+    if program.duration_s < shortest:
+        raise ProtocolError(loc, f"the protocol lasts {program.duration_s:g} s, less than {MIN_PHASE_TICKS} loop periods")

@@ -88,8 +88,9 @@ def test_a_controller_known_to_go_unstable_on_the_sample_is_refused(server: Serv
         sid = _sample(c, "U-1", "mouse", 200)
         step = {"kind": "step", "duration_s": 1.0, "step_at_s": 0.5}
         # The MEC goes unstable once the fibril is a few times stiffer than its nominal (science notes §6):
-        # a 0.002 N/m nominal against 0.019–0.57 N/m for this fibril.
-        soft = {"kind": "2dof-mec", "nominal": {"kf_n_per_m": 0.002, "df_ns_per_m": 0.0003, "mf_kg": 6e-8}}
+        # a 0.002 N/m nominal against 0.019–0.57 N/m for this fibril. (Its filters on their own are
+        # stable, |z| ≤ 0.89: it is the loop around this fibril that is not.)
+        soft = {"kind": "2dof-mec", "nominal": {"kf_n_per_m": 0.002, "df_ns_per_m": 0.005, "mf_kg": 1e-5}}
         r = c.post("/api/runs", json={"sample_id": sid, "protocol": step, "controller": soft})
         assert r.status_code == 422
         detail = r.json()["detail"][0]

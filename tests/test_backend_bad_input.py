@@ -93,7 +93,22 @@ def test_bad_requests_answer_4xx_and_change_nothing(server: ServerProcess) -> No
                                           "controller": {"kind": "2dof-mec", "nominal": nominal}})
             assert r.status_code == 422 and _locs(r) == [["body", "controller", "nominal"]], r.text
             assert word in r.json()["detail"][0]["msg"], r.text
+        # Phases too short for the loop to run or the analysis to measure (10 ticks at the least), and
+        # a rate that is zero once in newtons: 422 naming the field, for runs and for queues alike.
+        short = (
+            ({"kind": "creep", "hold_s": 0.5, "preload_s": 0.2, "recovery_s": 0.0005}, "recovery_s"),
+            ({"kind": "creep", "preload_s": 0, "ramp_s": 0, "hold_s": 5e-324}, "hold_s"),
+            ({"kind": "ramp", "start_uN": 0, "preload_s": 0, "rate_uN_per_s": 1000, "end_uN": 0.001}, "rate_uN_per_s"),
+            ({"kind": "ramp", "start_uN": 0, "preload_s": 0, "rate_uN_per_s": 5e-324, "end_uN": 5e-324}, "rate_uN_per_s"),
+        )
+        for protocol, field in short:
+            r = c.post("/api/runs", json={"sample_id": a["id"], "protocol": protocol})
+            assert r.status_code == 422 and _locs(r) == [["body", "protocol", field]], r.text
+            r = c.post("/api/queue", json={"items": [{"sample_id": a["id"], "protocol": protocol}]})
+            assert r.status_code == 422 and _locs(r) == [["body", "items", 0, "protocol", field]], r.text
+
         assert _stored(server, c) == before
+        assert c.get("/api/queue").json() == []
 
         # The same on a sample with a diameter, whose runs also go through the loop's stability check.
         diam = _sample(c, label="fibril with a diameter", length_um=40.0, diameter_nm=200.0)

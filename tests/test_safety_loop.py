@@ -289,3 +289,23 @@ def test_rupture_is_detected_within_five_ticks_and_the_piezo_holds(make_console,
     assert rows[-1, COL["x_p_cmd_m"]] == rows[-2, COL["x_p_cmd_m"]]
     time.sleep(0.2)
     assert rig.true_position_m == pytest.approx(rows[-1, COL["x_p_cmd_m"]], abs=5e-9)
+
+
+def test_a_failing_analysis_does_not_keep_the_run_active(make_console, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """If working out a run's figures raises, the run still ends with every tick and the rig takes the next run."""
+    import app.runs.manager as manager_module
+
+    def broken(*args: object) -> dict[str, object]:
+        raise IndexError("index -1 is out of bounds for axis 0 with size 0")
+
+    monkeypatch.setattr(manager_module, "analyze_run", broken)
+    c = make_console()
+    protocol = StepProtocol(preload_uN=0.2, step_uN=0.3, step_at_s=0.1, duration_s=0.3)
+    first = _wait_end(c, _start(c, protocol))
+    assert first.status == "completed" and first.stored_ticks == first.expected_ticks == 300
+    _assert_ticks_complete(c, first)
+    assert first.results is not None and "IndexError" in first.results["analysis"]["error"]
+    assert first.results["step"]["overshoot_pct"] is not None  # the figures that could be computed are kept
+    assert c.manager is not None and c.manager.active_run_id is None
+    second = _wait_end(c, _start(c, protocol))
+    assert second.status == "completed" and second.stored_ticks == 300

@@ -414,6 +414,8 @@ def analyze_creep(
             warnings.append("the recovery is at zero force, where the fibril may be slack; no recovery figures")
         elif t[-1] < timing.recovery_end_s - 2 * dt:
             warnings.append("the record ends before the recovery does; no recovery figures")
+        elif not np.any((t >= timing.release_end_s) & (t < timing.recovery_end_s)):
+            warnings.append("the recovery is shorter than a tick; no recovery figures")
         else:
             rec = (t >= timing.release_end_s) & (t < timing.recovery_end_s)
             rec_half = max(0.02 * (timing.recovery_end_s - timing.release_end_s), 2 * dt)

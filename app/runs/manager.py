@@ -354,16 +354,35 @@ class RunManager:
         active.written += n
 
     def _finish(self, active: _Active, status: RunStatus, reason: str | None, data: dict[str, Any] | None = None) -> None:
-        data = dict(data or {})
+        """Store a run's end with its results; whatever happens, the rig is free for the next run afterwards."""
+        try:
+            rows = self._store_end(active, status, reason, dict(data or {}))
+        except Exception as exc:  # noqa: BLE001 — a run must never stay active because its end could not be stored
+            log.exception("run %s: storing its end failed", active.run_id)
+            rows = None
+            try:
+                self._set_status(active.run_id, status, f"{reason or status.value} (its results could not be stored: "
+                                 f"{type(exc).__name__}: {exc})")
+            except Exception:  # noqa: BLE001 — the database itself is failing; a restart marks the run interrupted
+                log.exception("run %s: its status could not be stored either", active.run_id)
+        finally:
+            self._clear_active()
+        self.publish({"type": "run", "event": status.value, "run_id": active.run_id, "reason": reason,
+                      "outcome": (data or {}).get("outcome"),
+                      "stored_ticks": int(rows.shape[0]) if rows is not None else active.written})
+
+    def _store_end(self, active: _Active, status: RunStatus, reason: str | None,
+                   data: dict[str, Any]) -> NDArray[np.float64]:
         outcome = data.pop("outcome", None)
         rows = read_rows(self.sessions, active.run_id)
-        results = run_results(active.kind, active.protocol, rows)
-        results["analysis"] = analyze_run(active.kind, active.protocol, rows, active.sample, active.kc_n_per_m)
+        results = _guarded(f"run {active.run_id}: results", run_results, active.kind, active.protocol, rows)
+        results["analysis"] = _guarded(f"run {active.run_id}: analysis", analyze_run, active.kind, active.protocol,
+                                       rows, active.sample, active.kc_n_per_m)
         if outcome == "ruptured":
-            results["rupture"] = _rupture_results(rows, data)
+            results["rupture"] = _guarded(f"run {active.run_id}: rupture figures", _rupture_results, rows, data)
         elif outcome in ("limit", "estop", "fault"):
             results["stop"] = data
-        timing = timing_figures(rows, self.rig.period_s)
+        timing = _guarded(f"run {active.run_id}: timing", timing_figures, rows, self.rig.period_s)
         timing["priority"] = dict(self.loop.priority)
         timing["console_priority"] = dict(self.process_priority)
         with self.sessions() as s:
@@ -382,9 +401,7 @@ class RunManager:
                 s.add(RunEvent(run_id=run.id, seq=data.get("seq"), kind=outcome, message=reason or "", data=data or None))
             s.add(RunEvent(run_id=run.id, seq=int(rows.shape[0]), kind=status.value, message=reason or ""))
             s.commit()
-        self._clear_active()
-        self.publish({"type": "run", "event": status.value, "run_id": active.run_id, "reason": reason,
-                      "outcome": outcome, "stored_ticks": int(rows.shape[0])})
+        return rows
 
     def _clear_active(self) -> None:
         with self._idle:
@@ -414,6 +431,15 @@ class RunManager:
                 kind, seq, msg, data = event
                 s.add(RunEvent(run_id=run_id, seq=seq, kind=kind, message=msg, data=data or None))
             s.commit()
+
+
+def _guarded(what: str, fn: Callable[..., dict[str, Any]], *args: Any) -> dict[str, Any]:
+    """fn(*args), or {"error": ...} if it raises: one failing figure must not cost a run its end."""
+    try:
+        return fn(*args)
+    except Exception as exc:  # noqa: BLE001 — logged with its traceback, stored as the figure's error
+        log.exception("%s failed", what)
+        return {"error": f"{type(exc).__name__}: {exc}"}
 
 
 def _rupture_results(rows: NDArray[np.float64], data: dict[str, Any]) -> dict[str, Any]:

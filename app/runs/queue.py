@@ -291,11 +291,13 @@ class QueueRunner:
             try:
                 run_id = self.manager.start(nxt.sample_id, protocol_adapter.validate_python(nxt.protocol), None,
                                             ControllerSettings.model_validate(nxt.controller), queue_id=q.id)
-            except (NotFound, Unprocessable, Conflict) as exc:
+            except Exception as exc:  # noqa: BLE001 — whatever refuses the item fails it; the queue must not retry it forever
                 if isinstance(exc, Conflict) and self.manager.active_run_id is not None:
                     return  # the rig is still busy; try again next cycle
+                if not isinstance(exc, (NotFound, Unprocessable, Conflict)):
+                    log.exception("queue %s: item %s could not start", q.id, nxt.position)
                 nxt.status = RunStatus.FAILED.value
-                nxt.error = str(exc) if not isinstance(exc, Unprocessable) else exc.message
+                nxt.error = exc.message if isinstance(exc, Unprocessable) else str(exc) or type(exc).__name__
                 s.commit()
                 self.publish({"type": "queue", "event": "item_ended", "queue_id": q.id, "position": nxt.position,
                               "status": "failed", "error": nxt.error})
