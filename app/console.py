@@ -129,7 +129,9 @@ class Console:
         self.queue.recover()
         if isinstance(self.loop, LoopThread):
             self.loop.start()
-            self.loop.wait_ready()
+            if not self.loop.wait_ready():
+                self.loop.shutdown()
+                raise RuntimeError("the control loop did not take its first reading of the rig within 5 s")
         self.watchdog = Watchdog(self.loop, st.watchdog_s)
         self.watchdog.start()
         self.manager.start_recorder()
@@ -165,7 +167,7 @@ class Console:
             rig.update({"force_uN": _finite(f * 1e6), "x_p_um": _finite(x * 1e6), "ticks": loop.ticks,
                         "realtime_priority": loop.priority.get("granted", False),
                         # tick k is due at epoch + k·period on the host's CLOCK_MONOTONIC (to line up other clocks)
-                        "loop_epoch_monotonic_ns": loop.epoch_ns})
+                        "loop_epoch_monotonic_ns": loop.epoch_ns or None})
         run = self.manager.progress() if self.manager is not None else None
         queue = self.queue.state() if self.queue else None
         return {"rig": rig, "run": run, "queue": queue, "view": self.view.info() if self.view else None}

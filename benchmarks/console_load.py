@@ -107,8 +107,15 @@ def _others_cpu_s(exclude: set[int]) -> dict[int, float]:
                 fields = _stat(int(entry.name))
             except OSError:
                 continue
-            out[int(entry.name)] = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+            # utime + stime, and cutime + cstime: the children it has waited for (short-lived jobs)
+            out[int(entry.name)] = sum(int(v) for v in fields[11:15]) / os.sysconf("SC_CLK_TCK")
     return out
+
+
+def _steal_s() -> float:
+    """Time the hypervisor ran something else while this machine's CPUs wanted to run, summed over CPUs [s]."""
+    v = Path("/proc/stat").read_text().splitlines()[0].split()
+    return int(v[8]) / os.sysconf("SC_CLK_TCK") if len(v) > 8 else 0.0
 
 
 def _others_delta_s(before: dict[int, float], after: dict[int, float]) -> float:
@@ -176,7 +183,7 @@ def stop_console(c: Console) -> None:
 _PY_FLOOR = r"""
 import sys, time
 period_ns, n = int(sys.argv[1]), int(sys.argv[2])
-clock = time.perf_counter_ns
+clock = time.monotonic_ns
 late = []
 t0 = clock() + period_ns
 for k in range(n):
@@ -299,11 +306,15 @@ def paired(loop_late_s: np.ndarray, floor_late_s: np.ndarray, period_s: float) -
     """
     lo, fl = loop_late_s > period_s, floor_late_s > period_s
     own = np.flatnonzero(lo & ~fl)
+    excess = loop_late_s - floor_late_s
     return {"both": int(np.count_nonzero(lo & fl)), "loop_only": int(own.size), "floor_only": int(np.count_nonzero(fl & ~lo)),
             "loop_only_floor_on_time": int(np.count_nonzero(floor_late_s[own] <= GOAL_P99_S)),
             "loop_only_ticks": [{"seq": int(i), "loop_late_s": float(loop_late_s[i]), "floor_late_s": float(floor_late_s[i])}
                                 for i in own[:50]],
-            "extra_late_s_median": float(np.median(loop_late_s[lo] - floor_late_s[lo])) if lo.any() else None}
+            "extra_late_s_median": float(np.median(loop_late_s[lo] - floor_late_s[lo])) if lo.any() else None,
+            # The loop's own delay at any deadline, also where both were late (which "late in both" hides):
+            "excess_max_s": float(np.max(excess)) if excess.size else None,
+            "excess_over_goal_ticks": int(np.count_nonzero(excess > GOAL_P99_S))}
 
 
 def tick_equivalent(wake_late_s: np.ndarray, period_s: float) -> int:
@@ -474,7 +485,7 @@ async def bench(c: Console, args: argparse.Namespace) -> dict[str, Any]:
             print(f"diagnostic: {_renice_threads(c.proc.pid, args.nice_console)} console threads at nice "
                   f"{args.nice_console}", flush=True)
         ours = {os.getpid(), c.proc.pid, *_children(c.proc.pid), *_children(os.getpid())}
-        cpu0, others0, t0 = _cpu_s(c.proc.pid), _others_cpu_s(ours), time.monotonic()
+        cpu0, others0, steal0, t0 = _cpu_s(c.proc.pid), _others_cpu_s(ours), _steal_s(), time.monotonic()
         r = await http.post("/api/runs", json={"sample_id": sample_id, "protocol": protocol(args.kind, args.seconds)})
         r.raise_for_status()
         run_id = r.json()["id"]
@@ -491,7 +502,7 @@ async def bench(c: Console, args: argparse.Namespace) -> dict[str, Any]:
                 raise SystemExit(f"run {run_id} did not end within {args.seconds + 60:.0f} s")
             await asyncio.sleep(0.2)
         ours |= {*_children(c.proc.pid), *_children(os.getpid())}
-        cpu1, others1, t1 = _cpu_s(c.proc.pid), _others_cpu_s(ours), time.monotonic()
+        cpu1, others1, steal1, t1 = _cpu_s(c.proc.pid), _others_cpu_s(ours), _steal_s(), time.monotonic()
         stop.set()
         await rest
         if tasks:
@@ -510,11 +521,13 @@ async def bench(c: Console, args: argparse.Namespace) -> dict[str, Any]:
         late_s = np.asarray(data["data"]["late_us"], dtype=float) * 1e-6
         started = next((e["data"] for e in run["events"] if e["kind"] == "started"), None) or {}
         first_k = None
-        if "first_deadline_ns" in started:
-            first_k = (started["first_deadline_ns"] - rig["loop_epoch_monotonic_ns"]) // int(round(period_s * 1e9))
+        if "first_deadline_monotonic_ns" in started:
+            first_k = (started["first_deadline_monotonic_ns"] - rig["loop_epoch_monotonic_ns"]) // int(round(period_s * 1e9))
         floor_fig = await asyncio.to_thread(finish_floor, floor, 60, first_k, late_s.size)
         if args.lateness_npz:
-            np.savez(args.lateness_npz, loop_late_s=late_s, floor_late_s=floor_fig.get("late_s", np.empty(0)))
+            out = args.lateness_npz if args.repeat == 1 else args.lateness_npz.with_name(
+                f"{args.lateness_npz.stem}-{args.run_index + 1}{args.lateness_npz.suffix or '.npz'}")
+            np.savez(out, loop_late_s=late_s, floor_late_s=floor_fig.get("late_s", np.empty(0)))
 
     produced = int(run["stored_ticks"])
     duration = produced * period_s
@@ -545,6 +558,7 @@ async def bench(c: Console, args: argparse.Namespace) -> dict[str, Any]:
         "cpu": {"console_cpu_s": cpu1 - cpu0, "wall_s": t1 - t0, "percent_of_one_core": 100 * (cpu1 - cpu0) / (t1 - t0),
                 "cores": os.cpu_count(), "run_s": duration,
                 "others_cores": _others_delta_s(others0, others1) / (t1 - t0),
+                "steal_cores": (steal1 - steal0) / (t1 - t0),
                 "loadavg": Path("/proc/loadavg").read_text().split()[:3]},
     }
 
@@ -585,6 +599,11 @@ def report(fig: dict[str, Any], args: argparse.Namespace) -> None:
               f"only the floor {pair['floor_only']}"
               + (f"; the loop's late ticks were a median {pair['extra_late_s_median'] * 1e6:.0f} µs later than the floor's"
                  if pair["extra_late_s_median"] is not None else ""))
+        if pair["excess_max_s"] is not None:
+            print(f"  the loop at most {pair['excess_max_s'] * 1e6:.0f} µs later than the floor at one deadline; "
+                  f"more than {GOAL_P99_S * 1e6:.0f} µs later at {pair['excess_over_goal_ticks']} deadlines")
+        print("  (the floor wakes at the loop's deadlines: its timer interrupt lands in the loop's spin, which puts ≈ 20 µs "
+              "on the loop's p50 and more on its p99; --floor cyclictest measures without that)")
         for t in pair["loop_only_ticks"][:5]:
             print(f"    loop only: seq {t['seq']}: loop {t['loop_late_s'] * 1e6:.0f} µs late, floor {t['floor_late_s'] * 1e6:.0f} µs")
     print()
@@ -603,7 +622,8 @@ def report(fig: dict[str, Any], args: argparse.Namespace) -> None:
     cpu = fig["cpu"]
     print(f"console CPU: {cpu['console_cpu_s']:.1f} s over {cpu['wall_s']:.1f} s = {cpu['percent_of_one_core']:.0f} % of one core")
     print(f"rest of the machine: {cpu['others_cores']:.2f} of {cpu['cores']} cores used by other processes "
-          f"(besides the console and this script); load average {' '.join(cpu['loadavg'])}")
+          f"(besides the console and this script); load average {' '.join(cpu['loadavg'])}; "
+          f"stolen by the hypervisor: {cpu['steal_cores']:.3f} cores")
     print()
     if "p99_s" in loop and "late_over_period" in floor:
         goal_load = args.clients <= GOAL_CLIENTS and args.rps <= GOAL_RPS
@@ -629,7 +649,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-viser", action="store_true", help="run the console without its 3D view")
     p.add_argument("--json", type=Path, help="also write the figures to this file")
     p.add_argument("--lateness-npz", type=Path, metavar="OUT",
-                   help="also save the lateness of every tick of the loop and the aligned floor [s] (numpy .npz)")
+                   help="also save the lateness of every tick of the loop and the aligned floor [s] (numpy .npz; with --repeat, OUT-1.npz, OUT-2.npz, …)")
     p.add_argument("--set", action="append", default=[], metavar="FIBRIL_NAME=VALUE", type=_setting,
                    help="a console setting for the run (repeatable), e.g. --set FIBRIL_LOOP_SPIN_US=0")
     p.add_argument("--repeat", type=int, default=1, metavar="N",
@@ -651,6 +671,7 @@ def main(argv: list[str] | None = None) -> int:
     build_dir = tempfile.TemporaryDirectory(prefix="fibril-floor-")
     args.floor_exe = build_floor(Path(build_dir.name)) if args.floor == "aligned" else None
     for i in range(args.repeat):
+        args.run_index = i
         if args.repeat > 1:
             print(f"=== run {i + 1} of {args.repeat}", flush=True)
         with tempfile.TemporaryDirectory(prefix="fibril-bench-") as tmp:
@@ -699,7 +720,8 @@ def summary(figs: list[dict[str, Any]]) -> None:
         print(f"  tick by tick ({len(paired_runs)} runs on the loop's deadlines): late only in the loop "
               f"{sum(p['loop_only'] for p in paired_runs)}, of them with the floor on time "
               f"{sum(p['loop_only_floor_on_time'] for p in paired_runs)}; late only in the floor "
-              f"{sum(p['floor_only'] for p in paired_runs)}")
+              f"{sum(p['floor_only'] for p in paired_runs)}; deadlines where the loop was more than "
+              f"{GOAL_P99_S * 1e6:.0f} µs later than the floor {sum(p['excess_over_goal_ticks'] for p in paired_runs)}")
 
 
 if __name__ == "__main__":

@@ -3,8 +3,9 @@
  * A plain C thread that wakes at the same absolute deadlines as the console's loop
  * (epoch + k·period on CLOCK_MONOTONIC) and, like the loop, keeps every tick: after a stall it
  * runs the ticks it missed at once, each late by what it missed, instead of skipping them.
- * Its lateness per tick is therefore the least any loop on this core could have had at the
- * same ticks. Built and run by console_load.py:
+ * Its late ticks (more than a period late) are the stalls of this core at the loop's own
+ * deadlines. (Its p50/p99 are not a floor for the loop's: at the loop's priority on the loop's
+ * core it also waits for the loop's own tick work.) Built and run by console_load.py:
  *
  *     cc -O2 -o floor floor.c && ./floor EPOCH_NS PERIOD_NS FIRST_K TICKS [PRIORITY [CPU]]
  *

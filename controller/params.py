@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from enum import Enum
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class ControllerKind(str, Enum):
@@ -43,3 +43,9 @@ class ControllerSettings(BaseModel):
     kind: ControllerKind = ControllerKind.TWO_DOF_MEC
     gains: PIGains = PIGains()
     nominal: NominalModel = NominalModel()
+
+    @model_validator(mode="after")
+    def _has_a_law(self) -> ControllerSettings:
+        if self.kind is ControllerKind.FB and self.gains.kp_m_per_n == 0 and self.gains.ki_m_per_n_s == 0:
+            raise ValueError("fb with kp_m_per_n = ki_m_per_n_s = 0 has no control law; give K_p or K_i")
+        return self

@@ -293,7 +293,8 @@ def check_stability(
     if not bad:
         message = f"{name}: stable for fibril stiffness {k_min:.3g}–{k_max:.3g} N/m (nominal K_f {kn:.3g} N/m)"
     else:
-        spans = ", ".join(f"{a:.3g}–{b:.3g} N/m ({a / kn:.2g}–{b / kn:.2g}× nominal)" for a, b in bad)
+        spans = ", ".join(f"{a:.3g}–{b:.3g} N/m" + (f" ({a / kn:.2g}–{b / kn:.2g}× nominal)" if math.isfinite(b / kn) else "")
+                          for a, b in bad)
         message = f"{name}: unstable for fibril stiffness {spans}; nominal K_f {kn:.3g} N/m"
     return StabilityReport(
         kind=name, stable=not bad, k_min_n_per_m=k_min, k_max_n_per_m=k_max, nominal_kf_n_per_m=kn,

@@ -82,6 +82,9 @@ def test_bad_requests_answer_4xx_and_change_nothing(server: ServerProcess) -> No
         assert r.status_code == 422
         r = c.post("/api/runs", json={"sample_id": a["id"], "protocol": _step(), "controller": {"kind": "pid"}})
         assert r.status_code == 422 and any("kind" in loc for loc in _locs(r)), r.text
+        no_law = {"kind": "fb", "gains": {"kp_m_per_n": 0, "ki_m_per_n_s": 0}}
+        r = c.post("/api/runs", json={"sample_id": a["id"], "protocol": _step(), "controller": no_law})
+        assert r.status_code == 422 and _locs(r) == [["body", "controller"]] and "no control law" in r.text, r.text
         r = c.post("/api/samples", json={"label": "fibril A"})
         assert r.status_code == 409
 
@@ -110,7 +113,7 @@ def test_bad_requests_answer_4xx_and_change_nothing(server: ServerProcess) -> No
         assert _stored(server, c) == before
         assert c.get("/api/queue").json() == []
 
-        # The same on a sample with a diameter, whose runs also go through the loop's stability check.
+        # The same on a sample with a diameter: the filters are refused before the loop's stability check for it.
         diam = _sample(c, label="fibril with a diameter", length_um=40.0, diameter_nm=200.0)
         before = _stored(server, c)
         r = c.post("/api/runs", json={"sample_id": diam["id"], "protocol": _step(),

@@ -183,8 +183,10 @@ def test_mec_is_refused_exactly_when_its_estimator_would_diverge(nominal: dict[s
     else:
         ctrl = build_controller(settings, TS, *WIDE)
         ctrl.reset(0.0, 0.0)
-        xs = [ctrl.step(1e-6, 0.0, 1e-7) for _ in range(2000)]  # 2 s of a constant error and position
-        assert np.all(np.isfinite(xs))
+        xs = [ctrl.step(1e-6, 0.0, 1e-7) for _ in range(2000)]  # 2 s of a 1 µN error at a 0.1 µm position
+        # The PI integrates the error (the command peaks at ≈ 11 µm); a diverging estimator (|z| ≥ 1.004 grows ×1600
+        # in 2000 ticks) would carry the command out of the piezo's 100 µm travel.
+        assert np.max(np.abs(xs)) < 20e-6
 
 
 def test_a_nominal_model_without_finite_filters_is_refused() -> None:

@@ -1,4 +1,4 @@
-"""The loop's published deadlines: a run's tick `seq` was due at first_deadline_ns + seq·period."""
+"""The loop's published deadlines: a run's tick `seq` was due at first_deadline_monotonic_ns + seq·period."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from hardware.sim import SimulatedRig
 
 
 def test_a_runs_first_deadline_is_its_tick_0s() -> None:
-    """Each tick's stored lateness is its start minus first_deadline_ns + seq·T: the same deadlines, not off by one."""
+    """Each tick's stored lateness is its start minus first_deadline_monotonic_ns + seq·T: the same deadlines, not off by one."""
     rig = SimulatedRig()
     rig.open()
     ring = Ring(10_000)
@@ -33,11 +33,11 @@ def test_a_runs_first_deadline_is_its_tick_0s() -> None:
         loop.shutdown()
         rig.close()
     period_ns = round(rig.period_s * 1e9)
-    first = started.data["first_deadline_ns"]
+    first = started.data["first_deadline_monotonic_ns"]
     assert (first - loop.epoch_ns) % period_ns == 0 and first > loop.epoch_ns
     rows = ring.rows(started.ring_head, started.ring_head + 50)
     np.testing.assert_array_equal(rows[:, COL["seq"]], np.arange(50))
-    # Tick 0 began when the loop took the command (the event's time): its lateness is measured from first_deadline_ns.
+    # Tick 0 began when the loop took the command (the event's time): its lateness is measured from first_deadline_monotonic_ns.
     assert abs((started.tick_ns - first) * 1e-9 - rows[0, COL["late_s"]]) < 1e-9
     # One period off either way would be a full millisecond off here.
     assert 0 <= rows[0, COL["late_s"]] < rig.period_s

@@ -105,7 +105,7 @@ def test_the_loops_deadlines_are_on_the_hosts_monotonic_clock(server: ServerProc
         posted = time.monotonic_ns()
         run_id = _creep(c, hold_s=0.5)
         run = wait_status(c, run_id, {"completed"})
-    first = next(e["data"] for e in run["events"] if e["kind"] == "started")["first_deadline_ns"]  # type: ignore[index]
+    first = next(e["data"] for e in run["events"] if e["kind"] == "started")["first_deadline_monotonic_ns"]  # type: ignore[index]
     assert (first - epoch) % period_ns == 0, "the run's first tick is one of the loop's ticks"
     assert posted < first + period_ns, "the run's first tick came after it was asked for"
     assert first - posted < 2_000_000_000

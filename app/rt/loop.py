@@ -57,7 +57,7 @@ _NO_RUN = -1
 class LoopStatus:
     """What the loop publishes every tick, in a 64-byte block (own memory, or shared with other processes).
 
-    int64 slots: heartbeat [perf_counter ns], ticks, rig state, active run id (−1: none), ticks of
+    int64 slots: heartbeat [CLOCK_MONOTONIC ns], ticks, rig state, active run id (−1: none), ticks of
     the active run, commands taken so far (slot 7); float64 slots 5–6: force [N] and piezo position
     [m] read while no test runs. One writer (the loop); each slot is one aligned 8-byte store, so a reader never sees half a value.
     """
@@ -294,7 +294,7 @@ class LoopThread(StatusReadings, threading.Thread):
         self.priority["spin_us"] = spin_ns / 1000
         rig = self.rig
         period_ns = int(round(self.period_s * 1e9))
-        clock = time.perf_counter_ns
+        clock = time.monotonic_ns
         sleep = time.sleep
         _, x = rig.read()
         self._hold_x = x
@@ -384,9 +384,9 @@ class LoopThread(StatusReadings, threading.Thread):
         self.status.q[4] = 0
         self.active_run_id = cmd.run_id
         self.state = RigState.RUNNING
-        first_deadline_ns = self.epoch_ns + self.status.q[1] * int(round(self.period_s * 1e9))
+        first_deadline = self.epoch_ns + self.status.q[1] * int(round(self.period_s * 1e9))  # this tick's
         self.events.append(LoopEvent("started", cmd.run_id, self.ring.head, now,
-                                     data={"x_p0_m": loop.x_p0, "f0_n": loop.f0, "first_deadline_ns": first_deadline_ns}))
+                                     data={"x_p0_m": loop.x_p0, "f0_n": loop.f0, "first_deadline_monotonic_ns": first_deadline}))
 
     def _stop_on_code(self, code: int, now: int) -> None:
         active = self._active

@@ -318,7 +318,7 @@ class LoopProcess(StatusReadings):
         if self._closing:
             return
         log.error("the control loop's process ended unexpectedly: %s", self._dead)
-        now = time.perf_counter_ns()
+        now = time.monotonic_ns()
         message = f"the control loop's process ended unexpectedly ({self._dead}); the rig is in FAULT"
         run_id = self.status.active_run_id
         if run_id is not None:
@@ -377,7 +377,9 @@ def _run_child(conn: Connection, buf: mmap.mmap, capacity: int, rig: Rig, period
     try:
         loop = LoopThread(rig, ring, period_s, realtime_priority, status, loop_priority, spin_ns, _WakingDeque(wake_w))
         loop.start()
-        loop.wait_ready()
+        if not loop.wait_ready():
+            loop.shutdown()
+            raise TimeoutError("the loop did not take its first reading of the rig within 5 s")
     except Exception as exc:  # noqa: BLE001 — reported to the console, which refuses to start
         conn.send(("failed", f"{type(exc).__name__}: {exc}"))
         return

@@ -45,7 +45,7 @@ class Watchdog(threading.Thread):
             if loop.state is not RigState.RUNNING:
                 armed = True
                 continue
-            stalled_ns = time.perf_counter_ns() - loop.heartbeat_ns
+            stalled_ns = time.monotonic_ns() - loop.heartbeat_ns
             if armed and loop.heartbeat_ns and stalled_ns > self.deadline_ns:
                 armed = False
                 self.trips += 1

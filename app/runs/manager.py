@@ -80,8 +80,8 @@ def controller_for_rig(controller: ControllerSettings, rig: RigInfo, loc: tuple[
     try:
         return build_controller(controller, rig.period_s, rig.limits.x_min_m, rig.limits.x_max_m)
     except ControllerDesignError as exc:
-        raise Unprocessable(loc + ("nominal",), f"refused: {exc}. Choose a nominal model closer to this rig (K_c) "
-                            "and fibril (K_f, D_f, M_f), or another controller") from exc
+        raise Unprocessable(loc + ("nominal",), f"refused: {exc}. Choose another nominal model (K_c, K_f, D_f, M_f), "
+                            "or a controller that does not run this filter (2dof runs no estimator, fb neither)") from exc
 
 
 class RunManager:
@@ -282,7 +282,7 @@ class RunManager:
 
     def estop(self, reason: str = "e-stop") -> None:
         """Hold the piezo where it is within a tick; any run ends aborted."""
-        self.loop.submit(EStop(reason, time.perf_counter_ns()))
+        self.loop.submit(EStop(reason, time.monotonic_ns()))
 
     def rearm(self) -> None:
         if self.loop.state not in (RigState.ESTOPPED, RigState.FAULT):

@@ -15,6 +15,7 @@ class LiveStream extends EventTarget {
     this.connected = false;
     this.lastEvent = null; // last run event {event, run_id, reason}
     this.lastRunId = null;
+    this.replacedRunId = null; // the run shown before the current one
     this.framesIn = 0;
     this.ws = null;
     this.retryMs = 500;
@@ -72,6 +73,8 @@ class LiveStream extends EventTarget {
         break;
       }
       case "ticks":
+        // A late frame of the run Start switched away from is not shown (it would switch back).
+        if (msg.run_id === this.replacedRunId) break;
         if (msg.run_id !== this.series.runId) this.startRun(msg.run_id);
         this.series.push(msg, this.periodUs);
         this.emit("ticks", msg);
@@ -96,6 +99,7 @@ class LiveStream extends EventTarget {
 
   startRun(runId) {
     if (this.series.runId === runId) return;
+    this.replacedRunId = this.series.runId;
     this.series.reset(runId);
     this.lastRunId = runId;
     this.emit("newrun", { run_id: runId });
