@@ -105,7 +105,9 @@ class RuptureDetector:
 
     Rupture when, within the last `window` ticks, the force fell from its peak by more than
     max(`drop_fraction`·peak, `min_drop_n`) while the command fell by less than half of that
-    (so unloading on purpose is not a rupture). Where the MEC runs, its residual
+    (so unloading on purpose is not a rupture), and the force is now below min(peak, command)
+    by more than the same fraction (a force falling *toward* a lower command, as when a test
+    starts above its preload, is the loop at work, not a break). Where the MEC runs, its residual
     f_cmp = f_hat − f (the model's expected force minus the measured one) must have jumped by
     at least half the drop as well: the piezo did not move, the force vanished.
     """
@@ -136,7 +138,8 @@ class RuptureDetector:
             j = fs.index(peak)
             drop = peak - f
             if peak > self.min_peak_n and drop > self.min_drop_n and drop > self.drop_fraction * peak:
-                if cs[j] - f_cmd < 0.5 * drop:
+                held = min(peak, f_cmd)  # what the fibril carried that the command still asks for
+                if cs[j] - f_cmd < 0.5 * drop and held - f > max(self.drop_fraction * held, self.min_drop_n):
                     ruptured = residual is None or residual - rs[j] > 0.5 * drop
         i = self._i
         fs[i] = f

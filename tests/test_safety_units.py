@@ -65,6 +65,16 @@ def test_unloading_on_purpose_is_not_a_rupture() -> None:
     assert not any(flags)
 
 
+def test_a_force_falling_toward_a_lower_command_is_not_a_rupture() -> None:
+    """A test that starts above its preload (the rig left at 1.2 µN, the protocol at 0.1 µN) unloads fast to it."""
+    d = RuptureDetector()
+    flags = [d.update(f, 0.1e-6, None) for f in [1.2e-6] * 10 + [0.9e-6, 0.6e-6, 0.4e-6, 0.25e-6, 0.15e-6, 0.1e-6] * 1]
+    assert not any(flags)
+    d = RuptureDetector()  # the same fall, but through and far below the command: the fibril let go
+    flags = [d.update(f, 0.6e-6, None) for f in [1.2e-6] * 10 + [0.9e-6, 0.6e-6, 0.05e-6]]
+    assert flags[-1] is True
+
+
 def test_slow_force_changes_and_noise_are_not_ruptures() -> None:
     d = RuptureDetector()
     # A 10 Hz sine of 0.4 µN amplitude about 1 µN, commanded and followed.
