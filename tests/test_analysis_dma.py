@@ -137,6 +137,7 @@ def test_dma_on_the_twin_recovers_the_moduli_with_realistic_sensor_noise() -> No
     fib = RealisticFibrilParams(diameter_m=300e-9).linear_viscoelastic()
     res = _sweep(fib, SensorParams(), [13, 23, 53, 103], force_scale=(300 / 200) ** 2)
     _assert_recovers(res, fib, e1_rel=0.01, e2_rel=0.05)
+    assert not [w for w in res.warnings if "at the noise" in w]  # a real test is not flagged
 
 
 def test_dma_of_the_realistic_toe_fibril_in_its_linear_region_matches_the_linear_part() -> None:
@@ -158,3 +159,19 @@ def test_result_is_json_with_the_analysis_version() -> None:
     assert doc["points"][0]["storage_modulus_pa"] == pytest.approx(e, rel=1e-9)
     assert res.table()[0]["frequency_hz"] == 2.0
     assert complex_modulus_pa(RealisticFibrilParams(), 1.0).imag > 0
+
+
+def test_a_sine_drowned_in_noise_is_flagged_and_one_above_it_is_not() -> None:
+    """Amplitude against its standard error σ·√(2/n): pure noise is flagged, a sine of 50 standard errors is not."""
+    rng = np.random.default_rng(7)
+    t, windows = _record(2.0, 10)
+    tau = t - 0.5
+    sigma_f = 3e-9  # the twin's force noise [N]
+    n = int(np.count_nonzero(tau >= 1.5))  # the 7 cycles after the 3 skipped
+    se = sigma_f * math.sqrt(2 / n)
+    for amp_n, flagged in ((0.0, True), (50 * se, False)):
+        f = 1e-6 + amp_n * np.sin(2 * np.pi * 2.0 * tau) * (tau >= 0) + rng.normal(0, sigma_f, t.size)
+        x = 10e-6 + (f / AREA) / 250e6 * L0 + f / KC + rng.normal(0, 0.3e-9, t.size)
+        res = analyze_dma(t, f, x, windows, diameter_m=D, length_m=L0, kc_n_per_m=KC)
+        noisy = [w for w in res.warnings if "force amplitude is at the noise" in w]
+        assert bool(noisy) is flagged, res.warnings

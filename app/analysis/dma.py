@@ -32,6 +32,7 @@ from controller import Program, Sine
 from ._common import ANALYSIS_VERSION, AnalysisError, as_arrays, check_geometry, elongation_m, to_jsonable
 
 MIN_SKIP_CYCLES = 3
+NOISE_AMPLITUDE_FACTOR = 10.0  # a sine amplitude under this many standard errors is taken for noise
 
 
 @dataclass(frozen=True)
@@ -283,6 +284,13 @@ def analyze_dma(
     for p in points:
         if p.force_harmonic2_ratio > 0.05 or p.elongation_harmonic2_ratio > 0.05:
             warnings.append(f"{p.frequency_hz:g} Hz: 2nd harmonic above 5 % (response not linear)")
+        # A sine fitted to n samples of white noise of rms σ has an amplitude of about σ·√(2/n) (its
+        # standard error): below ten of those the amplitude, the phase and so E′, E″, tan δ are noise.
+        for what, amp, rms in (("force", p.force_amplitude_n, p.force_residual_rms_n),
+                               ("elongation", p.elongation_amplitude_m, p.elongation_residual_rms_m)):
+            if amp < NOISE_AMPLITUDE_FACTOR * rms * math.sqrt(2.0 / p.n_samples):
+                warnings.append(f"{p.frequency_hz:g} Hz: the {what} amplitude is at the noise (under "
+                                f"{NOISE_AMPLITUDE_FACTOR:g}× its standard error); E′, E″ and tan δ there mean nothing")
     return DmaResult(
         analysis_version=ANALYSIS_VERSION, diameter_m=diameter_m, length_m=length_m, area_m2=area,
         kc_n_per_m=kc_n_per_m, skip_cycles=skip_cycles, points=tuple(points), warnings=tuple(warnings),
