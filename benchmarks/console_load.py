@@ -307,14 +307,19 @@ def paired(loop_late_s: np.ndarray, floor_late_s: np.ndarray, period_s: float) -
     lo, fl = loop_late_s > period_s, floor_late_s > period_s
     own = np.flatnonzero(lo & ~fl)
     excess = loop_late_s - floor_late_s
+    calm = floor_late_s <= GOAL_P99_S
     return {"both": int(np.count_nonzero(lo & fl)), "loop_only": int(own.size), "floor_only": int(np.count_nonzero(fl & ~lo)),
             "loop_only_floor_on_time": int(np.count_nonzero(floor_late_s[own] <= GOAL_P99_S)),
             "loop_only_ticks": [{"seq": int(i), "loop_late_s": float(loop_late_s[i]), "floor_late_s": float(floor_late_s[i])}
                                 for i in own[:50]],
             "extra_late_s_median": float(np.median(loop_late_s[lo] - floor_late_s[lo])) if lo.any() else None,
-            # The loop's own delay at any deadline, also where both were late (which "late in both" hides):
+            # How much later than the floor the loop was, at any deadline (inside a stall both felt, the
+            # order in which two threads get the core back decides it) and where the floor was on time
+            # (the machine let a thread run: what remains is the console's own delay).
             "excess_max_s": float(np.max(excess)) if excess.size else None,
-            "excess_over_goal_ticks": int(np.count_nonzero(excess > GOAL_P99_S))}
+            "excess_over_goal_ticks": int(np.count_nonzero(excess > GOAL_P99_S)),
+            "excess_floor_on_time_max_s": float(np.max(excess[calm])) if calm.any() else None,
+            "excess_floor_on_time_over_goal_ticks": int(np.count_nonzero(excess[calm] > GOAL_P99_S))}
 
 
 def tick_equivalent(wake_late_s: np.ndarray, period_s: float) -> int:
@@ -600,8 +605,10 @@ def report(fig: dict[str, Any], args: argparse.Namespace) -> None:
               + (f"; the loop's late ticks were a median {pair['extra_late_s_median'] * 1e6:.0f} µs later than the floor's"
                  if pair["extra_late_s_median"] is not None else ""))
         if pair["excess_max_s"] is not None:
-            print(f"  the loop at most {pair['excess_max_s'] * 1e6:.0f} µs later than the floor at one deadline; "
-                  f"more than {GOAL_P99_S * 1e6:.0f} µs later at {pair['excess_over_goal_ticks']} deadlines")
+            print(f"  the loop later than the floor: at most {pair['excess_max_s'] * 1e6:.0f} µs, by more than "
+                  f"{GOAL_P99_S * 1e6:.0f} µs at {pair['excess_over_goal_ticks']} deadlines; where the floor was on time "
+                  f"(≤ {GOAL_P99_S * 1e6:.0f} µs): at most {(pair['excess_floor_on_time_max_s'] or 0) * 1e6:.0f} µs, "
+                  f"by more than {GOAL_P99_S * 1e6:.0f} µs at {pair['excess_floor_on_time_over_goal_ticks']}")
         print("  (the floor wakes at the loop's deadlines: its timer interrupt lands in the loop's spin, which puts ≈ 20 µs "
               "on the loop's p50 and more on its p99; --floor cyclictest measures without that)")
         for t in pair["loop_only_ticks"][:5]:
@@ -721,7 +728,9 @@ def summary(figs: list[dict[str, Any]]) -> None:
               f"{sum(p['loop_only'] for p in paired_runs)}, of them with the floor on time "
               f"{sum(p['loop_only_floor_on_time'] for p in paired_runs)}; late only in the floor "
               f"{sum(p['floor_only'] for p in paired_runs)}; deadlines where the loop was more than "
-              f"{GOAL_P99_S * 1e6:.0f} µs later than the floor {sum(p['excess_over_goal_ticks'] for p in paired_runs)}")
+              f"{GOAL_P99_S * 1e6:.0f} µs later than the floor {sum(p['excess_over_goal_ticks'] for p in paired_runs)}, "
+              f"of them with the floor on time {sum(p['excess_floor_on_time_over_goal_ticks'] for p in paired_runs)} "
+              f"(the most there: {max((p['excess_floor_on_time_max_s'] or 0) for p in paired_runs) * 1e6:.0f} µs)")
 
 
 if __name__ == "__main__":
