@@ -146,8 +146,9 @@ MIN_TICKS_PER_CYCLE = 20
 MIN_PHASE_TICKS = 10  # a hold, a recovery or a ramp shorter than this many ticks has nothing to measure
 
 
-def check_for_rig(p: AnyProtocol, force_max_n: float, period_s: float, loc: tuple[str | int, ...] = ("protocol",)) -> None:
-    """Raise ProtocolError if the rig cannot run `p`: forces above its limit, frequencies it cannot sample."""
+def check_for_rig(p: AnyProtocol, force_max_n: float, period_s: float, loc: tuple[str | int, ...] = ("protocol",)) -> Program:
+    """`p`'s force program, or ProtocolError if the rig cannot run it: forces above its limit, frequencies it cannot
+    sample, phases shorter than MIN_PHASE_TICKS."""
     limit_uN = force_max_n / UN
     if p.force_limit_uN is not None and p.force_limit_uN > limit_uN:
         raise ProtocolError(loc + ("force_limit_uN",), f"force_limit_uN {p.force_limit_uN:g} is above the rig's limit of {limit_uN:g} µN")
@@ -161,9 +162,9 @@ def check_for_rig(p: AnyProtocol, force_max_n: float, period_s: float, loc: tupl
             if f > f_max:
                 raise ProtocolError(loc + ("frequencies_hz", i),
                                     f"{f:g} Hz gives fewer than {MIN_TICKS_PER_CYCLE} ticks per cycle at a {period_s * 1e3:g} ms loop; use at most {f_max:g} Hz")
-    if isinstance(p, (StepProtocol,)) and p.duration_s < 10 * period_s:
-        raise ProtocolError(loc + ("duration_s",), "duration_s is shorter than 10 loop periods")
     shortest = MIN_PHASE_TICKS * period_s
+    if isinstance(p, StepProtocol) and p.duration_s < shortest:
+        raise ProtocolError(loc + ("duration_s",), f"duration_s is shorter than {MIN_PHASE_TICKS} loop periods")
     if isinstance(p, CreepProtocol):
         if p.hold_s < shortest:
             raise ProtocolError(loc + ("hold_s",), f"hold_s is shorter than {MIN_PHASE_TICKS} loop periods ({shortest:g} s)")
@@ -181,3 +182,4 @@ def check_for_rig(p: AnyProtocol, force_max_n: float, period_s: float, loc: tupl
         raise ProtocolError(loc, f"the protocol gives no force program the loop can run: {exc}") from exc
     if program.duration_s < shortest:
         raise ProtocolError(loc, f"the protocol lasts {program.duration_s:g} s, less than {MIN_PHASE_TICKS} loop periods")
+    return program

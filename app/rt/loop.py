@@ -210,6 +210,7 @@ class LoopThread(StatusReadings, threading.Thread):
         self.rig = rig
         self.ring = ring
         self.period_s = period_s
+        self.period_ns = int(round(period_s * 1e9))
         self.realtime_priority = realtime_priority
         self.fifo_priority = fifo_priority
         self.spin_ns = SPIN_NS if spin_ns is None else spin_ns
@@ -293,7 +294,7 @@ class LoopThread(StatusReadings, threading.Thread):
         spin_ns = self.spin_ns
         self.priority["spin_us"] = spin_ns / 1000
         rig = self.rig
-        period_ns = int(round(self.period_s * 1e9))
+        period_ns = self.period_ns
         clock = time.monotonic_ns
         sleep = time.sleep
         _, x = rig.read()
@@ -384,7 +385,7 @@ class LoopThread(StatusReadings, threading.Thread):
         self.status.q[4] = 0
         self.active_run_id = cmd.run_id
         self.state = RigState.RUNNING
-        first_deadline = self.epoch_ns + self.status.q[1] * int(round(self.period_s * 1e9))  # this tick's
+        first_deadline = self.epoch_ns + self.status.q[1] * self.period_ns  # this tick's
         self.events.append(LoopEvent("started", cmd.run_id, self.ring.head, now,
                                      data={"x_p0_m": loop.x_p0, "f0_n": loop.f0, "first_deadline_monotonic_ns": first_deadline}))
 

@@ -210,10 +210,9 @@ class RunManager:
                         raise NotFound(f"protocol {protocol_id} does not exist")
                     protocol = protocol_adapter.validate_python(saved.document)
                 try:
-                    check_for_rig(protocol, self.rig.limits.force_max_n, self.rig.period_s, ("body", "protocol"))
+                    program = check_for_rig(protocol, self.rig.limits.force_max_n, self.rig.period_s, ("body", "protocol"))
                 except ProtocolError as exc:
                     raise Unprocessable(exc.loc, exc.message) from exc
-                program = protocol.program()
                 ctrl = controller_for_rig(controller, self.rig, ("body", "controller"))
                 self._check_controller(sample, controller)
                 mount = getattr(self.rig, "mount", None)
