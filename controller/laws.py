@@ -26,6 +26,7 @@ import numpy as np
 from .lti import DiscreteSS, Filter2, inverse, zoh
 from .params import ControllerKind, ControllerSettings, NominalModel
 from .pi import PI
+from .robust import AutoController
 
 
 def feedforward_tf(nom: NominalModel) -> tuple[list[float], list[float]]:
@@ -179,6 +180,8 @@ class TwoDofController:
 
 def build_controller(
     settings: ControllerSettings, period_s: float, x_min_m: float, x_max_m: float
-) -> TwoDofController:
-    """One of the three controllers, by `settings.kind`."""
+) -> TwoDofController | AutoController:
+    """The controller `settings.kind` names: one of the paper's three, or the robust `auto`."""
+    if settings.kind is ControllerKind.AUTO:
+        return AutoController(settings, period_s, x_min_m, x_max_m)
     return TwoDofController(settings, period_s, x_min_m, x_max_m)

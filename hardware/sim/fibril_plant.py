@@ -103,6 +103,19 @@ class RealisticFibrilParams(BaseModel):
             return e_lin * self.toe_modulus_ratio / b * math.expm1(b * strain)
         return self.toe_end_stress_pa + e_lin * (strain - self.toe_strain)
 
+    def elastic_strain(self, stress_pa: float) -> float:
+        """ε_e with σ_e(ε_e) = stress_pa: the inverse of `elastic_stress_pa` (0 for no stress)."""
+        if stress_pa <= 0.0:
+            return 0.0
+        e_lin = self.modulus_lin_pa
+        if not self.has_toe:
+            return stress_pa / e_lin
+        sig_star = self.toe_end_stress_pa
+        if stress_pa <= sig_star:
+            b = self.toe_exponent
+            return math.log1p(stress_pa * b / (e_lin * self.toe_modulus_ratio)) / b
+        return self.toe_strain + (stress_pa - sig_star) / e_lin
+
     def stiffness_n_per_m(self, modulus_pa: float) -> float:
         """Axial stiffness E·A/L0 [N/m] for a tangent modulus [Pa]."""
         return modulus_pa * self.area_m2 / self.length_m
@@ -213,6 +226,11 @@ class FibrilPlant:
         if not self.slack:
             self.eps_e = self._solve(self.q / self.length_m, self._c_rest, 0.0, 0.0)
             self.sigma = self._stress(self.eps_e)
+
+    def rest_position_m(self, force_n: float) -> float:
+        """Piezo position at which a virgin fibril (no creep yet) is at rest holding `force_n` [m]."""
+        f = self.fibril
+        return self.s0 + f.length_m * f.elastic_strain(force_n / f.area_m2) + force_n / self.kc
 
     @property
     def x_p_m(self) -> float:
