@@ -149,14 +149,27 @@ def _scaled(value: float | None, scale: float) -> float | None:
 
 
 def metrics_document(m: StepMetrics) -> dict[str, Any]:
-    """Step metrics in display units (µN, µN², µN·s, s, %); missing figures are None."""
+    """Step metrics in display units (µN, nN, µN², µN·s, s, ms, %); missing figures are None.
+
+    overshoot and settling are the raw force against the command; `smoothed` the paper's figures
+    on the 10 ms moving average, relative to the response's final value.
+    """
+    sm = m.smoothed
     return {
         "overshoot_uN": _scaled(m.overshoot_n, 1e6),
         "overshoot_pct": _scaled(m.overshoot_pct, 1.0),
         "rise_time_s": _scaled(m.rise_time_s, 1.0),
-        "settling_time_2pct_s": _scaled(m.settling_time_2pct_s, 1.0),
-        "settling_time_5pct_s": _scaled(m.settling_time_5pct_s, 1.0),
+        "settling_time_s": _scaled(m.settling_time_s, 1.0),
+        "settling_band_uN": _scaled(m.settling_band_n, 1e6),
+        "noise_std_nN": _scaled(m.noise_std_n, 1e9),
         "steady_state_error_uN": _scaled(m.steady_state_error_n, 1e6),
+        "smoothed": {
+            "window_ms": _scaled(sm.window_s, 1e3),
+            "overshoot_uN": _scaled(sm.overshoot_n, 1e6),
+            "overshoot_pct": _scaled(sm.overshoot_pct, 1.0),
+            "settling_time_2pct_s": _scaled(sm.settling_time_2pct_s, 1.0),
+            "settling_time_5pct_s": _scaled(sm.settling_time_5pct_s, 1.0),
+        },
         "transient": {
             "mean_abs_error_uN": _scaled(m.transient.mean_abs_error_n, 1e6),
             "variance_uN2": _scaled(m.transient.variance_n2, 1e12),

@@ -62,6 +62,8 @@ class Identification:
     """height of the last pulses [m]."""
     probe_ticks: int
     kc_n_per_m: float
+    upper_bound_n_per_m: float | None = None
+    """k_s + 2σ where only the precision test failed (the fit is significant): a safe, stiff-side nominal."""
 
     def as_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -133,6 +135,20 @@ def _piezo(q: NDArray[np.float64], u: NDArray[np.float64], period_s: float) -> t
     return wn, zeta, bw, math.sqrt(var) if var >= 0 and math.isfinite(var) else math.inf, dc
 
 
+_STEPS = 20
+"""A probe must move the force and the position by at least this many reading steps (ADC or noise floor)."""
+
+
+def _resolution(x: NDArray[np.float64]) -> float:
+    """Smallest non-zero difference between readings: the ADC step where readings are quantised, ~0 where not."""
+    u = np.unique(x)
+    if u.size < 2:
+        return math.inf
+    d = np.diff(u)
+    d = d[d > 0]
+    return float(np.min(d)) if d.size else math.inf
+
+
 def identify(
     q_m: NDArray[np.float64],
     u_m: NDArray[np.float64],
@@ -179,10 +195,20 @@ def identify(
                      piezo_bandwidth_sd_hz=bw_sd, piezo_dc_gain=dc, piezo_trusted=piezo_ok)
 
     reason = ""
-    if not ks > 0:
+    f_res, q_res = _resolution(f), _resolution(q)
+    q_span = float(np.ptp(q))
+    if peak < _STEPS * f_res:
+        reason = (f"the probe's force change of {peak * 1e9:.3g} nN is within {_STEPS} steps of the force reading's "
+                  f"resolution ({f_res * 1e9:.3g} nN)")
+    elif q_span < _STEPS * q_res:
+        reason = (f"the probe's piezo excursion of {q_span * 1e9:.3g} nm is within {_STEPS} steps of the position "
+                  f"reading's resolution ({q_res * 1e9:.3g} nm)")
+    elif not ks > 0:
         reason = (f"the probe found no positive stiffness (k_s = {ks:.3g} N/m): the fibril is slack at the probe, "
                   "or the force changes are lost in the sensor noise")
     elif ks_sd > trust_rel_uncertainty * ks:
+        if ks - 2.0 * ks_sd > 0 and math.isfinite(ks_sd):
+            empty.update(upper_bound_n_per_m=ks + 2.0 * ks_sd)
         reason = (f"the series stiffness is uncertain by {100 * ks_sd / ks:.0f} % (more than "
                   f"{100 * trust_rel_uncertainty:.0f} %): the probe's force change of {peak * 1e9:.3g} nN is too "
                   "small against the force noise")

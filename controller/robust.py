@@ -26,8 +26,9 @@ Before its probe the controller runs on the settings' nominal (the planner puts 
 fibril the sample can be there: γ ≤ 1, stable for any softer fibril). At `probe_at_s` it holds
 the command and adds rectangular pulses (`Probe`), grows them until the force moves by about
 `probe_force_fraction` of its value, fits the ticks (`controller.identify`), and goes on with the
-identified stiffness and piezo — bumplessly, from the state it is in. An untrusted fit keeps the
-prior (or, with `on_untrusted="refuse"`, asks the loop to end the run: `refused` is set).
+identified stiffness and piezo — bumplessly, from the state it is in. An untrusted fit that is
+still significant runs on its upper 2σ bound (never above the prior); one that is not keeps the
+prior. With `on_untrusted="refuse"` an untrusted fit asks the loop to end the run (`refused`).
 """
 
 from __future__ import annotations
@@ -309,17 +310,23 @@ class AutoController:
         wn, zeta = self.wn_assumed, self.zeta_assumed
         if ident.piezo_trusted and ident.piezo_natural_frequency_rad_s and ident.piezo_damping:
             wn, zeta = ident.piezo_natural_frequency_rad_s, ident.piezo_damping
-        if ident.trusted and ident.series_stiffness_n_per_m:
+        ks, sd = ident.series_stiffness_n_per_m, ident.series_stiffness_sd_n_per_m or 0.0
+        if ident.trusted and ks:
             # One standard uncertainty above the estimate: a nominal slightly stiffer than the fibril
             # (γ ≤ 1) approaches the command from below instead of overshooting it.
-            self._use(ident.series_stiffness_n_per_m + (ident.series_stiffness_sd_n_per_m or 0.0), wn, zeta)
+            self._use(min(self.k_prior, ks + sd), wn, zeta)
             self.pi.ki_ts = self.ki_norm * self.period_s * self.inv_k
             self.phase = "identified"
+        elif ident.upper_bound_n_per_m is not None:
+            # Significant but not precise: the upper 2σ bound is still a spring at least as stiff as the
+            # fibril (γ ≤ 1, no overshoot) and far closer to it than the prior.
+            self._use(min(self.k_prior, ident.upper_bound_n_per_m), wn, zeta)
+            self.phase = "identified upper bound (not trusted)"
         else:
             self._use(self.k_prior, wn, zeta)
             self.phase = "prior (identification not trusted)"
-            if self._untrusted_refuse:
-                self.refused = f"the identification at the preload is not trusted: {ident.reason}"
+        if not ident.trusted and self._untrusted_refuse:
+            self.refused = f"the identification at the preload is not trusted: {ident.reason}"
         self._anchor(x_p_res, f_res, self._p_hold)
 
     # -- what a run stores -------------------------------------------------------------------

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-ANALYSIS_VERSION = "1"
+ANALYSIS_VERSION = "2"
 """Version of the analysis definitions; bump when a stored result would come out differently."""
 
 

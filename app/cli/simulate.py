@@ -70,18 +70,36 @@ def _fmt(value: float | None, scale: float = 1.0, spec: str = ".3g") -> str:
 
 
 def _print_tables(title: str, results: Sequence[SimulationResult]) -> None:
-    """Table 3-style step figures and Table 2-style force errors, one row per controller."""
+    """Table 3-style step figures and Table 2-style force errors, one row per controller.
+
+    Overshoot and settling against the command on the raw force first (settling in ±band around
+    the command, the band printed per run); then the paper's figures on the moving average,
+    relative to the response's final value, labelled with the span of that average.
+    """
     print(title)
-    head = f"  {'controller':<15}{'overshoot':>11}{'':>8}{'t to 90%':>10}{'rise':>9}{'settle 2%':>11}{'settle 5%':>11}{'ss error':>11}{'IAE':>11}"
-    units = f"  {'':<15}{'[µN]':>11}{'[%]':>8}{'[s]':>10}{'[s]':>9}{'[s]':>11}{'[s]':>11}{'[µN]':>11}{'[µN·s]':>11}"
+    head = (f"  {'controller':<15}{'overshoot vs cmd':>19}{'t to 90%':>10}{'rise':>9}{'settle':>9}{'± band':>9}"
+            f"{'ss error':>11}{'IAE':>11}")
+    units = f"  {'':<15}{'[µN]':>11}{'[%]':>8}{'[s]':>10}{'[s]':>9}{'[s]':>9}{'[µN]':>9}{'[µN]':>11}{'[µN·s]':>11}"
     print(head)
     print(units)
     for r in results:
         m = r.metrics
         print(
             f"  {CONTROLLER_LABELS[r.experiment.controller]:<15}{_fmt(m.overshoot_n, 1e6):>11}{_fmt(m.overshoot_pct, 1, '.1f'):>8}"
-            f"{_fmt(m.time_to_90pct_s, 1, '.3f'):>10}{_fmt(m.rise_time_s, 1, '.3f'):>9}{_fmt(m.settling_time_2pct_s, 1, '.3f'):>11}"
-            f"{_fmt(m.settling_time_5pct_s, 1, '.3f'):>11}{_fmt(m.steady_state_error_n, 1e6):>11}{_fmt(m.iae_n_s, 1e6):>11}"
+            f"{_fmt(m.time_to_90pct_s, 1, '.3f'):>10}{_fmt(m.rise_time_s, 1, '.3f'):>9}{_fmt(m.settling_time_s, 1, '.3f'):>9}"
+            f"{_fmt(m.settling_band_n, 1e6):>9}{_fmt(m.steady_state_error_n, 1e6):>11}{_fmt(m.iae_n_s, 1e6):>11}"
+        )
+    # An n-tick centred average spans (n − 1) periods: 11 ticks of 1 ms are the 10 ms average.
+    spans = {round((r.metrics.smoothed.window_s - r.experiment.twin_params().period_s) * 1e3, 6) for r in results}
+    span = "/".join(f"{s:g}" for s in sorted(spans))
+    print(f"  the paper's figures: the force's {span} ms centred average against its own final value")
+    print(f"  {'controller':<15}{f'overshoot ({span} ms avg)':>23}{'settle 2%':>11}{'settle 5%':>11}")
+    print(f"  {'':<15}{'[µN]':>15}{'[%]':>8}{'[s]':>11}{'[s]':>11}")
+    for r in results:
+        sm = r.metrics.smoothed
+        print(
+            f"  {CONTROLLER_LABELS[r.experiment.controller]:<15}{_fmt(sm.overshoot_n, 1e6):>15}{_fmt(sm.overshoot_pct, 1, '.1f'):>8}"
+            f"{_fmt(sm.settling_time_2pct_s, 1, '.3f'):>11}{_fmt(sm.settling_time_5pct_s, 1, '.3f'):>11}"
         )
     print(f"  {'force error':<15}{'transient |e|':>15}{'variance':>12}{'steady |e|':>14}{'variance':>12}")
     print(f"  {'':<15}{'[µN]':>15}{'[µN²]':>12}{'[µN]':>14}{'[µN²]':>12}")
