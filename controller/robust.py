@@ -215,6 +215,13 @@ class AutoController:
         self._last_u = u
         return u
 
+    def assume_identified(self, k_series_n_per_m: float) -> None:
+        """Run from now on as after a trusted probe that found this series stiffness (predictions, tests)."""
+        self.probe = None
+        self._use(k_series_n_per_m, self.wn_assumed, self.zeta_assumed)
+        self.pi.ki_ts = self.ki_norm * self.period_s * self.inv_k
+        self.phase = "identified"
+
     # -- the probe -------------------------------------------------------------------------
     def _start_probe(self, f_res: float) -> None:
         assert self.probe is not None
