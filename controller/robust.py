@@ -238,8 +238,9 @@ class AutoController:
         self._p_pulses = 0
         self._p_stop = False
         target = self.probe.force_fraction * abs(f_res)
-        # The prior is the stiffest plausible spring: this first pulse moves the force by at most the target.
-        self._p_delta = target / self.k_prior if target > 0 else 1e-9
+        # The prior is the stiffest plausible spring: this first pulse moves the force by at most 0.8 × the target
+        # (the margin covers the piezo's own overshoot of a step).
+        self._p_delta = 0.8 * target / self.k_prior if target > 0 else 1e-9
 
     def _probe_step(self, f_res: float, x_p_res: float) -> float:
         """Pulses of height δ: a rest half (the baseline), then pulse and rest halves, ending on a rest half.
