@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller import ForceController, Program
-from controller.safety import OK, RUPTURE, LimitMonitor, RuptureDetector
+from controller.safety import OK, RUPTURE, UNTRUSTED, LimitMonitor, RuptureDetector
 from hardware import Rig
 
 from .ticks import COL, NCOL, Ring, pack_row
@@ -68,6 +68,8 @@ class ClosedLoop:
         self.monitor = monitor
         self.rupture = rupture
         self._mec = bool(getattr(controller, "use_mec", False))
+        self._refusable = hasattr(controller, "refused")
+        """`auto` may refuse to go on after its probe (`on_untrusted="refuse"`)."""
         self.controller = controller
         self.program = program
         self.ring = ring
@@ -124,7 +126,10 @@ class ClosedLoop:
         if code == OK:
             u = self._step(f_cmd, f, x)
             rupture = self.rupture
-            if rupture is not None and rupture.update(f, f_cmd, ctrl.f_cmp if self._mec else None):
+            if self._refusable and ctrl.refused is not None:  # type: ignore[attr-defined]
+                code = UNTRUSTED
+                u = last
+            elif rupture is not None and rupture.update(f, f_cmd, ctrl.f_cmp if self._mec else None):
                 code = RUPTURE
                 u = last
             elif monitor is not None:

@@ -84,3 +84,9 @@ def identified_nominal(kc_n_per_m: float, fibril_stiffness_n_per_m: float) -> No
     return NominalModel(kc_n_per_m=kc_n_per_m, kf_n_per_m=fibril_stiffness_n_per_m,
                         df_ns_per_m=fibril_stiffness_n_per_m * base.df_ns_per_m / base.kf_n_per_m,
                         mf_kg=fibril_stiffness_n_per_m * base.mf_kg / base.kf_n_per_m)
+
+
+def plan_controller(settings: ControllerSettings, diameter_m: float | None, length_m: float | None, kc_n_per_m: float,
+                    program: Program, modulus_max_pa: float = MODULUS_RANGE_PA[1]) -> ControllerSettings:
+    """The settings a run's controller is built from: `auto` with its prior nominal and its probe placed."""
+    return with_probe(prior_settings(settings, diameter_m, length_m, kc_n_per_m, modulus_max_pa), program)

@@ -74,8 +74,9 @@ class Settings(BaseSettings):
     viser_port: int = Field(8081, ge=0, le=65535, description="port of the 3D view (0 = any free port)")
     twin_seed: int = Field(0, ge=0, description="noise seed of the simulated twin")
     twin_model: Literal["paper", "realistic"] = Field(
-        "paper", description="fibril of the twin: the paper's linear model, or the nonlinear viscoelastic one with rupture "
-                             "(built from each run's sample diameter and length)")
+        "realistic", description="fibril of the twin: the nonlinear viscoelastic one with rupture (built from each run's "
+                                 "sample diameter and length), or the paper's linear model for reproducing the paper (its "
+                                 "tan δ ≈ 1 and 25 % plastic strain in 30 s are no plausible material)")
     strain_limit_pct: float = Field(60.0, gt=0, le=500, description="strain limit of every run [%] (a protocol may tighten it)")
     watchdog_s: float = Field(0.02, ge=0.002, le=5, description="a loop stalled this long during a run fails it and stops the rig [s]")
     slew_max_um_per_s: float = Field(2000.0, gt=0, le=1e6, description="largest piezo command rate [µm/s]")

@@ -9,8 +9,9 @@ from controller import ControllerKind
 
 from .simulation import CONTROLLER_LABELS, SimulationResult
 
-# The paper's colours: FB only blue, 2-DOF w/o MEC green, 2-DOF w/ MEC black, command red.
-_COLOURS = {ControllerKind.FB: "tab:blue", ControllerKind.TWO_DOF: "tab:green", ControllerKind.TWO_DOF_MEC: "black"}
+# The paper's colours: FB only blue, 2-DOF w/o MEC green, 2-DOF w/ MEC black, command red; auto orange.
+_COLOURS = {ControllerKind.FB: "tab:blue", ControllerKind.TWO_DOF: "tab:green", ControllerKind.TWO_DOF_MEC: "black",
+            ControllerKind.AUTO: "tab:orange"}
 
 
 def plot_step_pair(results: Sequence[SimulationResult], path: str | Path, title: str | None = None) -> None:

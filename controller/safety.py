@@ -18,6 +18,7 @@ SENSOR_RANGE = 5
 SENSOR_STUCK = 6
 POSITION_RANGE = 7
 RUPTURE = 8
+UNTRUSTED = 9
 
 REASONS = {
     FORCE_LIMIT: "force limit exceeded",
@@ -28,6 +29,7 @@ REASONS = {
     SENSOR_STUCK: "sensor readings stuck at one value",
     POSITION_RANGE: "piezo position reading outside its travel",
     RUPTURE: "rupture: sudden force drop",
+    UNTRUSTED: "the identification at the preload is not trusted",
 }
 
 

@@ -96,8 +96,11 @@ def test_a_controller_known_to_go_unstable_on_the_sample_is_refused(server: Serv
         detail = r.json()["detail"][0]
         assert detail["loc"] == ["body", "controller"] and "unstable" in detail["msg"]
         assert c.get("/api/runs").json() == []
-        # FB only (which uses no nominal) is fine with it, and so is the MEC with the paper's nominal.
-        for ok in ({**soft, "kind": "fb"}, {"kind": "2dof-mec"}):
+        # The MEC with the paper's nominal is stable here but predicted to overshoot a step by far more than 10 %.
+        r = c.post("/api/runs", json={"sample_id": sid, "protocol": step, "controller": {"kind": "2dof-mec"}})
+        assert r.status_code == 422 and "overshoot" in r.json()["detail"][0]["msg"] and "auto" in r.json()["detail"][0]["msg"]
+        # FB only (which uses no nominal) is fine with it, and so is the robust default.
+        for ok in ({**soft, "kind": "fb"}, {"kind": "auto"}):
             r = c.post("/api/runs", json={"sample_id": sid, "protocol": step, "controller": ok})
             assert r.status_code == 201, r.text
             wait_status(c, r.json()["id"], {"completed"})

@@ -10,16 +10,18 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from controller import ControllerKind
-from hardware.sim import SensorParams
+from controller import ControllerDesignError, ControllerKind, ControllerSettings, NominalModel
+from hardware.sim import SensorParams, TwinParams
 
 from ..simulation import (
     CONTROLLER_LABELS,
     SimulationResult,
     StepExperiment,
+    fibril_experiment,
+    fibril_twin,
     paper_cases,
     run_document,
-    simulate_all,
+    simulate,
     write_csv,
 )
 
@@ -29,15 +31,28 @@ _CHOICES = [k.value for k in ControllerKind] + ["all"]
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "simulate",
-        help="simulate a force step on the twin with the paper's controllers",
+        help="simulate a force step on the twin with the paper's controllers and the robust auto",
         description="Simulate the paper's force step (Sec. IV) on the twin and report step-response metrics.",
     )
     p.add_argument("--controller", choices=_CHOICES, default=None, help="controller to run (default: all)")
     p.add_argument("--model-error", type=float, default=None, metavar="E", help="true fibril = nominal × (1 + this) (default 0; Case 2 is 0.2)")
     p.add_argument("--duration", type=float, default=4.0, metavar="S", help="test length [s] (default 4)")
     p.add_argument("--step-at", type=float, default=2.0, metavar="S", help="time of the step [s] (default 2)")
-    p.add_argument("--step-uN", type=float, default=0.5, metavar="F", help="force step [µN] (default 0.5)")
-    p.add_argument("--preload-uN", type=float, default=0.0, metavar="F", help="force before the step; the twin starts at rest there [µN] (default 0)")
+    p.add_argument("--step-uN", type=float, default=None, metavar="F",
+                   help="force step [µN] (default 0.5; on the realistic twin a step of 2 %% strain)")
+    p.add_argument("--preload-uN", type=float, default=None, metavar="F",
+                   help="force before the step; the twin starts at rest there [µN] (default 0; on the realistic twin the end of the toe)")
+    p.add_argument("--twin", choices=["paper", "realistic"], default="paper",
+                   help="paper: the paper's Kelvin–Voigt fibril (Table 1); realistic: a toe–linear viscoelastic fibril of "
+                        "the geometry below (default paper)")
+    p.add_argument("--diameter-nm", type=float, default=200.0, metavar="D", help="realistic twin: fibril diameter [nm] (default 200)")
+    p.add_argument("--length-um", type=float, default=50.0, metavar="L", help="realistic twin: initial length L0 [µm] (default 50)")
+    p.add_argument("--modulus-mpa", type=float, default=300.0, metavar="E",
+                   help="realistic twin: the fibril's true linear modulus [MPa] (default 300)")
+    p.add_argument("--kc-n-per-m", type=float, default=5.0, metavar="K", help="the true (and calibrated) cantilever K_c [N/m] (default 5)")
+    p.add_argument("--nominal", choices=["paper", "sample", "identified"], default=None,
+                   help="nominal fibril of the paper's controllers on the realistic twin: Table 1, the geometry at 300 MPa, "
+                        "or what auto's probe identifies (default sample); auto always identifies its own")
     p.add_argument("--noise-nN", type=float, default=None, metavar="N",
                    help=f"force sensor noise std [nN] (default: the twin's, {SensorParams().force_noise_n * 1e9:g})")
     p.add_argument("--seed", type=int, default=0, metavar="N", help="noise seed (default 0)")
@@ -50,13 +65,26 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.set_defaults(func=run)
 
 
-def _experiment(args: argparse.Namespace, model_error: float) -> StepExperiment:
+def _experiment(args: argparse.Namespace, model_error: float, kind: ControllerKind = ControllerKind.TWO_DOF_MEC) -> StepExperiment:
+    if args.twin == "realistic":
+        twin = fibril_twin(args.diameter_nm * 1e-9, args.length_um * 1e-6, args.modulus_mpa * 1e6, args.kc_n_per_m)
+        if args.noise_nN is not None:
+            twin = twin.model_copy(update={"sensors": twin.sensors.model_copy(update={"force_noise_n": args.noise_nN * 1e-9})})
+        twin = twin.model_copy(update={"seed": args.seed})
+        return fibril_experiment(
+            kind, twin, nominal=args.nominal or "sample", step_at_s=args.step_at, duration_s=args.duration, seed=args.seed,
+            preload_n=None if args.preload_uN is None else args.preload_uN * 1e-6,
+            step_n=None if args.step_uN is None else args.step_uN * 1e-6, engine=args.engine,
+        ).model_copy(update={"model_error": model_error})
     return StepExperiment(
+        controller=kind,
         model_error=model_error,
         duration_s=args.duration,
         step_at_s=args.step_at,
-        step_n=args.step_uN * 1e-6,
-        preload_n=args.preload_uN * 1e-6,
+        step_n=(0.5 if args.step_uN is None else args.step_uN) * 1e-6,
+        preload_n=(0.0 if args.preload_uN is None else args.preload_uN) * 1e-6,
+        twin=TwinParams(kc_n_per_m=args.kc_n_per_m),
+        settings=ControllerSettings(nominal=NominalModel(kc_n_per_m=args.kc_n_per_m)),
         force_noise_n=None if args.noise_nN is None else args.noise_nN * 1e-9,
         seed=args.seed,
         engine=args.engine,
@@ -90,9 +118,10 @@ def _print_tables(title: str, results: Sequence[SimulationResult]) -> None:
             f"{_fmt(m.settling_band_n, 1e6):>9}{_fmt(m.steady_state_error_n, 1e6):>11}{_fmt(m.iae_n_s, 1e6):>11}"
         )
     # An n-tick centred average spans (n − 1) periods: 11 ticks of 1 ms are the 10 ms average.
-    spans = {round((r.metrics.smoothed.window_s - r.experiment.twin_params().period_s) * 1e3, 6) for r in results}
-    span = "/".join(f"{s:g}" for s in sorted(spans))
-    print(f"  the paper's figures: the force's {span} ms centred average against its own final value")
+    period = results[0].experiment.twin_params().period_s if results else 1e-3
+    n_ticks = round(results[0].metrics.smoothed.window_s / period) if results else 11
+    span = f"{(n_ticks - 1) * period * 1e3:g}"
+    print(f"  the paper's figures: the force's centred average over {n_ticks} ticks ({span} ms), against its own final value")
     print(f"  {'controller':<15}{f'overshoot ({span} ms avg)':>23}{'settle 2%':>11}{'settle 5%':>11}")
     print(f"  {'':<15}{'[µN]':>15}{'[%]':>8}{'[s]':>11}{'[s]':>11}")
     for r in results:
@@ -112,11 +141,38 @@ def _print_tables(title: str, results: Sequence[SimulationResult]) -> None:
 
 
 def _describe(exp: StepExperiment) -> str:
-    noise = exp.twin_params().sensors.force_noise_n
+    twin = exp.twin_params()
+    noise = twin.sensors.force_noise_n
+    fibril = ""
+    if twin.fibril_model == "realistic":
+        fib = twin.realistic
+        fibril = (f"realistic fibril {fib.diameter_m * 1e9:g} nm × {fib.length_m * 1e6:g} µm at "
+                  f"{fib.modulus_lin_pa * 1e-6:g} MPa on K_c {twin.kc_n_per_m:g} N/m; ")
     return (
-        f"step {exp.step_n * 1e6:g} µN at {exp.step_at_s:g} s from {exp.preload_n * 1e6:g} µN, "
+        f"{fibril}step {exp.step_n * 1e6:.4g} µN at {exp.step_at_s:g} s from {exp.preload_n * 1e6:.4g} µN, "
         f"{exp.duration_s:g} s, force noise {noise * 1e9:g} nN, seed {exp.seed}"
     )
+
+
+def _print_identification(results: Sequence[SimulationResult]) -> None:
+    """What auto's probe found, one line per auto run."""
+    for r in results:
+        rep = r.controller_report
+        if not rep:
+            continue
+        ident = rep.get("identification")
+        if not ident:
+            print(f"  auto: {rep['phase']} (no probe), series stiffness in use {rep['series_stiffness_in_use_n_per_m']:.4g} N/m")
+            continue
+        ks, sd = ident["series_stiffness_n_per_m"], ident["series_stiffness_sd_n_per_m"]
+        kf = ident["fibril_stiffness_n_per_m"]
+        kf_txt = f"{kf:.4g} N/m" if kf else (f"> {ident['fibril_stiffness_min_n_per_m']:.3g} N/m (not resolved)"
+                                             if ident["fibril_stiffness_min_n_per_m"] else "—")
+        bw = ident["piezo_bandwidth_hz"]
+        print(f"  auto: identified k_s {ks:.4g} ± {sd:.2g} N/m, K_f {kf_txt}, piezo {bw:.4g} Hz" if ks and bw else
+              f"  auto: identification {ident['reason']}")
+        print(f"        probe {ident['probe_ticks']} ticks, force change ≤ {ident['probe_force_peak_n'] * 1e9:.3g} nN at "
+              f"{ident['force_at_probe_n'] * 1e9:.4g} nN; {'trusted' if ident['trusted'] else 'NOT trusted: ' + ident['reason']}")
 
 
 def _paper_plot_paths(prefix: str) -> tuple[str, str]:
@@ -139,11 +195,23 @@ def run(args: argparse.Namespace) -> int:
         print(f"fibril simulate: invalid settings: {msgs}", file=sys.stderr)
         return 2
 
+    if args.paper and args.twin != "paper":
+        print("fibril simulate: --paper reproduces the paper on its own twin; drop --twin realistic", file=sys.stderr)
+        return 2
+    if args.nominal is not None and args.twin != "realistic":
+        print("fibril simulate: --nominal chooses the paper controllers' nominal on the realistic twin; add --twin realistic",
+              file=sys.stderr)
+        return 2
     if args.paper:
         cases = paper_cases(base)
     else:
         kinds = list(ControllerKind) if args.controller in (None, "all") else [ControllerKind(args.controller)]
-        cases = [(f"model error {base.model_error:g}", simulate_all(base, kinds))]
+        try:
+            runs = [simulate(_experiment(args, base.model_error, k)) for k in kinds]
+        except (ValidationError, ControllerDesignError) as exc:
+            print(f"fibril simulate: cannot run: {exc}", file=sys.stderr)
+            return 2
+        cases = [(f"model error {base.model_error:g}", runs)]
     results = [r for _, rs in cases for r in rs]
 
     if args.csv is not None:
@@ -166,4 +234,5 @@ def run(args: argparse.Namespace) -> int:
         me = rs[0].experiment.model_error
         print()
         _print_tables(f"{name} (model error {me:.0%})" if args.paper else f"model error {me:.0%}", rs)
+        _print_identification(rs)
     return 0

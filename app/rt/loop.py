@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any
 
-from controller.safety import OK, REASONS, RUPTURE
+from controller.safety import OK, REASONS, RUPTURE, UNTRUSTED
 from hardware import Rig
 
 from ..closed_loop import ClosedLoop, LoopPlan
@@ -400,6 +400,10 @@ class LoopThread(StatusReadings, threading.Thread):
         if code == RUPTURE:
             self._end_run("completed", REASONS[code], now, outcome="ruptured", data=data)
             return
+        if code == UNTRUSTED:
+            reason = getattr(active.controller, "refused", None) or REASONS[code]
+            self._end_run("aborted", reason, now, outcome="identification", data=data)
+            return
         on_limit = self._start.on_limit
         retract_to = active.x_p0
         step = self._start.retract_m_per_s * self.period_s
@@ -424,6 +428,9 @@ class LoopThread(StatusReadings, threading.Thread):
         gc.unfreeze()
         gc.enable()
         payload = dict(data or {})
+        report = getattr(active.controller, "report", None) if active is not None else None
+        if report is not None:
+            payload["controller"] = report()  # once, at the run's end: the nominal in use and the identification
         if outcome:
             payload["outcome"] = outcome
         self.events.append(LoopEvent("ended", run_id, self.ring.head, now, status=status, reason=reason, data=payload))

@@ -22,11 +22,14 @@ from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from controller import ControllerDesignError, ControllerSettings, Program, TwoDofController, build_controller
+from controller.robust import AutoController
 from controller.safety import LimitMonitor, RuptureDetector, SafetyLimits
-from controller.stability import LoopModel, check_stability, fibril_stiffness_n_per_m
+from controller.prediction import admit
+from controller.stability import fibril_stiffness_n_per_m
 
 from .. import calibrations
 from ..closed_loop import LoopPlan, StrainReference
+from ..control_plan import MODULUS_RANGE_PA, plan_controller, probe_note
 from ..errors import Conflict, NotFound, Unprocessable
 from ..protocols import AnyProtocol, ProtocolError, check_for_rig, protocol_adapter
 from ..rt.loop import AbortRun, EStop, LoopEvent, Rearm, RigState, StartRun
@@ -49,8 +52,10 @@ class SafetyDefaults:
     slew_max_m_per_s: float = 2e-3
     retract_m_per_s: float = 2e-6
     stuck_ticks: int = 500
-    modulus_range_pa: tuple[float, float] = (30e6, 900e6)
-    """Young's modulus a fibril may show during a test (toe to stiff linear region), for the stability check."""
+    modulus_range_pa: tuple[float, float] = MODULUS_RANGE_PA
+    """Young's modulus a fibril may show during a test (toe of a soft fibril to a dry one), for admission and auto's prior."""
+    overshoot_limit_pct: float = 10.0
+    """largest predicted raw overshoot of a step a run is admitted with [% of the step]."""
 
 
 @dataclass
@@ -75,7 +80,7 @@ def sample_snapshot(s: Sample) -> dict[str, Any]:
     }
 
 
-def controller_for_rig(controller: ControllerSettings, rig: RigInfo, loc: tuple[str | int, ...]) -> TwoDofController:
+def controller_for_rig(controller: ControllerSettings, rig: RigInfo, loc: tuple[str | int, ...]) -> TwoDofController | AutoController:
     """The controller built for this rig's period and travel; 422 at `loc` + nominal if its filters cannot run."""
     try:
         return build_controller(controller, rig.period_s, rig.limits.x_min_m, rig.limits.x_max_m)
@@ -213,13 +218,22 @@ class RunManager:
                     program = check_for_rig(protocol, self.rig.limits.force_max_n, self.rig.period_s, ("body", "protocol"))
                 except ProtocolError as exc:
                     raise Unprocessable(exc.loc, exc.message) from exc
+                rig_info = self.rig.describe()
+                kc, rig_info["calibration_in_use"] = calibrations.snapshot(s, self.rig_name, rig_info)
+                controller = plan_controller(controller, sample.diameter_m, sample.length_m, kc, program,
+                                             self.safety.modulus_range_pa[1])
                 ctrl = controller_for_rig(controller, self.rig, ("body", "controller"))
-                self._check_controller(sample, controller)
+                admission = self._check_controller(sample, controller, kc)
                 mount = getattr(self.rig, "mount", None)
                 if mount is not None and sample.diameter_m and sample.length_m:
                     mount(sample.diameter_m, sample.length_m)  # the twin: this sample's fibril
-                rig_info = self.rig.describe()
-                kc, rig_info["calibration_in_use"] = calibrations.snapshot(s, self.rig_name, rig_info)
+                    rig_info = self.rig.describe()
+                    rig_info["calibration_in_use"] = calibrations.snapshot(s, self.rig_name, rig_info)[1]
+                if admission is not None:
+                    rig_info["admission"] = admission
+                note = probe_note(controller, program)
+                if note:
+                    rig_info["controller_note"] = note
                 plan = LoopPlan(ctrl, program, StrainReference(sample.length_m, kc),
                                 monitor=LimitMonitor(self._limits(protocol), self.rig.period_s),
                                 rupture=RuptureDetector())
@@ -239,23 +253,28 @@ class RunManager:
             self.loop.submit(StartRun(run_id, plan, protocol.on_limit, self.safety.retract_m_per_s))
         return run_id
 
-    def _check_controller(self, sample: Sample, controller: ControllerSettings) -> None:
-        """Refuse a controller the linearised loop shows unstable for this fibril, from toe to linear region."""
+    def _check_controller(self, sample: Sample, controller: ControllerSettings, kc_n_per_m: float) -> dict[str, Any] | None:
+        """Refuse a controller predicted unstable, or to overshoot past the limit, on this fibril (E range, calibrated K_c).
+
+        Returns the admission's summary (stored with the run), None for a sample without a geometry.
+        """
         if not (sample.diameter_m and sample.length_m):
-            return
+            return None
         e_lo, e_hi = self.safety.modulus_range_pa
         k_lo = fibril_stiffness_n_per_m(sample.diameter_m, sample.length_m, e_lo)
         k_hi = fibril_stiffness_n_per_m(sample.diameter_m, sample.length_m, e_hi)
         try:
-            report = check_stability(controller, k_lo, k_hi,
-                                     loop=LoopModel(period_s=self.rig.period_s, kc_n_per_m=None))
+            report = admit(controller, k_lo, k_hi, kc_n_per_m, self.rig.period_s,
+                           overshoot_limit_pct=self.safety.overshoot_limit_pct)
         except ValueError as exc:  # numpy's LinAlgError included: the linearised loop has no finite matrix
             raise Unprocessable(("body", "controller"), f"refused: the stability check cannot evaluate this controller "
                                 f"for this fibril ({exc}); choose a nominal model closer to the fibril") from exc
-        if not report.stable:
-            raise Unprocessable(("body", "controller"), f"refused: {report.message}. Choose a nominal model closer to "
-                                f"this fibril (K_f = E·A/L0 is {k_lo:.3g}–{k_hi:.3g} N/m for E = "
-                                f"{e_lo / 1e6:.0f}–{e_hi / 1e6:.0f} MPa) or another controller")
+        if not report.admitted:
+            raise Unprocessable(("body", "controller"), f"refused: {report.message} (E = {e_lo / 1e6:.0f}–{e_hi / 1e6:.0f} MPa "
+                                f"over this sample's geometry). Choose the controller auto, or a nominal model closer to "
+                                "this fibril")
+        return {"message": report.message, "worst_overshoot_pct": report.worst_overshoot_pct,
+                "overshoot_limit_pct": report.overshoot_limit_pct, "modulus_range_pa": [e_lo, e_hi]}
 
     def _limits(self, protocol: AnyProtocol) -> SafetyLimits:
         lim = self.rig.limits
@@ -373,6 +392,7 @@ class RunManager:
     def _store_end(self, active: _Active, status: RunStatus, reason: str | None,
                    data: dict[str, Any]) -> NDArray[np.float64]:
         outcome = data.pop("outcome", None)
+        controller_report = data.pop("controller", None)
         rows = read_rows(self.sessions, active.run_id)
         results = _guarded(f"run {active.run_id}: results", run_results, active.kind, active.protocol, rows)
         results["analysis"] = _guarded(f"run {active.run_id}: analysis", analyze_run, active.kind, active.protocol,
@@ -381,6 +401,8 @@ class RunManager:
             results["rupture"] = _guarded(f"run {active.run_id}: rupture figures", _rupture_results, rows, data)
         elif outcome in ("limit", "estop", "fault"):
             results["stop"] = data
+        if controller_report is not None:
+            results["controller"] = controller_report
         timing = _guarded(f"run {active.run_id}: timing", timing_figures, rows, self.rig.period_s)
         timing["priority"] = dict(self.loop.priority)
         timing["console_priority"] = dict(self.process_priority)
