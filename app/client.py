@@ -299,7 +299,11 @@ class Console:
         return run
 
     def results(self, run_id: int) -> dict[str, Any]:
-        """A run's key results in display units (max_force_uN, creep_strain_end_pct, overshoot_pct, ...)."""
+        """A run's key results in display units (max_force_uN, creep_strain_end_pct, overshoot_pct, ...).
+
+        Step overshoot_* and settling_time_s (in ±settling_band_uN) are the raw force against the
+        command; smoothed_* are the paper's figures on a moving average of smoothed_window_ms.
+        """
         return dict(self.run(run_id)["key_results"])
 
     def data(self, run_id: int) -> RunData:

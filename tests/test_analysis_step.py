@@ -59,3 +59,26 @@ def test_step_on_the_twin_reports_the_fibril_creep_under_the_step_hold() -> None
     assert res.secant_modulus_pa is not None and 0.6 * fib.modulus_lin_pa < res.secant_modulus_pa < fib.modulus_lin_pa
     # The record starts at slack: the preload strain is that of 0.3 µN held for 2 s.
     assert res.strain_init == pytest.approx(s1 * float(creep_compliance_per_pa(fib, 1.9)), rel=0.01)
+
+
+def test_the_run_results_and_the_analysis_give_one_set_of_step_metrics() -> None:
+    """`run_results` (the stored command) and `analyze_step` (the program) make the same call with the same windows."""
+    from app.protocols import StepProtocol
+    from app.runs.results import run_results
+    from app.simulation import StepExperiment, simulate
+    from app.ticks import COL
+    from controller import ControllerKind
+
+    proto = StepProtocol(preload_uN=0.2, step_uN=0.5, step_at_s=0.5, duration_s=1.5)
+    sim = simulate(StepExperiment(controller=ControllerKind.TWO_DOF_MEC, preload_n=0.2e-6, step_n=0.5e-6,
+                                  step_at_s=0.5, duration_s=1.5))
+    rows = sim.rows
+    stored = run_results("step", proto.model_dump(), rows)["step"]
+    analysed = analyze_step(rows[:, COL["t_s"]], rows[:, COL["f_n"]], rows[:, COL["x_p_m"]], proto.program(),
+                            diameter_m=D, length_m=L0, kc_n_per_m=KC).as_dict()["metrics"]
+    assert isinstance(analysed, dict)
+    for key in ("overshoot_n", "overshoot_pct", "settling_time_s", "settling_band_n", "noise_std_n", "rise_time_s",
+                "steady_state_error_n", "iae_n_s"):
+        assert stored[key] == analysed[key], key
+    assert stored["smoothed"] == analysed["smoothed"]
+    assert stored["settling_time_s"] is not None and stored["overshoot_n"] > stored["smoothed"]["overshoot_n"]

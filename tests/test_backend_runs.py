@@ -194,6 +194,14 @@ def test_step_run_streams_and_stores_every_tick(srv: ServerProcess) -> None:
         late = d["t_s"] > 2.5
         assert abs(float(np.mean(d["f_uN"][late])) - 0.7) < 5e-3
         assert run["key_results"]["overshoot_uN"] == pytest.approx(step["overshoot_n"] * 1e6)
+        # Raw against the command: settled in ±5 % of the step (3 nN of noise is below that), the band reported.
+        assert step["settling_band_n"] == pytest.approx(0.05 * 0.5e-6)
+        assert step["settling_time_s"] is not None and run["key_results"]["settling_time_s"] == step["settling_time_s"]
+        assert run["key_results"]["smoothed_overshoot_pct"] == step["smoothed"]["overshoot_pct"]
+        # The stored results and the analysis are one set of step metrics.
+        a = run["results"]["analysis"]["metrics"]
+        assert a["overshoot_n"] == step["overshoot_n"] and a["settling_time_s"] == step["settling_time_s"]
+        assert a["smoothed"] == step["smoothed"]
         listed = c.get("/api/samples/" + str(sample["id"])).json()["runs"]
         assert [r["id"] for r in listed] == [run["id"]] and listed[0]["key_results"]["rise_time_s"] == step["rise_time_s"]
 

@@ -191,7 +191,9 @@ def test_register_sample_run_a_step_and_find_it(tabs: Any, api: httpx.Client) ->
     kr = run["key_results"]
     max_force = float(format(kr["max_force_uN"], ".4g"))  # the page shows 4 significant digits
     assert f"max force {max_force:g} µN" in text
-    assert "overshoot" in text and "rise time" in text and "settling time" in text
+    assert "overshoot (raw, vs command)" in text and "rise time" in text
+    assert f"settling (band ± {float(format(kr['settling_band_uN'] * 1e3, '.3g')):g} nN)" in text
+    assert "overshoot (smoothed, 11 ms avg)" in text
 
     # The run's page redraws every stored tick and downloads them.
     row.locator("a").first.click()

@@ -246,6 +246,17 @@ def test_step_metrics_strain_response_and_an_analysis_error(tabs: Any, api: http
     assert page.get_attribute("#analysis-step-strain", "data-points") == str(run["stored_ticks"])
     rise = page.text_content('#analysis-step-metrics [data-key="rise"]') or ""
     assert rise.endswith("ms") and _shown(rise) == _sig4(a["metrics"]["rise_time_s"] * 1e3)
+    # Overshoot and settling of the raw force against the command, then the smoothed ones with their window.
+    m = a["metrics"]
+    over = page.text_content('#analysis-step-metrics [data-key="overshoot"]') or ""
+    assert _shown(over) == _sig4(m["overshoot_n"] * 1e6)
+    settle_row = page.locator('#analysis-step-metrics tr', has=page.locator('[data-key="settling"]'))
+    assert (settle_row.locator("th").text_content() or "") == f"settling (band ± {float(format(m['settling_band_n'] * 1e9, '.3g')):g} nN)"
+    settle = page.text_content('#analysis-step-metrics [data-key="settling"]') or ""
+    assert settle == "never" if m["settling_time_s"] is None else _shown(settle) == _sig4(m["settling_time_s"] * 1e3)
+    smoothed_row = page.locator('#analysis-step-metrics tr', has=page.locator('[data-key="overshoot_smoothed"]'))
+    assert (smoothed_row.locator("th").text_content() or "") == "overshoot (smoothed, 11 ms avg)"
+    assert _shown(page.text_content('#analysis-step-metrics [data-key="overshoot_smoothed"]') or "") == _sig4(m["smoothed"]["overshoot_n"] * 1e6)
     secant = page.text_content('#analysis-step-strain-table [data-key="secant"]') or ""
     assert secant.endswith("MPa") and _shown(secant) == _sig4(a["secant_modulus_pa"] / 1e6)
     assert _shown(page.text_content('#analysis-step-strain-table [data-key="strain_step"]') or "") == _sig4(a["strain_step"] * 100)

@@ -1,5 +1,9 @@
 """Step analysis: the force step-response metrics (`controller.step_metrics`) plus the strain response.
 
+The metrics are those of a run's stored results (`app.runs.results`, the same call and windows):
+overshoot and settling of the raw force against the command, and the paper's smoothed figures
+under `metrics["smoothed"]`.
+
 Strain ε = (X − X_0)/L0 with X = x_p − F/K_c and X_0 its value at the record's first sample (the
 zero reference). Reported: the strain at the preload (mean over the pre-step window) and at the
 end (mean of the last 10 % of the record), the stress step Δσ = ΔF/A, the strain step Δε, the

@@ -15,6 +15,7 @@ from ..storage.models import Run, Sample
 from ..text import single_line
 from .deps import SessionDep
 from .problems import DB_ID_MAX
+from .schemas import step_key_results
 
 router = APIRouter(prefix="/api/results", tags=["results"])
 
@@ -72,14 +73,11 @@ def _creep_row(a: dict[str, Any]) -> dict[str, Any]:
 
 
 def _step_row(a: dict[str, Any]) -> dict[str, Any]:
+    """The step figures under the names of a run's key results: raw against the command, then smoothed_*."""
     m = a.get("metrics") or {}
     return {
         "step_uN": _scaled(m.get("step_n"), 1e6),
-        "overshoot_uN": _scaled(m.get("overshoot_n"), 1e6),
-        "overshoot_pct": m.get("overshoot_pct"),
-        "rise_time_s": m.get("rise_time_s"),
-        "settling_time_2pct_s": m.get("settling_time_2pct_s"),
-        "steady_state_error_uN": _scaled(m.get("steady_state_error_n"), 1e6),
+        **step_key_results(m),
         "strain_step_pct": _scaled(a.get("strain_step"), 100),
         "secant_modulus_MPa": _scaled(a.get("secant_modulus_pa"), MPA),
     }

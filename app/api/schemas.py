@@ -151,6 +151,35 @@ class RunRead(BaseModel):
     events: list[RunEventRead] = []
 
 
+def _scaled(v: float | None, scale: float) -> float | None:
+    return None if v is None else v * scale
+
+
+def step_key_results(step: dict[str, Any]) -> dict[str, Any]:
+    """Headline step figures in display units: the raw force against the command, then the smoothed ones.
+
+    overshoot_uN/pct: raw peak over the command; settling_time_s: in ±settling_band_uN around the
+    command (None: never settles); smoothed_*: the paper's figures on a moving average of
+    smoothed_window_ms, relative to the response's final value. A step stored before analysis
+    version 2 has only the smoothed figures (then under the plain names): they are given as
+    smoothed_* and the raw ones as None.
+    """
+    sm = step.get("smoothed")
+    if sm is None:  # stored by the old definitions: its overshoot and settling were the smoothed ones
+        sm = {"window_s": None, "overshoot_n": step.get("overshoot_n"), "overshoot_pct": step.get("overshoot_pct"),
+              "settling_time_2pct_s": step.get("settling_time_2pct_s")}
+        step = {k: v for k, v in step.items() if k not in ("overshoot_n", "overshoot_pct")}
+    return {
+        "overshoot_uN": _scaled(step.get("overshoot_n"), 1e6), "overshoot_pct": step.get("overshoot_pct"),
+        "rise_time_s": step.get("rise_time_s"), "settling_time_s": step.get("settling_time_s"),
+        "settling_band_uN": _scaled(step.get("settling_band_n"), 1e6),
+        "steady_state_error_uN": _scaled(step.get("steady_state_error_n"), 1e6),
+        "smoothed_overshoot_uN": _scaled(sm.get("overshoot_n"), 1e6), "smoothed_overshoot_pct": sm.get("overshoot_pct"),
+        "smoothed_settling_time_2pct_s": sm.get("settling_time_2pct_s"),
+        "smoothed_window_ms": _scaled(sm.get("window_s"), 1e3),
+    }
+
+
 def key_results(run: Run) -> dict[str, Any]:
     """Headline figures of a run in display units."""
     r = run.results or {}
@@ -160,13 +189,7 @@ def key_results(run: Run) -> dict[str, Any]:
         out["max_strain_pct"] = r["max_strain"] * 100
     step = r.get("step")
     if step:
-        def um(v: float | None) -> float | None:
-            return None if v is None else v * 1e6
-        out.update({
-            "overshoot_uN": um(step.get("overshoot_n")), "overshoot_pct": step.get("overshoot_pct"),
-            "rise_time_s": step.get("rise_time_s"), "settling_time_2pct_s": step.get("settling_time_2pct_s"),
-            "steady_state_error_uN": um(step.get("steady_state_error_n")),
-        })
+        out.update(step_key_results(step))
     creep = r.get("creep")
     if creep:
         out["creep_strain_end_pct"] = creep["strain_hold_end"] * 100

@@ -17,11 +17,16 @@ RESULT_FIELDS: tuple[tuple[str, str, str, str], ...] = (
     ("max_strain_pct", "max strain", "%", ".3g"),
     ("hold_force_mean_uN", "hold force", "µN", ".4g"),
     ("creep_strain_end_pct", "creep strain at end of hold", "%", ".3g"),
-    ("overshoot_uN", "overshoot", "µN", ".3g"),
-    ("overshoot_pct", "overshoot", "%", ".3g"),
+    ("overshoot_uN", "overshoot (raw, vs command)", "µN", ".3g"),
+    ("overshoot_pct", "overshoot (raw, vs command)", "%", ".3g"),
     ("rise_time_s", "rise time", "s", ".3g"),
-    ("settling_time_2pct_s", "settling (2 %)", "s", ".3g"),
+    ("settling_time_s", "settling", "s", ".3g"),
+    ("settling_band_uN", "settling band ±", "µN", ".3g"),
     ("steady_state_error_uN", "steady-state error", "µN", ".3g"),
+    ("smoothed_overshoot_uN", "overshoot (smoothed)", "µN", ".3g"),
+    ("smoothed_overshoot_pct", "overshoot (smoothed)", "%", ".3g"),
+    ("smoothed_settling_time_2pct_s", "settling 2 % (smoothed)", "s", ".3g"),
+    ("smoothed_window_ms", "smoothing window", "ms", ".3g"),
 )
 
 
@@ -40,6 +45,8 @@ def results_line(key_results: Mapping[str, Any]) -> str:
         v = key_results.get(key)
         if isinstance(v, (int, float)):
             parts.append(f"{label} {v:{fmt}} {unit}")
+        elif key == "settling_time_s" and key in key_results and isinstance(key_results.get("settling_band_uN"), (int, float)):
+            parts.append(f"{label} never")  # measured, and still outside the band at the end
     for key, v in key_results.items():
         if key not in known and isinstance(v, (int, float)):
             parts.append(f"{key} {v:.4g}")

@@ -12,8 +12,10 @@ from . import _remote
 
 STATUSES = ("pending", "running", "completed", "aborted", "failed", "interrupted")
 # Key results in the order a reader scans them (display units in the names, as the API gives them).
+# Step: overshoot and settling of the raw force against the command first, the paper's smoothed ones after.
 KEY_ORDER = ("max_force_uN", "max_strain_pct", "hold_force_mean_uN", "creep_strain_end_pct", "overshoot_uN",
-             "overshoot_pct", "rise_time_s", "settling_time_2pct_s", "steady_state_error_uN")
+             "overshoot_pct", "rise_time_s", "settling_time_s", "settling_band_uN", "steady_state_error_uN",
+             "smoothed_overshoot_uN", "smoothed_overshoot_pct", "smoothed_settling_time_2pct_s", "smoothed_window_ms")
 CSV_FIRST = ("id", "sample_id", "sample_label", "kind", "status", "outcome", "controller_kind", "created_at",
              "started_at", "ended_at", "duration_s", "expected_ticks", "stored_ticks", "failure_reason")
 TABLE_COLUMNS = (("id", "id"), ("sample_label", "sample"), ("kind", "kind"), ("status", "status"),

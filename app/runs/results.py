@@ -55,6 +55,8 @@ def run_results(kind: str, protocol: dict[str, Any], rows: NDArray[np.float64]) 
     if kind == "step":
         step_at = float(protocol["step_at_s"])
         if t[-1] > step_at and np.count_nonzero(t >= step_at) >= 10 and np.any(t < step_at):
+            # The call `app.analysis.step` makes too (its default windows; the program's command is the
+            # stored one): results["step"] and results["analysis"]["metrics"] are one set of figures.
             m = step_metrics(t, f, r, step_at)
             out["step"] = m.as_dict()
             pre = t < step_at

@@ -38,15 +38,35 @@ export function banner(text, kind = "error") {
   b.hidden = !text;
 }
 
-/** Headline results of a run (display units) as [label, text] rows. */
+/** "0.07 µN (14 %)", or "–" when the figure does not exist (null). */
+function withPct(uN, pct) {
+  return uN === null || uN === undefined ? "–" : `${fmt(uN, "µN")} (${fmt(pct, "%", 3)})`;
+}
+
+/** A time in ms, "–" for a missing figure (null). */
+function inMs(s) {
+  return s === null || s === undefined ? "–" : fmt(s * 1e3, "ms");
+}
+
+/**
+ * Headline results of a run (display units) as [label, text] rows. Step: overshoot and settling of
+ * the raw force against the command first (settling in ± the band; "never" if still outside it at
+ * the end), then the paper's figures on the moving average, labelled with its window.
+ */
 export function keyResultRows(k) {
+  const step = k.overshoot_uN !== undefined;
+  const band = typeof k.settling_band_uN === "number" ? k.settling_band_uN : null;
+  const win = typeof k.smoothed_window_ms === "number" ? `${fmt(k.smoothed_window_ms, "ms", 3)} avg` : "moving avg";
   const rows = [
     ["max force", fmt(k.max_force_uN, "µN")],
     ["max strain", fmt(k.max_strain_pct, "%")],
-    ["overshoot", k.overshoot_uN !== undefined ? `${fmt(k.overshoot_uN, "µN")} (${fmt(k.overshoot_pct, "%", 3)})` : undefined],
-    ["rise time", k.rise_time_s !== undefined ? fmt(k.rise_time_s * 1e3, "ms") : undefined],
-    ["settling time (2 %)", k.settling_time_2pct_s !== undefined ? fmt(k.settling_time_2pct_s * 1e3, "ms") : undefined],
-    ["steady-state error", k.steady_state_error_uN !== undefined ? fmt(k.steady_state_error_uN * 1e3, "nN") : undefined],
+    ["overshoot (raw, vs command)", step ? withPct(k.overshoot_uN, k.overshoot_pct) : undefined],
+    ["rise time", k.rise_time_s !== undefined ? inMs(k.rise_time_s) : undefined],
+    [band === null ? "settling" : `settling (band ± ${fmt(band * 1e3, "nN", 3)})`,
+      k.settling_time_s !== undefined ? (k.settling_time_s === null && band !== null ? "never" : inMs(k.settling_time_s)) : undefined],
+    ["steady-state error", k.steady_state_error_uN !== undefined ? fmt(k.steady_state_error_uN === null ? null : k.steady_state_error_uN * 1e3, "nN") : undefined],
+    [`overshoot (smoothed, ${win})`, k.smoothed_overshoot_uN !== undefined ? withPct(k.smoothed_overshoot_uN, k.smoothed_overshoot_pct) : undefined],
+    [`settling 2 % (smoothed, ${win})`, k.smoothed_settling_time_2pct_s !== undefined ? inMs(k.smoothed_settling_time_2pct_s) : undefined],
     ["creep strain at hold end", k.creep_strain_end_pct !== undefined ? fmt(k.creep_strain_end_pct, "%") : undefined],
     ["mean hold force", k.hold_force_mean_uN !== undefined ? fmt(k.hold_force_mean_uN, "µN") : undefined],
   ];

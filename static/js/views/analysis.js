@@ -193,13 +193,28 @@ function stepSection(run, a, data, charts) {
   const m = a.metrics || {};
   const ms = (v) => fmt(sc(v, 1e3), "ms");
   const un = (v) => fmt(sc(v, 1e6), "µN");
+  // Overshoot and settling of the raw force against the command first; the paper's figures on the
+  // moving average (relative to the response's final value) after, labelled with its window. An
+  // analysis stored before version 2 has only the latter, under the plain names.
+  const legacy = m.smoothed === undefined;
+  const sm = legacy
+    ? { window_s: null, overshoot_n: m.overshoot_n, overshoot_pct: m.overshoot_pct,
+        settling_time_2pct_s: m.settling_time_2pct_s, settling_time_5pct_s: m.settling_time_5pct_s }
+    : m.smoothed;
+  const pct = (n, p) => (n === null || n === undefined ? "–" : `${un(n)} (${fmt(p, "%", 3)})`);
+  const band = typeof m.settling_band_n === "number" ? m.settling_band_n : null;
+  const win = typeof sm.window_s === "number" ? `${fmt(sm.window_s * 1e3, "ms", 3)} avg` : "moving avg";
   const metrics = kv("analysis-step-metrics", [
     ["force step ΔF", un(m.step_n), "step"],
     ["force before / after", `${fmt(sc(m.y_init_n, 1e6), "")} / ${un(m.y_final_n)}`, "levels"],
-    ["overshoot", m.overshoot_n === null ? "–" : `${un(m.overshoot_n)} (${fmt(m.overshoot_pct, "%", 3)})`, "overshoot"],
+    ["overshoot (raw, vs command)", legacy ? "–" : pct(m.overshoot_n, m.overshoot_pct), "overshoot"],
     ["rise time (10–90 %)", ms(m.rise_time_s), "rise"],
     ["time to 90 %", ms(m.time_to_90pct_s), "t90"],
-    ["settling time 2 % / 5 %", `${fmt(sc(m.settling_time_2pct_s, 1e3), "")} / ${ms(m.settling_time_5pct_s)}`, "settling"],
+    [band === null ? "settling" : `settling (band ± ${fmt(band * 1e9, "nN", 3)})`,
+      band === null ? "–" : (m.settling_time_s === null ? "never" : ms(m.settling_time_s)), "settling"],
+    ["force noise σ (before the step)", fmt(sc(m.noise_std_n, 1e9), "nN", 3), "noise"],
+    [`overshoot (smoothed, ${win})`, pct(sm.overshoot_n, sm.overshoot_pct), "overshoot_smoothed"],
+    [`settling 2 % / 5 % (smoothed, ${win})`, `${fmt(sc(sm.settling_time_2pct_s, 1e3), "")} / ${ms(sm.settling_time_5pct_s)}`, "settling_smoothed"],
     ["steady-state error", fmt(sc(m.steady_state_error_n, 1e9), "nN"), "ess"],
     ["mean |error| transient / steady", m.transient ? `${fmt(sc(m.transient.mean_abs_error_n, 1e9), "")} / ${fmt(sc(m.steady.mean_abs_error_n, 1e9), "nN")}` : "–", "window_errors"],
     ["IAE", fmt(sc(m.iae_n_s, 1e6), "µN·s"), "iae"],
