@@ -120,7 +120,9 @@ class Console:
             self.loop = LoopThread(self._rig, self.ring, st.loop_period_s, st.realtime_priority,
                                    fifo_priority=st.loop_priority, spin_ns=st.loop_spin_ns)
         safety = SafetyDefaults(strain_max=st.strain_limit_pct / 100, slew_max_m_per_s=st.slew_max_um_per_s * 1e-6,
-                                retract_m_per_s=st.retract_um_per_s * 1e-6, stuck_ticks=st.stuck_ticks)
+                                retract_m_per_s=st.retract_um_per_s * 1e-6, stuck_ticks=st.stuck_ticks,
+                                modulus_range_pa=(st.admission_modulus_mpa[0] * 1e6, st.admission_modulus_mpa[1] * 1e6),
+                                overshoot_limit_pct=st.admission_overshoot_pct)
         self.manager = RunManager(self.sessions, self.rig, self.loop, self.ring, self.hub.publish,
                                   st.writer_interval_s, safety, st.rig_name)
         self.manager.process_priority = self.process_priority

@@ -78,6 +78,12 @@ class Settings(BaseSettings):
                                  "sample diameter and length), or the paper's linear model for reproducing the paper (its "
                                  "tan δ ≈ 1 and 25 % plastic strain in 30 s are no plausible material)")
     strain_limit_pct: float = Field(60.0, gt=0, le=500, description="strain limit of every run [%] (a protocol may tighten it)")
+    admission_overshoot_pct: float | None = Field(
+        10.0, gt=0, le=1000, description="a run whose controller is predicted to overshoot a step by more than this [% of "
+                                         "the step] on its sample is refused (None: refuse only a predicted instability)")
+    admission_modulus_mpa: tuple[float, float] = Field(
+        (30.0, 3000.0), description="Young's modulus range [MPa] a fibril may show, over which admission predicts the "
+                                    "step and from whose top `auto` takes its prior")
     watchdog_s: float = Field(0.02, ge=0.002, le=5, description="a loop stalled this long during a run fails it and stops the rig [s]")
     slew_max_um_per_s: float = Field(2000.0, gt=0, le=1e6, description="largest piezo command rate [µm/s]")
     retract_um_per_s: float = Field(2.0, gt=0, le=1000, description="piezo speed of the 'retract' safe state [µm/s]")
@@ -112,6 +118,13 @@ class Settings(BaseSettings):
     def loop_spin_ns(self) -> int | None:
         """loop_spin_us in ns (None: the loop chooses by its priority)."""
         return None if self.loop_spin_us is None else int(round(self.loop_spin_us * 1000))
+
+    @model_validator(mode="after")
+    def _modulus_range(self) -> Settings:
+        lo, hi = self.admission_modulus_mpa
+        if not 0 < lo <= hi <= 1e6:
+            raise ValueError(f"admission_modulus_mpa ({lo:g}, {hi:g}): give 0 < low ≤ high ≤ 1e6 MPa")
+        return self
 
     @model_validator(mode="after")
     def _loop_above_the_rest(self) -> Settings:

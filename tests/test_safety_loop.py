@@ -76,6 +76,8 @@ class StallingTwin(SimulatedRig):
 def _console(tmp_path: Path, rig: SimulatedRig | None = None, **settings: object) -> Console:
     settings.setdefault("watchdog_s", 0.25)  # only the watchdog test runs at a tight deadline
     settings.setdefault("loop_process", False)  # these tests watch the rig object itself: the loop stays a thread here
+    # These tests drive the paper's controllers into limits on purpose: admission refuses only an instability.
+    settings.setdefault("admission_overshoot_pct", None)
     s = Settings(data_dir=tmp_path, viser_enabled=False, **settings)  # type: ignore[arg-type]
     c = Console(s, rig=rig)
     c.start()

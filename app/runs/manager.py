@@ -10,6 +10,7 @@ into run states, and computes each run's results when it ends.
 from __future__ import annotations
 
 import gc
+import math
 import logging
 import threading
 import time
@@ -54,8 +55,8 @@ class SafetyDefaults:
     stuck_ticks: int = 500
     modulus_range_pa: tuple[float, float] = MODULUS_RANGE_PA
     """Young's modulus a fibril may show during a test (toe of a soft fibril to a dry one), for admission and auto's prior."""
-    overshoot_limit_pct: float = 10.0
-    """largest predicted raw overshoot of a step a run is admitted with [% of the step]."""
+    overshoot_limit_pct: float | None = 10.0
+    """largest predicted raw overshoot of a step a run is admitted with [% of the step] (None: stability only)."""
 
 
 @dataclass
@@ -264,8 +265,9 @@ class RunManager:
         k_lo = fibril_stiffness_n_per_m(sample.diameter_m, sample.length_m, e_lo)
         k_hi = fibril_stiffness_n_per_m(sample.diameter_m, sample.length_m, e_hi)
         try:
+            limit = self.safety.overshoot_limit_pct
             report = admit(controller, k_lo, k_hi, kc_n_per_m, self.rig.period_s,
-                           overshoot_limit_pct=self.safety.overshoot_limit_pct)
+                           overshoot_limit_pct=math.inf if limit is None else limit)
         except ValueError as exc:  # numpy's LinAlgError included: the linearised loop has no finite matrix
             raise Unprocessable(("body", "controller"), f"refused: the stability check cannot evaluate this controller "
                                 f"for this fibril ({exc}); choose a nominal model closer to the fibril") from exc
