@@ -45,6 +45,9 @@ DEFAULT_FIBRIL_LENGTH_M = 50e-6
 PAPER_CASES: tuple[tuple[str, float], ...] = (("Case 1", 0.0), ("Case 2", 0.2))
 """The paper's two simulations (Sec. IV): no modeling error, and 20 % modeling error."""
 
+PAPER_KINDS: tuple[ControllerKind, ...] = tuple(k for k in ControllerKind if k.is_paper)
+"""The paper's three controllers (Sec. IV), in its order."""
+
 CONTROLLER_LABELS = {
     ControllerKind.FB: "FB only",
     ControllerKind.TWO_DOF: "2-DOF w/o MEC",
@@ -261,7 +264,7 @@ def simulate_all(base: StepExperiment, kinds: Iterable[ControllerKind]) -> list[
 def paper_cases(base: StepExperiment) -> list[tuple[str, list[SimulationResult]]]:
     """Case 1 and Case 2 of the paper (model error 0 and 0.2), all three controllers each."""
     return [
-        (name, simulate_all(base.model_copy(update={"model_error": me}), ControllerKind))
+        (name, simulate_all(base.model_copy(update={"model_error": me}), PAPER_KINDS))
         for name, me in PAPER_CASES
     ]
 

@@ -28,7 +28,7 @@ from scipy.linalg import expm
 from .laws import build_controller
 from .params import AutoTuning, ControllerKind, ControllerSettings
 from .robust import AutoController, piezo_wn, series_stiffness
-from .stability import LoopModel, spectral_radius
+from .stability import Compliance, LoopModel, force_plant, spectral_radius, spring_compliance
 
 _SETTLE_BAND = 0.05
 
@@ -55,9 +55,25 @@ class PredictedStep:
     stable: bool
 
 
+Fibril = float | Compliance
+"""A fibril for the prediction: a spring of stiffness K_f [N/m], or a dynamic compliance C(s) (e.g. Kelvin–Voigt)."""
+
+
+def fibril_plant(fibril: Fibril, kc_true_n_per_m: float, period_s: float = 1e-3, *, piezo_bandwidth_hz: float = 150.0,
+                 piezo_damping: float = 0.7) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """(Φ, Γ, c_q, c_f) of piezo → cantilever + fibril, ZOH-exact; K_c = inf: the fibril alone (f = K_f q for a spring)."""
+    if isinstance(fibril, (int, float)) and math.isinf(kc_true_n_per_m):
+        phi, gam = _piezo_zoh(period_s, piezo_bandwidth_hz, piezo_damping)
+        c_q = np.array([1.0, 0.0])
+        return phi, gam, c_q, float(fibril) * c_q
+    comp = spring_compliance(float(fibril)) if isinstance(fibril, (int, float)) else fibril
+    return force_plant(comp, kc_true_n_per_m, period_s, piezo_bandwidth_hz, piezo_damping)
+
+
 def linear_step(
     settings: ControllerSettings,
-    k_series_n_per_m: float,
+    fibril: Fibril,
+    kc_true_n_per_m: float,
     period_s: float = 1e-3,
     *,
     piezo_bandwidth_hz: float = 150.0,
@@ -65,11 +81,12 @@ def linear_step(
     n_ticks: int = 1000,
     identified: bool = False,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(force, command) deviations [N] of a unit-size step (1 µN at tick 10) on the linear spring plant.
+    """(force, command) deviations [N] of a 1 µN step at tick 10 on the linear plant of `fibril` behind K_c.
 
     `identified=True` runs `auto` as after a trusted probe that found its nominal exactly.
     """
-    phi, gam = _piezo_zoh(period_s, piezo_bandwidth_hz, piezo_damping)
+    phi, gam, c_q, c_f = fibril_plant(fibril, kc_true_n_per_m, period_s, piezo_bandwidth_hz=piezo_bandwidth_hz,
+                                      piezo_damping=piezo_damping)
     st = settings
     if st.kind is ControllerKind.AUTO:
         st = st.model_copy(update={"auto": st.auto.model_copy(update={"probe": False})})
@@ -79,21 +96,19 @@ def linear_step(
         ctrl.assume_identified(ctrl.k_prior)
     ctrl.reset(0.0, 0.0)
     step_n = 1e-6
-    x = np.zeros(2)
-    f_out = np.empty(n_ticks)
-    r_out = np.empty(n_ticks)
+    x = np.zeros(phi.shape[0])
+    f_out = np.full(n_ticks, np.nan)
+    r_out = np.full(n_ticks, step_n)
     for k in range(n_ticks):
-        q = float(x[0])
-        f = k_series_n_per_m * q
+        q = float(c_q @ x)
+        f = float(c_f @ x)
         r = step_n if k >= 10 else 0.0
         u = ctrl.step(r, f, q)
         f_out[k] = f
         r_out[k] = r
-        x = phi @ x + gam * u
         if not math.isfinite(u) or abs(u) > 1e3:
-            f_out[k + 1:] = np.nan
-            r_out[k + 1:] = r
             break
+        x = phi @ x + gam * u
     return f_out, r_out
 
 
@@ -121,49 +136,89 @@ def auto_loop_matrix(tuning: AutoTuning, gamma: float, period_s: float = 1e-3, *
     command only, so they hold no loop poles. On the prior (`identified=False`) the PI has no
     integral, and the state no integral either.
     """
-    phi, gam = _piezo_zoh(period_s, piezo_bandwidth_hz, piezo_damping)
+    plant = fibril_plant(gamma, math.inf, period_s, piezo_bandwidth_hz=piezo_bandwidth_hz, piezo_damping=piezo_damping)
+    return auto_plant_matrix(tuning, 1.0, plant, period_s, identified=identified)
+
+
+def auto_plant_matrix(
+    tuning: AutoTuning,
+    k_nominal_n_per_m: float,
+    plant: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]],
+    period_s: float = 1e-3,
+    *,
+    identified: bool = True,
+) -> NDArray[np.float64]:
+    """Transition matrix of `auto`'s feedback loop with nominal k̂_s on any linear plant (Φ, Γ, c_q, c_f) (`fibril_plant`)."""
+    phi, gam, c_q, c_f = plant
+    n_p = phi.shape[0]
+    n = n_p + (2 if identified else 1)
+    i_c = n_p
     alpha = math.exp(-2 * math.pi * tuning.q_bandwidth_hz * period_s)
-    ki_ts = tuning.ki_per_s * period_s if identified else 0.0
-    kp = tuning.kp
-    q = np.array([1.0, 0.0, 0.0, 0.0])
-    f = gamma * q
-    c = alpha * np.array([0.0, 0.0, 1.0, 0.0]) + (1.0 - alpha) * (q - f)
+    inv_k = 1.0 / k_nominal_n_per_m
+    q = np.zeros(n)
+    q[:n_p] = c_q
+    f = np.zeros(n)
+    f[:n_p] = c_f
+    own_c = np.zeros(n)
+    own_c[i_c] = 1.0
+    c = alpha * own_c + (1.0 - alpha) * (k_nominal_n_per_m * q - f)
     e = -f
-    integ = np.array([0.0, 0.0, 0.0, 1.0]) + ki_ts * e
-    u = c + integ + kp * e
-    a = np.zeros((4, 4))
-    a[:2, :2] = phi
-    a[:2] += np.outer(gam, u)
-    a[2] = c
-    a[3] = integ
-    return a if identified else a[:3, :3]
+    u = c * inv_k + tuning.kp * inv_k * e
+    a = np.zeros((n, n))
+    if identified:
+        own_i = np.zeros(n)
+        own_i[n_p + 1] = 1.0
+        integ = own_i + tuning.ki_per_s * period_s * inv_k * e
+        u = u + integ
+        a[n_p + 1] = integ
+    a[:n_p, :n_p] = phi
+    a[:n_p] += np.outer(gam, u)
+    a[i_c] = c
+    return a
 
 
-def _radius(settings: ControllerSettings, k_true: float, kc_true: float, period_s: float,
+def _radius(settings: ControllerSettings, fibril: Fibril, kc_true: float, period_s: float,
             bw: float, zeta: float, identified: bool) -> float:
     if settings.kind is ControllerKind.AUTO:
-        gamma = k_true / series_stiffness(settings.nominal.kc_n_per_m, settings.nominal.kf_n_per_m)
-        a = auto_loop_matrix(settings.auto, gamma, period_s, piezo_bandwidth_hz=bw, piezo_damping=zeta, identified=identified)
+        plant = fibril_plant(fibril, kc_true, period_s, piezo_bandwidth_hz=bw, piezo_damping=zeta)
+        k_nom = series_stiffness(settings.nominal.kc_n_per_m, settings.nominal.kf_n_per_m)
+        a = auto_plant_matrix(settings.auto, k_nom, plant, period_s, identified=identified)
         return float(np.max(np.abs(np.linalg.eigvals(a))))
-    kf = 1.0 / (1.0 / k_true - 1.0 / kc_true) if k_true < kc_true else math.inf
-    if not math.isfinite(kf):
-        return math.inf
-    return spectral_radius(settings, kf, LoopModel(period_s=period_s, kc_n_per_m=kc_true,
-                                                   piezo_bandwidth_hz=bw, piezo_damping=zeta))
+    if isinstance(fibril, (int, float)) and math.isinf(kc_true):
+        return math.inf  # the paper's laws need a cantilever in series
+    return spectral_radius(settings, fibril, LoopModel(period_s=period_s, kc_n_per_m=kc_true,
+                                                       piezo_bandwidth_hz=bw, piezo_damping=zeta))
 
 
-def predict(settings: ControllerSettings, k_series_n_per_m: float, kc_true_n_per_m: float, period_s: float = 1e-3, *,
+def predict(settings: ControllerSettings, fibril: Fibril, kc_true_n_per_m: float, period_s: float = 1e-3, *,
             piezo_bandwidth_hz: float = 150.0, piezo_damping: float = 0.7, identified: bool = False) -> PredictedStep:
-    """Overshoot, settling and spectral radius of a step with this controller on a spring of series stiffness k_s."""
-    radius = _radius(settings, k_series_n_per_m, kc_true_n_per_m, period_s, piezo_bandwidth_hz, piezo_damping, identified)
+    """Overshoot, settling and spectral radius of a step with this controller on `fibril` (a K_f [N/m] or a C(s)) behind K_c."""
+    radius = _radius(settings, fibril, kc_true_n_per_m, period_s, piezo_bandwidth_hz, piezo_damping, identified)
     stable = radius < 1.0
     over = settle = None
     if stable:
-        f, r = linear_step(settings, k_series_n_per_m, period_s, piezo_bandwidth_hz=piezo_bandwidth_hz,
+        f, r = linear_step(settings, fibril, kc_true_n_per_m, period_s, piezo_bandwidth_hz=piezo_bandwidth_hz,
                            piezo_damping=piezo_damping, identified=identified)
         over, settle = _figures(f, r, period_s)
     nominal = series_stiffness(settings.nominal.kc_n_per_m, settings.nominal.kf_n_per_m)
-    return PredictedStep(k_series_n_per_m, k_series_n_per_m / nominal, over, settle, radius, stable)
+    ks = _static_series(fibril, kc_true_n_per_m)
+    return PredictedStep(ks, ks / nominal, over, settle, radius, stable)
+
+
+def _static_series(fibril: Fibril, kc: float) -> float:
+    """Static series stiffness of cantilever and fibril [N/m] (the fibril's C(0) for a compliance)."""
+    if isinstance(fibril, (int, float)):
+        kf = float(fibril)
+    else:
+        num, den = np.asarray(fibril[0], float), np.asarray(fibril[1], float)
+        kf = float(den[-1] / num[-1]) if num[-1] != 0 else math.inf
+    return kf if math.isinf(kc) else series_stiffness(kc, kf)
+
+
+def _poly(c: object) -> str:
+    coeffs = [float(v) for v in c]  # type: ignore[attr-defined]
+    n = len(coeffs) - 1
+    return " + ".join(f"{v:.3g}" + (f" s^{n - i}" if n - i > 1 else " s" if n - i == 1 else "") for i, v in enumerate(coeffs))
 
 
 @dataclass(frozen=True)
@@ -194,13 +249,19 @@ def admit(
     piezo_bandwidth_hz: float = 150.0,
     piezo_damping: float = 0.7,
     points: int = 7,
+    fibril: Compliance | None = None,
 ) -> Admission:
-    """Predict the step over fibril stiffness kf_min…kf_max [N/m] with the calibrated K_c; admit or refuse."""
+    """Predict the step over fibril stiffness kf_min…kf_max [N/m] with the calibrated K_c; admit or refuse.
+
+    `fibril`: a known dynamic compliance (the paper twin's Kelvin–Voigt fibril) to predict on
+    instead of the spring range.
+    """
     if not 0 < kf_min_n_per_m <= kf_max_n_per_m:
         raise ValueError("need 0 < kf_min <= kf_max")
-    ks = [series_stiffness(kc_true_n_per_m, float(kf)) for kf in np.geomspace(kf_min_n_per_m, kf_max_n_per_m, points)]
-    preds = [predict(settings, k, kc_true_n_per_m, period_s, piezo_bandwidth_hz=piezo_bandwidth_hz,
-                     piezo_damping=piezo_damping) for k in ks]
+    fibrils: list[Fibril] = ([fibril] if fibril is not None else
+                             [float(k) for k in np.geomspace(kf_min_n_per_m, kf_max_n_per_m, points)])
+    preds = [predict(settings, fb, kc_true_n_per_m, period_s, piezo_bandwidth_hz=piezo_bandwidth_hz,
+                     piezo_damping=piezo_damping) for fb in fibrils]
     ident: list[PredictedStep] = []
     if settings.kind is ControllerKind.AUTO:
         tun = settings.auto
@@ -218,7 +279,8 @@ def admit(
     overs = [p.overshoot_pct for p in checked if p.overshoot_pct is not None]
     worst = max(overs) if overs else None
     name = settings.kind.value
-    span = f"fibril stiffness {kf_min_n_per_m:.3g}–{kf_max_n_per_m:.3g} N/m on K_c {kc_true_n_per_m:.3g} N/m"
+    span = (f"fibril stiffness {kf_min_n_per_m:.3g}–{kf_max_n_per_m:.3g} N/m on K_c {kc_true_n_per_m:.3g} N/m" if fibril is None
+            else f"the twin's own fibril C(s) = {_poly(fibril[0])}/({_poly(fibril[1])}) on K_c {kc_true_n_per_m:.3g} N/m")
     other = "" if settings.kind is ControllerKind.AUTO else "; the robust controller auto holds this range"
     if unstable:
         bad = unstable[0]

@@ -102,7 +102,7 @@ def kelvin_voigt_compliance(kf_n_per_m: float, df_ns_per_m: float, mf_kg: float)
     return [1.0], [mf_kg, df_ns_per_m, kf_n_per_m]
 
 
-def _plant(
+def force_plant(
     compliance: Compliance, kc: float, period_s: float, bandwidth_hz: float, damping: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """ZOH (Φ, Γ, c_q, c_f) of piezo → cantilever + fibril: q = c_q·x, f = c_f·x, f = K_c/(1 + K_c C(s)) q."""
@@ -151,13 +151,16 @@ class _Loop:
     """The controller's discrete matrices, built once, closed around any fibril."""
 
     def __init__(self, settings: ControllerSettings, loop: LoopModel) -> None:
+        if not settings.kind.is_paper:
+            raise ValueError(f"{settings.kind.value} is not one of the paper's controllers; its loop is "
+                             "controller.prediction.auto_plant_matrix")
         self.settings = settings
         self.loop = loop
         self.kc = settings.nominal.kc_n_per_m if loop.kc_n_per_m is None else loop.kc_n_per_m
         self.ff = discretise_feedforward(settings.nominal, loop.period_s)
         make_est = separate_zoh_estimator if loop.separate_zoh_estimator else discretise_estimator
         self.est = make_est(settings.nominal, loop.period_s)
-        self._spring = _plant(spring_compliance(1.0), 1.0, loop.period_s, loop.piezo_bandwidth_hz, loop.piezo_damping)
+        self._spring = force_plant(spring_compliance(1.0), 1.0, loop.period_s, loop.piezo_bandwidth_hz, loop.piezo_damping)
 
     def matrix(self, fibril: float | Compliance) -> NDArray[np.float64]:
         lp = self.loop
@@ -166,7 +169,7 @@ class _Loop:
             phi, gam, c_q, _ = self._spring
             c_f = c_q * (self.kc * fibril / (self.kc + fibril))
         else:
-            phi, gam, c_q, c_f = _plant(fibril, self.kc, lp.period_s, lp.piezo_bandwidth_hz, lp.piezo_damping)
+            phi, gam, c_q, c_f = force_plant(fibril, self.kc, lp.period_s, lp.piezo_bandwidth_hz, lp.piezo_damping)
         ff, est, st = self.ff, self.est, self.settings
         # Only the MEC puts the feed-forward filter and the estimator inside the loop; without it the
         # feed-forward sees the command alone, so its (stable) poles are no property of the loop.

@@ -21,7 +21,7 @@ from app.ticks import COL, Ring
 from controller import ControllerKind, ControllerSettings, build_controller, creep
 from controller.prediction import admit, auto_loop_matrix, predict
 from controller.robust import piezo_wn, series_stiffness
-from controller.stability import fibril_stiffness_n_per_m, sample_nominal
+from controller.stability import fibril_stiffness_n_per_m, kelvin_voigt_compliance, sample_nominal
 from hardware.sim import SimulatedRig
 
 T = 1e-3
@@ -99,11 +99,11 @@ def test_predicted_step_matches_the_simulated_one_on_the_realistic_twin(d: float
     settings = prior_settings(ControllerSettings(), d, length, kc)
     settings = settings.model_copy(update={"nominal": sample_nominal(d, length, 3000e6, kc_n_per_m=kc)})
     kf_true = fibril_stiffness_n_per_m(d, length, e)
-    pred = predict(settings, series_stiffness(kc, kf_true) * 1.0, kc, T, identified=True)
-    # predict() runs the identified loop on its nominal; scale the nominal to the one the run used.
+    # predict() runs the identified loop on its own nominal: put the true series spring at the ratio γ
+    # to it that the run had to the stiffness it used (K_c = inf: the spring is the whole series).
     gamma = series_stiffness(kc, kf_true) / ks
     nominal = series_stiffness(settings.nominal.kc_n_per_m, settings.nominal.kf_n_per_m)
-    pred = predict(settings, gamma * nominal, kc, T, identified=True)
+    pred = predict(settings, gamma * nominal, math.inf, T, identified=True)
     m = res.metrics
     assert m.overshoot_pct is not None and pred.overshoot_pct is not None
     assert abs(m.overshoot_pct - pred.overshoot_pct) <= 1.0
@@ -117,7 +117,7 @@ def test_predicted_mec_overshoot_matches_the_simulated_one() -> None:
     exp = fibril_experiment(ControllerKind.TWO_DOF_MEC, fibril_twin(d, length, 300e6, kc, noise=False), nominal="sample",
                             step_at_s=0.5, duration_s=1.0, engine="python")
     sim = simulate(exp).metrics.overshoot_pct
-    pred = predict(exp.controller_settings(), series_stiffness(kc, fibril_stiffness_n_per_m(d, length, 300e6)), kc, T).overshoot_pct
+    pred = predict(exp.controller_settings(), fibril_stiffness_n_per_m(d, length, 300e6), kc, T).overshoot_pct
     assert sim is not None and pred is not None and sim > 30
     assert abs(sim - pred) <= 5.0
 
@@ -144,6 +144,18 @@ def test_admission_refuses_exactly_what_its_predictions_fail() -> None:
     # On the calibrated K_c: the same FB nominal with a much stiffer true cantilever is judged on that cantilever.
     soft = admit(cases[ControllerKind.FB], lo, hi, 50.0, T)
     assert soft.predictions[-1].series_stiffness_n_per_m == pytest.approx(series_stiffness(50.0, hi))
+
+
+def test_on_the_papers_twin_auto_is_predicted_unstable_and_the_papers_controllers_stable() -> None:
+    """The paper's Kelvin–Voigt fibril has its damper in parallel: stiff as the cantilever above a few Hz."""
+    kv = kelvin_voigt_compliance(0.33, 0.05, 1e-5)
+    auto = admit(ControllerSettings(), 0.33, 0.33, 5.0, T, overshoot_limit_pct=math.inf, fibril=kv)
+    assert not auto.admitted and "unstable" in auto.message
+    for kind in (ControllerKind.FB, ControllerKind.TWO_DOF, ControllerKind.TWO_DOF_MEC):
+        assert admit(ControllerSettings(kind=kind), 0.33, 0.33, 5.0, T, overshoot_limit_pct=math.inf, fibril=kv).admitted
+    # Its 2-DOF and MEC spike the step by 13–14 % on that plant (the feed-forward ignores the piezo).
+    mec = predict(ControllerSettings(kind=ControllerKind.TWO_DOF_MEC), kv, 5.0, T)
+    assert mec.overshoot_pct is not None and 10.0 < mec.overshoot_pct < 20.0
 
 
 def test_a_step_with_the_piezo_aware_feed_forward_puts_no_spike_on_the_fibril() -> None:

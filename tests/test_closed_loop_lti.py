@@ -123,7 +123,7 @@ def _closed_loop_tf(exp: StepExperiment) -> tuple[Poly, Poly]:
 
 
 @pytest.mark.parametrize("model_error", [0.0, 0.2, -0.3])
-@pytest.mark.parametrize("kind", list(ControllerKind))
+@pytest.mark.parametrize("kind", [k for k in ControllerKind if k.is_paper])
 def test_simulated_step_matches_closed_loop_transfer_function(kind: ControllerKind, model_error: float) -> None:
     exp = StepExperiment(controller=kind, model_error=model_error, twin=LINEAR_TWIN, duration_s=0.8, step_at_s=0.1)
     res = simulate(exp)

@@ -43,9 +43,12 @@ def test_fb_on_a_spring_matches_the_hand_derived_loop() -> None:
     assert spectral_radius(hot, kf, loop) > 1.0
 
 
+PAPER = [k for k in ControllerKind if k.is_paper]
+
+
 def test_all_three_are_stable_on_the_papers_own_plant() -> None:
     # The paper's Sec. IV: K_f 0.33 N/m Kelvin–Voigt fibril, nominal exact or 20 % off.
-    for kind in ControllerKind:
+    for kind in PAPER:
         settings = ControllerSettings(kind=kind)
         for err in (0.0, 0.2):
             g = 1.0 + err
@@ -55,7 +58,7 @@ def test_all_three_are_stable_on_the_papers_own_plant() -> None:
 
 def test_stability_report_from_toe_to_linear_with_the_sample_nominal() -> None:
     nominal = sample_nominal(FIB.diameter_m, FIB.length_m, FIB.modulus_lin_pa)
-    reports = {kind: check_stability(ControllerSettings(kind=kind, nominal=nominal), K_TOE, K_LIN) for kind in ControllerKind}
+    reports = {kind: check_stability(ControllerSettings(kind=kind, nominal=nominal), K_TOE, K_LIN) for kind in PAPER}
     assert all(r.stable for r in reports.values()), {k.value: r.message for k, r in reports.items()}
     # Discretising eq. 9 on its own instead of inverting the discrete feed-forward would lose the MEC
     # over the whole range: FF_d·Est_d exceeds 1 at 1–10 Hz when K_f ≪ K_c, and a soft fibril cannot

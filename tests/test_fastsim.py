@@ -43,7 +43,7 @@ def _with_program(exp: StepExperiment, program: Program) -> ClosedLoop:
 
 
 @pytest.mark.parametrize("model_error", [0.0, 0.2])
-@pytest.mark.parametrize("kind", list(ControllerKind))
+@pytest.mark.parametrize("kind", [k for k in ControllerKind if k.is_paper])
 def test_step_with_preload_and_noise_is_bit_identical(kind: ControllerKind, model_error: float) -> None:
     exp = StepExperiment(controller=kind, model_error=model_error, duration_s=2.5, step_at_s=1.0,
                          step_n=0.5e-6, preload_n=1e-6, force_noise_n=5e-9, seed=7)
@@ -60,7 +60,7 @@ def test_step_with_preload_and_noise_is_bit_identical(kind: ControllerKind, mode
         assert np.any(compiled[:, COL["f_cmp_n"]] != 0.0)
 
 
-@pytest.mark.parametrize("kind", list(ControllerKind))
+@pytest.mark.parametrize("kind", [k for k in ControllerKind if k.is_paper])
 def test_sine_program_is_bit_identical(kind: ControllerKind) -> None:
     """DMA-like program: preload hold, two frequencies with a rest between (libm sin in both paths)."""
     exp = StepExperiment(controller=kind, model_error=0.2, seed=3)
@@ -73,7 +73,7 @@ def test_sine_program_is_bit_identical(kind: ControllerKind) -> None:
     assert np.max(r) == pytest.approx(2.5e-6, rel=1e-3) and np.min(r) == pytest.approx(1.5e-6, rel=1e-3)
 
 
-@pytest.mark.parametrize("kind", list(ControllerKind))
+@pytest.mark.parametrize("kind", [k for k in ControllerKind if k.is_paper])
 def test_ramps_into_both_travel_limits_are_bit_identical(kind: ControllerKind) -> None:
     """Ramps (one of zero length) down into the lower travel end and up past the upper one: clamps and anti-windup."""
     exp = StepExperiment(controller=kind, model_error=0.2, seed=11)

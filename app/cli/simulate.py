@@ -15,6 +15,7 @@ from hardware.sim import SensorParams, TwinParams
 
 from ..simulation import (
     CONTROLLER_LABELS,
+    PAPER_KINDS,
     SimulationResult,
     StepExperiment,
     fibril_experiment,
@@ -34,7 +35,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="simulate a force step on the twin with the paper's controllers and the robust auto",
         description="Simulate the paper's force step (Sec. IV) on the twin and report step-response metrics.",
     )
-    p.add_argument("--controller", choices=_CHOICES, default=None, help="controller to run (default: all)")
+    p.add_argument("--controller", choices=_CHOICES, default=None,
+                   help="controller to run (default all: the paper's three on the paper twin, all four on the realistic one)")
     p.add_argument("--model-error", type=float, default=None, metavar="E", help="true fibril = nominal × (1 + this) (default 0; Case 2 is 0.2)")
     p.add_argument("--duration", type=float, default=4.0, metavar="S", help="test length [s] (default 4)")
     p.add_argument("--step-at", type=float, default=2.0, metavar="S", help="time of the step [s] (default 2)")
@@ -205,7 +207,15 @@ def run(args: argparse.Namespace) -> int:
     if args.paper:
         cases = paper_cases(base)
     else:
-        kinds = list(ControllerKind) if args.controller in (None, "all") else [ControllerKind(args.controller)]
+        if args.controller == "auto" and args.twin == "paper":
+            print("fibril simulate: auto assumes a fibril no stiffer than its elastic spring at any frequency, as real "
+                  "fibrils are; the paper's twin has a damper in parallel (D_f ω ≈ K_c at 30 Hz), on which auto's loop "
+                  "is unstable. Run auto on --twin realistic", file=sys.stderr)
+            return 2
+        if args.controller in (None, "all"):
+            kinds = list(ControllerKind) if args.twin == "realistic" else list(PAPER_KINDS)
+        else:
+            kinds = [ControllerKind(args.controller)]
         try:
             runs = [simulate(_experiment(args, base.model_error, k)) for k in kinds]
         except (ValidationError, ControllerDesignError) as exc:

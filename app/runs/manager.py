@@ -22,11 +22,11 @@ from numpy.typing import NDArray
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
-from controller import ControllerDesignError, ControllerSettings, Program, TwoDofController, build_controller
+from controller import ControllerDesignError, ControllerKind, ControllerSettings, Program, TwoDofController, build_controller
 from controller.robust import AutoController
 from controller.safety import LimitMonitor, RuptureDetector, SafetyLimits
 from controller.prediction import admit
-from controller.stability import fibril_stiffness_n_per_m
+from controller.stability import Compliance, fibril_stiffness_n_per_m, kelvin_voigt_compliance
 
 from .. import calibrations
 from ..closed_loop import LoopPlan, StrainReference
@@ -257,26 +257,41 @@ class RunManager:
     def _check_controller(self, sample: Sample, controller: ControllerSettings, kc_n_per_m: float) -> dict[str, Any] | None:
         """Refuse a controller predicted unstable, or to overshoot past the limit, on this fibril (E range, calibrated K_c).
 
-        Returns the admission's summary (stored with the run), None for a sample without a geometry.
+        On the paper's twin the prediction is made on the twin's own Kelvin–Voigt fibril, for stability
+        only: that twin reproduces the paper (its controllers' 13–14 % feed-forward spike included), it
+        is no fibril to protect. Returns the admission's summary (stored with the run), None for a
+        sample without a geometry on any other rig.
         """
-        if not (sample.diameter_m and sample.length_m):
+        paper = _paper_twin_fibril(self.rig.describe())
+        if paper is None and not (sample.diameter_m and sample.length_m):
             return None
         e_lo, e_hi = self.safety.modulus_range_pa
-        k_lo = fibril_stiffness_n_per_m(sample.diameter_m, sample.length_m, e_lo)
-        k_hi = fibril_stiffness_n_per_m(sample.diameter_m, sample.length_m, e_hi)
+        limit = math.inf if paper is not None or self.safety.overshoot_limit_pct is None else self.safety.overshoot_limit_pct
         try:
-            limit = self.safety.overshoot_limit_pct
-            report = admit(controller, k_lo, k_hi, kc_n_per_m, self.rig.period_s,
-                           overshoot_limit_pct=math.inf if limit is None else limit)
+            if paper is not None:
+                kf = float(paper[1][-1])
+                report = admit(controller, kf, kf, kc_n_per_m, self.rig.period_s, overshoot_limit_pct=limit, fibril=paper)
+            else:
+                assert sample.diameter_m and sample.length_m
+                k_lo = fibril_stiffness_n_per_m(sample.diameter_m, sample.length_m, e_lo)
+                k_hi = fibril_stiffness_n_per_m(sample.diameter_m, sample.length_m, e_hi)
+                report = admit(controller, k_lo, k_hi, kc_n_per_m, self.rig.period_s, overshoot_limit_pct=limit)
         except ValueError as exc:  # numpy's LinAlgError included: the linearised loop has no finite matrix
             raise Unprocessable(("body", "controller"), f"refused: the stability check cannot evaluate this controller "
                                 f"for this fibril ({exc}); choose a nominal model closer to the fibril") from exc
+        if not report.admitted and paper is not None and controller.kind is ControllerKind.AUTO:
+            raise Unprocessable(("body", "controller"), f"refused: {report.message}. auto assumes a fibril no stiffer than "
+                                "its elastic spring at any frequency, as real fibrils are (their viscous parts lie in "
+                                "series); the paper's twin has a damper in parallel (D_f ω ≈ K_c at 30 Hz). Use one of "
+                                "the paper's controllers (2dof-mec) on the paper's twin")
         if not report.admitted:
-            raise Unprocessable(("body", "controller"), f"refused: {report.message} (E = {e_lo / 1e6:.0f}–{e_hi / 1e6:.0f} MPa "
-                                f"over this sample's geometry). Choose the controller auto, or a nominal model closer to "
-                                "this fibril")
+            where = ("on the paper's twin" if paper is not None else
+                     f"(E = {e_lo / 1e6:.0f}–{e_hi / 1e6:.0f} MPa over this sample's geometry)")
+            raise Unprocessable(("body", "controller"), f"refused: {report.message} {where}. Choose the controller auto, "
+                                "or a nominal model closer to this fibril")
         return {"message": report.message, "worst_overshoot_pct": report.worst_overshoot_pct,
-                "overshoot_limit_pct": report.overshoot_limit_pct, "modulus_range_pa": [e_lo, e_hi]}
+                "overshoot_limit_pct": None if math.isinf(limit) else limit,
+                "modulus_range_pa": None if paper is not None else [e_lo, e_hi]}
 
     def _limits(self, protocol: AnyProtocol) -> SafetyLimits:
         lim = self.rig.limits
@@ -454,6 +469,16 @@ class RunManager:
                 kind, seq, msg, data = event
                 s.add(RunEvent(run_id=run_id, seq=seq, kind=kind, message=msg, data=data or None))
             s.commit()
+
+
+def _paper_twin_fibril(info: dict[str, Any]) -> Compliance | None:
+    """The paper twin's own true fibril C(s) = 1/(M s² + D s + K) from its description; None on any other rig."""
+    twin = info.get("twin")
+    if not isinstance(twin, dict) or twin.get("fibril_model") != "paper":
+        return None
+    fib = twin.get("fibril") or {}
+    g = 1.0 + float(twin.get("model_error", 0.0))
+    return kelvin_voigt_compliance(float(fib["kf_n_per_m"]) * g, float(fib["df_ns_per_m"]) * g, float(fib["mf_kg"]) * g)
 
 
 def _guarded(what: str, fn: Callable[..., dict[str, Any]], *args: Any) -> dict[str, Any]:
