@@ -267,6 +267,12 @@ def admit(
         tun = settings.auto
         k_nom = series_stiffness(settings.nominal.kc_n_per_m, settings.nominal.kf_n_per_m)
         lo, hi = tun.stiffness_range
+        if fibril is not None:
+            # On a known fibril the probe finds its static series stiffness: the identified loop runs on that.
+            kf0 = 1.0 / (1.0 / _static_series(fibril, kc_true_n_per_m) - 1.0 / settings.nominal.kc_n_per_m)
+            ident_settings = settings.model_copy(update={"nominal": settings.nominal.model_copy(update={"kf_n_per_m": kf0})})
+            ident.append(predict(ident_settings, fibril, kc_true_n_per_m, period_s, identified=True,
+                                 piezo_bandwidth_hz=piezo_bandwidth_hz, piezo_damping=piezo_damping))
         for g in sorted({1.0 - 2 * tun.trust_rel_uncertainty, 1.0, 1.0 + 2 * tun.trust_rel_uncertainty, lo, hi}):
             p = predict(settings, g * k_nom, math.inf, period_s, identified=True, piezo_bandwidth_hz=piezo_bandwidth_hz,
                         piezo_damping=piezo_damping)

@@ -97,7 +97,9 @@ def start_server(data_dir: Path, extra_env: dict[str, str] | None = None, port: 
            "FIBRIL_VISER_PORT": str(free_port()),
            # The watchdog has its own tests at its 20 ms default; here a test machine shared with the
            # suite must not fail runs for stalls that only the test load causes.
-           "FIBRIL_WATCHDOG_S": "0.25", **(extra_env or {})}
+           # The suite's servers run the paper's twin, for which their figures were written, unless a test
+           # asks for the console's default, the realistic one.
+           "FIBRIL_WATCHDOG_S": "0.25", "FIBRIL_TWIN_MODEL": "paper", **(extra_env or {})}
     if "DATABASE_URL" not in (extra_env or {}):
         env.pop("DATABASE_URL", None)  # a developer's own DATABASE_URL must not reach test servers
     data_dir.mkdir(parents=True, exist_ok=True)

@@ -132,6 +132,9 @@ def test_dma_from_the_live_view_with_the_sample_nominal_and_its_run_page(tabs: A
     for key in ("kc_n_per_m", "kf_n_per_m", "df_ns_per_m", "mf_kg"):
         assert float(page.input_value(f"#ctrl-nominal-{key}")) == pytest.approx(nominal[key], rel=1e-5)
     assert "0.3534 N/m" in page.text_content("#nominal-note")
+    # auto identifies its own nominal (and takes its prior from the geometry): the form's nominal is
+    # stored as given with a controller that keeps it, FB only (which admission never refuses).
+    page.select_option("#ctrl-kind", "fb")
 
     page.wait_for_selector("#conn-badge[data-state=ok]")
     page.click("#start-btn")

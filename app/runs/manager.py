@@ -221,6 +221,13 @@ class RunManager:
                     raise Unprocessable(exc.loc, exc.message) from exc
                 rig_info = self.rig.describe()
                 kc, rig_info["calibration_in_use"] = calibrations.snapshot(s, self.rig_name, rig_info)
+                paper_note = None
+                if (controller.kind is ControllerKind.AUTO and "kind" not in controller.model_fields_set
+                        and _paper_twin_fibril(rig_info) is not None):
+                    # auto does not hold the paper twin's parallel-damper fibril; that twin reproduces the paper.
+                    controller = controller.model_copy(update={"kind": ControllerKind.TWO_DOF_MEC})
+                    paper_note = ("the paper's twin runs the paper's 2dof-mec by default (auto assumes a fibril no "
+                                  "stiffer than its elastic spring at any frequency; this one has a damper in parallel)")
                 controller = plan_controller(controller, sample.diameter_m, sample.length_m, kc, program,
                                              self.safety.modulus_range_pa[1])
                 ctrl = controller_for_rig(controller, self.rig, ("body", "controller"))
@@ -232,7 +239,7 @@ class RunManager:
                     rig_info["calibration_in_use"] = calibrations.snapshot(s, self.rig_name, rig_info)[1]
                 if admission is not None:
                     rig_info["admission"] = admission
-                note = probe_note(controller, program)
+                note = paper_note or probe_note(controller, program)
                 if note:
                     rig_info["controller_note"] = note
                 plan = LoopPlan(ctrl, program, StrainReference(sample.length_m, kc),

@@ -90,5 +90,5 @@ export function table(rows, cls = "kv") {
   return el("table", { class: cls }, el("tbody", {}, rows.map(([k, v]) => el("tr", {}, el("th", { text: k }), el("td", { text: v })))));
 }
 
-export const CONTROLLER_LABELS = { fb: "FB only", "2dof": "2-DOF", "2dof-mec": "2-DOF + MEC" };
+export const CONTROLLER_LABELS = { auto: "auto (robust)", fb: "FB only", "2dof": "2-DOF", "2dof-mec": "2-DOF + MEC" };
 export const KIND_LABELS = { step: "Step", creep: "Creep", dma: "DMA (sinusoidal)", ramp: "Ramp" };

@@ -1,0 +1,88 @@
+"""`auto` in the console: the default on the realistic twin, planned, admitted and reported; refused on the paper's twin."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+
+from app.console import Console
+from app.errors import Unprocessable
+from app.protocols import StepProtocol
+from app.runs.state import RunStatus
+from app.settings import Settings
+from app.storage.models import Run, Sample
+from controller import ControllerKind, ControllerSettings
+from hardware.sim import SimulatedRig, TwinParams
+
+
+def _console(tmp_path: Path, rig: SimulatedRig | None = None) -> Console:
+    c = Console(Settings(data_dir=tmp_path, viser_enabled=False, loop_process=False, watchdog_s=0.25), rig=rig)
+    c.start()
+    return c
+
+
+def _sample(c: Console) -> int:
+    assert c.sessions is not None
+    with c.sessions() as s:
+        sample = Sample(label=f"A-{time.monotonic_ns()}", length_m=50e-6, diameter_m=200e-9)
+        s.add(sample)
+        s.commit()
+        return sample.id
+
+
+def _wait_end(c: Console, run_id: int, timeout: float = 30.0) -> Run:
+    assert c.sessions is not None
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with c.sessions() as s:
+            run = s.get(Run, run_id)
+            assert run is not None
+            if RunStatus(run.status).finished:
+                return run
+        time.sleep(0.05)
+    raise AssertionError(f"run {run_id} did not end")
+
+
+def test_the_console_defaults_to_the_realistic_twin_and_auto() -> None:
+    assert Settings().twin_model == "realistic"
+    assert ControllerSettings().kind is ControllerKind.AUTO
+
+
+def test_auto_runs_a_step_on_the_realistic_twin_and_stores_its_identification(tmp_path: Path) -> None:
+    c = _console(tmp_path)
+    try:
+        assert c.manager is not None
+        sid = _sample(c)
+        step = StepProtocol(preload_uN=0.11, step_uN=0.19, step_at_s=1.0, duration_s=1.5)
+        run = _wait_end(c, c.manager.start(sid, step, None, ControllerSettings()))
+        assert run.status == "completed", run.failure_reason
+        assert run.controller_kind == "auto"
+        # The planner put the probe inside the preload hold and the prior at the sample's stiff end.
+        assert 0 < run.controller["auto"]["probe_at_s"] < 1.0  # type: ignore[index]
+        assert run.rig["admission"]["worst_overshoot_pct"] is not None  # type: ignore[index]
+        report = run.results["controller"]  # type: ignore[index]
+        ident = report["identification"]
+        assert ident is not None and ident["series_stiffness_n_per_m"] > 0
+        assert report["phase"] in ("identified", "identified upper bound (not trusted)", "prior (identification not trusted)")
+        # The paper's MEC with its own nominal is predicted to overshoot this fibril far past 10 %: refused.
+        with pytest.raises(Unprocessable, match="overshoot.*auto"):
+            c.manager.start(sid, step, None, ControllerSettings(kind=ControllerKind.TWO_DOF_MEC))
+    finally:
+        c.stop()
+
+
+def test_on_the_papers_twin_the_default_is_the_papers_mec_and_auto_is_refused(tmp_path: Path) -> None:
+    c = _console(tmp_path, SimulatedRig(TwinParams(fibril_model="paper")))
+    try:
+        assert c.manager is not None
+        sid = _sample(c)
+        step = StepProtocol(step_at_s=0.3, duration_s=0.6)
+        with pytest.raises(Unprocessable, match="parallel"):
+            c.manager.start(sid, step, None, ControllerSettings(kind=ControllerKind.AUTO))
+        run = _wait_end(c, c.manager.start(sid, step, None, ControllerSettings()))
+        assert run.status == "completed" and run.controller_kind == "2dof-mec"
+        assert "paper" in run.rig["controller_note"]  # type: ignore[index]
+    finally:
+        c.stop()
