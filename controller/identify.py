@@ -136,7 +136,9 @@ def _piezo(q: NDArray[np.float64], u: NDArray[np.float64], period_s: float) -> t
 
 
 _STEPS = 20
-"""A probe must move the force and the position by at least this many reading steps (ADC or noise floor)."""
+"""Without dithering noise, a probe must move the force by at least this many reading (ADC) steps."""
+_STEPS_DITHERED = 4
+"""With noise of at least half a step (or for the position), this many steps."""
 
 
 def _resolution(x: NDArray[np.float64]) -> float:
@@ -180,7 +182,7 @@ def identify(
     t = np.arange(n - 1, dtype=float) * period_s
     dq = (q[1:] - q[:-1]) / period_s
     x = np.column_stack([q[1:] - q[0], dq, np.ones(n - 1), t])
-    theta, cov, _ = _lstsq(x, f[1:])
+    theta, cov, f_resid = _lstsq(x, f[1:])
     ks, ds = float(theta[0]), float(theta[1])
     ks_sd = math.sqrt(max(0.0, float(cov[0, 0])))
     ds_sd = math.sqrt(max(0.0, float(cov[1, 1])))
@@ -197,12 +199,15 @@ def identify(
     reason = ""
     f_res, q_res = _resolution(f), _resolution(q)
     q_span = float(np.ptp(q))
-    if peak < _STEPS * f_res:
-        reason = (f"the probe's force change of {peak * 1e9:.3g} nN is within {_STEPS} steps of the force reading's "
+    # Noise of at least half a reading step dithers the quantisation, and the fit's own uncertainty then
+    # tells; without it a change of a few steps can fit "exactly", so it must span many steps.
+    f_steps = _STEPS_DITHERED if f_resid >= 0.5 * f_res else _STEPS
+    if peak < f_steps * f_res:
+        reason = (f"the probe's force change of {peak * 1e9:.3g} nN is within {f_steps} steps of the force reading's "
                   f"resolution ({f_res * 1e9:.3g} nN)")
-    elif q_span < _STEPS * q_res:
-        reason = (f"the probe's piezo excursion of {q_span * 1e9:.3g} nm is within {_STEPS} steps of the position "
-                  f"reading's resolution ({q_res * 1e9:.3g} nm)")
+    elif q_span < _STEPS_DITHERED * q_res:
+        reason = (f"the probe's piezo excursion of {q_span * 1e9:.3g} nm is within {_STEPS_DITHERED} steps of the "
+                  f"position reading's resolution ({q_res * 1e9:.3g} nm)")
     elif not ks > 0:
         reason = (f"the probe found no positive stiffness (k_s = {ks:.3g} N/m): the fibril is slack at the probe, "
                   "or the force changes are lost in the sensor noise")

@@ -86,3 +86,32 @@ def test_on_the_papers_twin_the_default_is_the_papers_mec_and_auto_is_refused(tm
         assert "paper" in run.rig["controller_note"]  # type: ignore[index]
     finally:
         c.stop()
+
+
+# starlette's TestClient warns that it will move from httpx to another package; the client still works.
+@pytest.mark.filterwarnings("ignore:Using `httpx` with `starlette.testclient` is deprecated")
+def test_a_trusted_identification_is_offered_as_the_samples_nominal(tmp_path: Path) -> None:
+    """Over HTTP in-process: a step under auto, then GET /api/samples/{id}/identified gives the probe's figures."""
+    from fastapi.testclient import TestClient
+
+    from app.api import create_app
+    from hardware.sim.twin import SensorParams
+
+    settings = Settings(data_dir=tmp_path, viser_enabled=False, loop_process=False, watchdog_s=0.25)
+    quiet = TwinParams(fibril_model="realistic", sensors=SensorParams(force_noise_n=0.5e-9, position_noise_m=0.1e-9))
+    console = Console(settings, rig=SimulatedRig(quiet))
+    with TestClient(create_app(settings, console)) as http:
+        sid = http.post("/api/samples", json={"label": "ID-1", "diameter_nm": 200, "length_um": 50}).json()["id"]
+        assert http.get(f"/api/samples/{sid}/identified").status_code == 404
+        r = http.post("/api/runs", json={"sample_id": sid, "protocol": {"kind": "step", "preload_uN": 0.11, "step_uN": 0.19,
+                                                                          "step_at_s": 1.0, "duration_s": 1.3}})
+        assert r.status_code == 201, r.text
+        run = _wait_end(console, r.json()["id"])
+        assert run.status == "completed", run.failure_reason
+        body = http.get(f"/api/samples/{sid}/identified")
+        assert body.status_code == 200, run.results["controller"]["identification"]["reason"]  # type: ignore[index]
+        got = body.json()
+        kf_true = 300e6 * 3.141592653589793 * (100e-9) ** 2 / 50e-6  # E·A/L0 of the twin's default fibril
+        assert got["run_id"] == run.id
+        assert got["fibril_stiffness_N_per_m"] == pytest.approx(kf_true, rel=0.05)
+        assert got["nominal"]["kf_n_per_m"] == pytest.approx(got["fibril_stiffness_N_per_m"])

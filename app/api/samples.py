@@ -13,6 +13,7 @@ from controller import NominalModel
 from controller.stability import sample_nominal
 
 from .. import calibrations
+from ..control_plan import identified_nominal
 from ..errors import NotFound
 from ..storage.models import Run, Sample
 from ..text import single_line
@@ -179,3 +180,41 @@ def sample_nominal_model(
                             [{"loc": ["query", "modulus_MPa"], "type": "value_error",
                               "msg": f"at {modulus_MPa:g} MPa this sample's nominal model leaves the controller's bounds ({why})"}]) from None
     return SampleNominal(**nominal.model_dump(), modulus_MPa=modulus_MPa, kc_source=source)
+
+
+class SampleIdentified(BaseModel):
+    """The latest trusted identification of a sample at its preload (by `auto`'s probe), and the nominal it gives."""
+
+    run_id: int = Field(description="the run whose probe identified it")
+    series_stiffness_N_per_m: float = Field(description="cantilever and fibril in series, k_s [N/m]")
+    series_stiffness_sd_N_per_m: float = Field(description="standard uncertainty of k_s [N/m]")
+    fibril_stiffness_N_per_m: float | None = Field(description="K_f from 1/k_s = 1/K_c + 1/K_f [N/m] (null: not resolved)")
+    fibril_stiffness_sd_N_per_m: float | None = Field(description="standard uncertainty of K_f [N/m]")
+    piezo_bandwidth_Hz: float | None = Field(description="identified −3 dB bandwidth of the piezo in its own loop [Hz]")
+    force_at_probe_uN: float = Field(description="force the probe ran at [µN]")
+    nominal: NominalModel = Field(description="the paper controllers' nominal from it (K_f with the paper's D_f/K_f, M_f/K_f)")
+
+
+@router.get("/{sample_id}/identified", response_model=SampleIdentified, responses=responses(404))
+def sample_identified(sample_id: SampleId, session: SessionDep) -> SampleIdentified:
+    """The newest run of this sample whose identification at the preload was trusted, as a nominal for the paper's controllers."""
+    s = session.get(Sample, sample_id)
+    if s is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, _NOT_FOUND.format(sample_id))
+    runs = session.scalars(select(Run).where(Run.sample_id == sample_id).order_by(Run.id.desc())).all()
+    for run in runs:
+        ident = ((run.results or {}).get("controller") or {}).get("identification") or {}
+        if not ident.get("trusted"):
+            continue
+        kf = ident.get("fibril_stiffness_n_per_m") or ident.get("fibril_stiffness_min_n_per_m")
+        kc = float(ident["kc_n_per_m"])
+        return SampleIdentified(
+            run_id=run.id, series_stiffness_N_per_m=ident["series_stiffness_n_per_m"],
+            series_stiffness_sd_N_per_m=ident["series_stiffness_sd_n_per_m"],
+            fibril_stiffness_N_per_m=ident.get("fibril_stiffness_n_per_m"),
+            fibril_stiffness_sd_N_per_m=ident.get("fibril_stiffness_sd_n_per_m"),
+            piezo_bandwidth_Hz=ident.get("piezo_bandwidth_hz"), force_at_probe_uN=ident["force_at_probe_n"] * 1e6,
+            nominal=identified_nominal(kc, float(kf)) if kf else NominalModel(kc_n_per_m=kc),
+        )
+    raise HTTPException(status.HTTP_404_NOT_FOUND, f"no run of sample {s.label!r} has a trusted identification yet: "
+                        "run a test with the controller auto and a preload hold of at least 0.35 s")
