@@ -245,7 +245,7 @@ def admit(
     kc_true_n_per_m: float,
     period_s: float = 1e-3,
     *,
-    overshoot_limit_pct: float = 10.0,
+    overshoot_limit_pct: float | None = 10.0,
     piezo_bandwidth_hz: float = 150.0,
     piezo_damping: float = 0.7,
     points: int = 7,
@@ -253,11 +253,14 @@ def admit(
 ) -> Admission:
     """Predict the step over fibril stiffness kf_min…kf_max [N/m] with the calibrated K_c; admit or refuse.
 
+    `overshoot_limit_pct=None` refuses only a predicted instability.
     `fibril`: a known dynamic compliance (the paper twin's Kelvin–Voigt fibril) to predict on
     instead of the spring range.
     """
     if not 0 < kf_min_n_per_m <= kf_max_n_per_m:
         raise ValueError("need 0 < kf_min <= kf_max")
+    if overshoot_limit_pct is None:  # stability only
+        overshoot_limit_pct = math.inf
     fibrils: list[Fibril] = ([fibril] if fibril is not None else
                              [float(k) for k in np.geomspace(kf_min_n_per_m, kf_max_n_per_m, points)])
     preds = [predict(settings, fb, kc_true_n_per_m, period_s, piezo_bandwidth_hz=piezo_bandwidth_hz,

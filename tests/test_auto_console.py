@@ -73,17 +73,15 @@ def test_auto_runs_a_step_on_the_realistic_twin_and_stores_its_identification(tm
         c.stop()
 
 
-def test_on_the_papers_twin_the_default_is_the_papers_mec_and_auto_is_refused(tmp_path: Path) -> None:
+def test_on_the_papers_twin_auto_gives_way_to_the_papers_mec(tmp_path: Path) -> None:
     c = _console(tmp_path, SimulatedRig(TwinParams(fibril_model="paper")))
     try:
         assert c.manager is not None
         sid = _sample(c)
         step = StepProtocol(step_at_s=0.3, duration_s=0.6)
-        with pytest.raises(Unprocessable, match="parallel"):
-            c.manager.start(sid, step, None, ControllerSettings(kind=ControllerKind.AUTO))
-        run = _wait_end(c, c.manager.start(sid, step, None, ControllerSettings()))
+        run = _wait_end(c, c.manager.start(sid, step, None, ControllerSettings(kind=ControllerKind.AUTO)))
         assert run.status == "completed" and run.controller_kind == "2dof-mec"
-        assert "paper" in run.rig["controller_note"]  # type: ignore[index]
+        assert "in place of auto" in run.rig["controller_note"]  # type: ignore[index]
     finally:
         c.stop()
 

@@ -57,6 +57,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                         "or what auto's probe identifies (default sample); auto always identifies its own")
     p.add_argument("--noise-nN", type=float, default=None, metavar="N",
                    help=f"force sensor noise std [nN] (default: the twin's, {SensorParams().force_noise_n * 1e9:g})")
+    p.add_argument("--no-noise", action="store_true",
+                   help="realistic twin: no sensor noise and no ADC steps at all (the benchmark's noise-free grid)")
     p.add_argument("--seed", type=int, default=0, metavar="N", help="noise seed (default 0)")
     p.add_argument("--json", action="store_true", help="print one JSON document {\"runs\": [...]} instead of tables")
     p.add_argument("--csv", metavar="FILE", type=Path, help="write every tick of every run to FILE")
@@ -69,7 +71,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 def _experiment(args: argparse.Namespace, model_error: float, kind: ControllerKind = ControllerKind.TWO_DOF_MEC) -> StepExperiment:
     if args.twin == "realistic":
-        twin = fibril_twin(args.diameter_nm * 1e-9, args.length_um * 1e-6, args.modulus_mpa * 1e6, args.kc_n_per_m)
+        twin = fibril_twin(args.diameter_nm * 1e-9, args.length_um * 1e-6, args.modulus_mpa * 1e6, args.kc_n_per_m,
+                           noise=not args.no_noise)
         if args.noise_nN is not None:
             twin = twin.model_copy(update={"sensors": twin.sensors.model_copy(update={"force_noise_n": args.noise_nN * 1e-9})})
         twin = twin.model_copy(update={"seed": args.seed})
@@ -199,6 +202,9 @@ def run(args: argparse.Namespace) -> int:
 
     if args.paper and args.twin != "paper":
         print("fibril simulate: --paper reproduces the paper on its own twin; drop --twin realistic", file=sys.stderr)
+        return 2
+    if args.no_noise and args.twin != "realistic":
+        print("fibril simulate: --no-noise is for the realistic twin; on the paper's twin use --noise-nN 0", file=sys.stderr)
         return 2
     if args.nominal is not None and args.twin != "realistic":
         print("fibril simulate: --nominal chooses the paper controllers' nominal on the realistic twin; add --twin realistic",

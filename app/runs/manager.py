@@ -222,11 +222,10 @@ class RunManager:
                 rig_info = self.rig.describe()
                 kc, rig_info["calibration_in_use"] = calibrations.snapshot(s, self.rig_name, rig_info)
                 paper_note = None
-                if (controller.kind is ControllerKind.AUTO and "kind" not in controller.model_fields_set
-                        and _paper_twin_fibril(rig_info) is not None):
+                if controller.kind is ControllerKind.AUTO and _paper_twin_fibril(rig_info) is not None:
                     # auto does not hold the paper twin's parallel-damper fibril; that twin reproduces the paper.
                     controller = controller.model_copy(update={"kind": ControllerKind.TWO_DOF_MEC})
-                    paper_note = ("the paper's twin runs the paper's 2dof-mec by default (auto assumes a fibril no "
+                    paper_note = ("the paper's twin runs the paper's 2dof-mec in place of auto (auto assumes a fibril no "
                                   "stiffer than its elastic spring at any frequency; this one has a damper in parallel)")
                 controller = plan_controller(controller, sample.diameter_m, sample.length_m, kc, program,
                                              self.safety.modulus_range_pa[1])
