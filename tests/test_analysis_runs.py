@@ -83,8 +83,8 @@ def test_analyze_waits_for_the_end_of_a_run(realistic: ServerProcess) -> None:
         assert c.post("/api/runs/9999/analyze").status_code == 404
 
 
-def test_a_controller_known_to_go_unstable_on_the_sample_is_refused(server: ServerProcess) -> None:
-    with server.client() as c:
+def test_a_controller_known_to_go_unstable_on_the_sample_is_refused(realistic: ServerProcess) -> None:
+    with realistic.client() as c:
         sid = _sample(c, "U-1", "mouse", 200)
         step = {"kind": "step", "duration_s": 1.0, "step_at_s": 0.5}
         # The MEC goes unstable once the fibril is a few times stiffer than its nominal (science notes §6):

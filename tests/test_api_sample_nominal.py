@@ -58,7 +58,7 @@ def test_nominal_model_from_diameter_length_and_modulus(console: ServerProcess) 
         assert run.status_code == 201, run.text
         done = wait_status(c, run.json()["id"], {"completed", "aborted", "failed"})
         assert done["status"] == "completed"
-        assert done["controller"] == {"kind": "2dof-mec", "gains": done["controller"]["gains"], "nominal": model}
+        assert done["controller"]["kind"] == "2dof-mec" and done["controller"]["nominal"] == model
 
         # With a calibration record selected for the rig, K_c is the record's.
         record = {"rig_name": "twin", "calibrated_on": "2026-11-02", "kc_n_per_m": 4.2, "kc_uncertainty_n_per_m": 0.2,

@@ -86,8 +86,6 @@ def test_on_the_papers_twin_auto_gives_way_to_the_papers_mec(tmp_path: Path) -> 
         c.stop()
 
 
-# starlette's TestClient warns that it will move from httpx to another package; the client still works.
-@pytest.mark.filterwarnings("ignore:Using `httpx` with `starlette.testclient` is deprecated")
 def test_a_trusted_identification_is_offered_as_the_samples_nominal(tmp_path: Path) -> None:
     """Over HTTP in-process: a step under auto, then GET /api/samples/{id}/identified gives the probe's figures."""
     from fastapi.testclient import TestClient

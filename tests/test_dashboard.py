@@ -201,7 +201,8 @@ def test_register_sample_run_a_step_and_find_it(tabs: Any, api: httpx.Client) ->
     page.wait_for_selector(f'#run-data-status[data-n="{run["stored_ticks"]}"]')
     assert page.get_attribute("#run-chart-force", "data-points") == str(run["stored_ticks"])
     assert page.get_attribute("#run-chart-force-strain", "data-points") == str(run["stored_ticks"])
-    assert "Step" in page.text_content("h2") and "auto (robust)" in page.text_content("h2")
+    # The suite's servers run the paper's twin, where the paper's MEC runs in place of auto.
+    assert "Step" in page.text_content("h2") and "2-DOF + MEC" in page.text_content("h2")
     metrics = page.text_content("#run-metrics")
     assert "lateness p99" in metrics and "max force" in metrics
     with page.expect_download() as dl:

@@ -100,7 +100,7 @@ def test_noise_sets_the_band_and_the_smoothed_bands_never_settle(capsys: pytest.
 def test_paper_json_has_both_cases(capsys: pytest.CaptureFixture[str]) -> None:
     doc = _json(capsys, "--paper", *SHORT)
     assert [(r["controller"], r["model_error"]) for r in doc["runs"]] == [
-        (k.value, me) for me in (0.0, 0.2) for k in ControllerKind
+        (k.value, me) for me in (0.0, 0.2) for k in ControllerKind if k.is_paper
     ]
 
 

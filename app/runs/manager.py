@@ -10,7 +10,6 @@ into run states, and computes each run's results when it ends.
 from __future__ import annotations
 
 import gc
-import math
 import logging
 import threading
 import time
@@ -22,41 +21,25 @@ from numpy.typing import NDArray
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
-from controller import ControllerDesignError, ControllerKind, ControllerSettings, Program, TwoDofController, build_controller
-from controller.robust import AutoController
+from controller import ControllerSettings, Program
 from controller.safety import LimitMonitor, RuptureDetector, SafetyLimits
-from controller.prediction import admit
-from controller.stability import Compliance, fibril_stiffness_n_per_m, kelvin_voigt_compliance
 
-from .. import calibrations
 from ..closed_loop import LoopPlan, StrainReference
-from ..control_plan import MODULUS_RANGE_PA, plan_controller, probe_note
-from ..errors import Conflict, NotFound, Unprocessable
-from ..protocols import AnyProtocol, ProtocolError, check_for_rig, protocol_adapter
+from ..errors import Conflict, NotFound
+from ..protocols import AnyProtocol
 from ..rt.loop import AbortRun, EStop, LoopEvent, Rearm, RigState, StartRun
 from ..rt.process import Loop, RigInfo
 from ..storage import chunks
-from ..storage.models import Run, RunChunk, RunEvent, Sample, SavedProtocol, utcnow
+from ..storage.models import Run, RunChunk, RunEvent, utcnow
 from ..ticks import COLUMNS, NCOL, Ring
 from .analysis import analyze_run
+from .planner import RunPlanner, SafetyDefaults, controller_for_rig, sample_snapshot
+
+__all__ = ["RunManager", "SafetyDefaults", "controller_for_rig", "read_rows", "sample_snapshot"]
 from .results import run_results, timing_figures
 from .state import RunStatus, check_transition
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class SafetyDefaults:
-    """Console-wide safety settings (SI) that every run gets unless its protocol tightens them."""
-
-    strain_max: float = 0.6
-    slew_max_m_per_s: float = 2e-3
-    retract_m_per_s: float = 2e-6
-    stuck_ticks: int = 500
-    modulus_range_pa: tuple[float, float] = MODULUS_RANGE_PA
-    """Young's modulus a fibril may show during a test (toe of a soft fibril to a dry one), for admission and auto's prior."""
-    overshoot_limit_pct: float | None = 10.0
-    """largest predicted raw overshoot of a step a run is admitted with [% of the step] (None: stability only)."""
 
 
 @dataclass
@@ -71,23 +54,6 @@ class _Active:
     period_s: float
     ring_start: int | None = None
     written: int = 0
-
-
-def sample_snapshot(s: Sample) -> dict[str, Any]:
-    """What a run keeps of its sample (SI)."""
-    return {
-        "id": s.id, "label": s.label, "species": s.species, "tissue": s.tissue, "donor_age": s.donor_age,
-        "diameter_m": s.diameter_m, "length_m": s.length_m, "notes": s.notes,
-    }
-
-
-def controller_for_rig(controller: ControllerSettings, rig: RigInfo, loc: tuple[str | int, ...]) -> TwoDofController | AutoController:
-    """The controller built for this rig's period and travel; 422 at `loc` + nominal if its filters cannot run."""
-    try:
-        return build_controller(controller, rig.period_s, rig.limits.x_min_m, rig.limits.x_max_m)
-    except ControllerDesignError as exc:
-        raise Unprocessable(loc + ("nominal",), f"refused: {exc}. Choose another nominal model (K_c, K_f, D_f, M_f), "
-                            "or a controller that does not run this filter (2dof runs no estimator, fb neither)") from exc
 
 
 class RunManager:
@@ -108,6 +74,8 @@ class RunManager:
         self.process_priority: dict[str, Any] = {"requested": False, "granted": False, "detail": "not requested"}
         """How the console's other threads are scheduled (set by the console)."""
         self.safety = safety or SafetyDefaults()
+        self.planner = RunPlanner(rig, self.safety, rig_name)
+        """Validates every run request (manual or queued) into a plan."""
         self.sessions = sessions
         self.rig = rig
         self.loop = loop
@@ -202,45 +170,19 @@ class RunManager:
             if self.loop.state is not RigState.IDLE:
                 raise Conflict(f"the rig is {self.loop.state.value}; re-arm it before starting a run")
             with self.sessions() as s:
-                sample = s.get(Sample, sample_id)
-                if sample is None:
-                    raise NotFound(f"sample {sample_id} does not exist")
-                if not sample.length_m:
-                    raise Unprocessable(("body", "sample_id"),
-                                        f"sample {sample.label!r} has no measured length; set length_um before running a test")
-                if protocol is None:
-                    if protocol_id is None:
-                        raise Unprocessable(("body", "protocol"), "give a protocol or a protocol_id")
-                    saved = s.get(SavedProtocol, protocol_id)
-                    if saved is None:
-                        raise NotFound(f"protocol {protocol_id} does not exist")
-                    protocol = protocol_adapter.validate_python(saved.document)
-                try:
-                    program = check_for_rig(protocol, self.rig.limits.force_max_n, self.rig.period_s, ("body", "protocol"))
-                except ProtocolError as exc:
-                    raise Unprocessable(exc.loc, exc.message) from exc
-                rig_info = self.rig.describe()
-                kc, rig_info["calibration_in_use"] = calibrations.snapshot(s, self.rig_name, rig_info)
-                paper_note = None
-                if controller.kind is ControllerKind.AUTO and _paper_twin_fibril(rig_info) is not None:
-                    # auto does not hold the paper twin's parallel-damper fibril; that twin reproduces the paper.
-                    controller = controller.model_copy(update={"kind": ControllerKind.TWO_DOF_MEC})
-                    paper_note = ("the paper's twin runs the paper's 2dof-mec in place of auto (auto assumes a fibril no "
-                                  "stiffer than its elastic spring at any frequency; this one has a damper in parallel)")
-                controller = plan_controller(controller, sample.diameter_m, sample.length_m, kc, program,
-                                             self.safety.modulus_range_pa[1])
-                ctrl = controller_for_rig(controller, self.rig, ("body", "controller"))
-                admission = self._check_controller(sample, controller, kc)
+                planned = self.planner.plan(s, sample_id, protocol, protocol_id, controller)
+                sample, protocol, program = planned.sample, planned.protocol, planned.program
+                controller, ctrl, kc = planned.controller, planned.built, planned.kc_n_per_m
                 mount = getattr(self.rig, "mount", None)
                 if mount is not None and sample.diameter_m and sample.length_m:
                     mount(sample.diameter_m, sample.length_m)  # the twin: this sample's fibril
-                    rig_info = self.rig.describe()
-                    rig_info["calibration_in_use"] = calibrations.snapshot(s, self.rig_name, rig_info)[1]
-                if admission is not None:
-                    rig_info["admission"] = admission
-                note = paper_note or probe_note(controller, program)
-                if note:
-                    rig_info["controller_note"] = note
+                rig_info = self.rig.describe()
+                rig_info["calibration_in_use"] = planned.calibration
+                if planned.admission is not None:
+                    rig_info["admission"] = planned.admission
+                if planned.note:
+                    rig_info["controller_note"] = planned.note
+                assert sample.length_m  # the planner refuses a sample without one
                 plan = LoopPlan(ctrl, program, StrainReference(sample.length_m, kc),
                                 monitor=LimitMonitor(self._limits(protocol), self.rig.period_s),
                                 rupture=RuptureDetector())
@@ -259,45 +201,6 @@ class RunManager:
                                    program, self.rig.period_s)
             self.loop.submit(StartRun(run_id, plan, protocol.on_limit, self.safety.retract_m_per_s))
         return run_id
-
-    def _check_controller(self, sample: Sample, controller: ControllerSettings, kc_n_per_m: float) -> dict[str, Any] | None:
-        """Refuse a controller predicted unstable, or to overshoot past the limit, on this fibril (E range, calibrated K_c).
-
-        On the paper's twin the prediction is made on the twin's own Kelvin–Voigt fibril, for stability
-        only: that twin reproduces the paper (its controllers' 13–14 % feed-forward spike included), it
-        is no fibril to protect. Returns the admission's summary (stored with the run), None for a
-        sample without a geometry on any other rig.
-        """
-        paper = _paper_twin_fibril(self.rig.describe())
-        if paper is None and not (sample.diameter_m and sample.length_m):
-            return None
-        e_lo, e_hi = self.safety.modulus_range_pa
-        limit = math.inf if paper is not None or self.safety.overshoot_limit_pct is None else self.safety.overshoot_limit_pct
-        try:
-            if paper is not None:
-                kf = float(paper[1][-1])
-                report = admit(controller, kf, kf, kc_n_per_m, self.rig.period_s, overshoot_limit_pct=limit, fibril=paper)
-            else:
-                assert sample.diameter_m and sample.length_m
-                k_lo = fibril_stiffness_n_per_m(sample.diameter_m, sample.length_m, e_lo)
-                k_hi = fibril_stiffness_n_per_m(sample.diameter_m, sample.length_m, e_hi)
-                report = admit(controller, k_lo, k_hi, kc_n_per_m, self.rig.period_s, overshoot_limit_pct=limit)
-        except ValueError as exc:  # numpy's LinAlgError included: the linearised loop has no finite matrix
-            raise Unprocessable(("body", "controller"), f"refused: the stability check cannot evaluate this controller "
-                                f"for this fibril ({exc}); choose a nominal model closer to the fibril") from exc
-        if not report.admitted and paper is not None and controller.kind is ControllerKind.AUTO:
-            raise Unprocessable(("body", "controller"), f"refused: {report.message}. auto assumes a fibril no stiffer than "
-                                "its elastic spring at any frequency, as real fibrils are (their viscous parts lie in "
-                                "series); the paper's twin has a damper in parallel (D_f ω ≈ K_c at 30 Hz). Use one of "
-                                "the paper's controllers (2dof-mec) on the paper's twin")
-        if not report.admitted:
-            where = ("on the paper's twin" if paper is not None else
-                     f"(E = {e_lo / 1e6:.0f}–{e_hi / 1e6:.0f} MPa over this sample's geometry)")
-            raise Unprocessable(("body", "controller"), f"refused: {report.message} {where}. Choose the controller auto, "
-                                "or a nominal model closer to this fibril")
-        return {"message": report.message, "worst_overshoot_pct": report.worst_overshoot_pct,
-                "overshoot_limit_pct": None if math.isinf(limit) else limit,
-                "modulus_range_pa": None if paper is not None else [e_lo, e_hi]}
 
     def _limits(self, protocol: AnyProtocol) -> SafetyLimits:
         lim = self.rig.limits
@@ -475,16 +378,6 @@ class RunManager:
                 kind, seq, msg, data = event
                 s.add(RunEvent(run_id=run_id, seq=seq, kind=kind, message=msg, data=data or None))
             s.commit()
-
-
-def _paper_twin_fibril(info: dict[str, Any]) -> Compliance | None:
-    """The paper twin's own true fibril C(s) = 1/(M s² + D s + K) from its description; None on any other rig."""
-    twin = info.get("twin")
-    if not isinstance(twin, dict) or twin.get("fibril_model") != "paper":
-        return None
-    fib = twin.get("fibril") or {}
-    g = 1.0 + float(twin.get("model_error", 0.0))
-    return kelvin_voigt_compliance(float(fib["kf_n_per_m"]) * g, float(fib["df_ns_per_m"]) * g, float(fib["mf_kg"]) * g)
 
 
 def _guarded(what: str, fn: Callable[..., dict[str, Any]], *args: Any) -> dict[str, Any]:

@@ -22,11 +22,11 @@ from sqlalchemy.orm import Session, sessionmaker
 from controller import ControllerSettings
 
 from ..errors import Conflict, NotFound, Unprocessable
-from ..protocols import ProtocolError, check_for_rig, protocol_adapter
+from ..protocols import protocol_adapter
 from ..rt.loop import Retract, RigState
 from ..sequences import QueueCreate
-from ..storage.models import QueueItem, Run, RunQueue, Sample, SavedProtocol, utcnow
-from .manager import RunManager, controller_for_rig
+from ..storage.models import QueueItem, Run, RunQueue, utcnow
+from .manager import RunManager
 from .state import RunStatus
 
 log = logging.getLogger(__name__)
@@ -93,29 +93,15 @@ class QueueRunner:
 
     # -- requests from the API -------------------------------------------------------------
     def create(self, body: QueueCreate) -> int:
-        """Validate every item (sample, length, protocol against the rig) and store the queue."""
-        rig = self.manager.rig
+        """Validate every item as a manual run is validated (`RunPlanner.plan`) and store the queue."""
         with self.sessions() as s:
             items = []
             for i, it in enumerate(body.items):
                 loc: tuple[str | int, ...] = ("body", "items", i)
-                sample = s.get(Sample, it.sample_id)
-                if sample is None:
-                    raise NotFound(f"items[{i}]: sample {it.sample_id} does not exist")
-                if not sample.length_m:
-                    raise Unprocessable(loc + ("sample_id",), f"sample {sample.label!r} has no measured length; set length_um first")
-                protocol = it.protocol
-                if protocol is None:
-                    saved = s.get(SavedProtocol, it.protocol_id) if it.protocol_id else None
-                    if saved is None:
-                        raise Unprocessable(loc + ("protocol_id",), "give a protocol or the id of a saved protocol")
-                    protocol = protocol_adapter.validate_python(saved.document)
-                try:
-                    check_for_rig(protocol, rig.limits.force_max_n, rig.period_s, loc + ("protocol",))
-                except ProtocolError as exc:
-                    raise Unprocessable(exc.loc, exc.message) from exc
-                controller_for_rig(it.controller, rig, loc + ("controller",))
-                items.append(QueueItem(position=i, sample_id=sample.id, protocol=protocol.model_dump(mode="json"),
+                # The manager's own planner: an item is refused here for whatever would refuse it at its start.
+                planned = self.manager.planner.plan(s, it.sample_id, it.protocol, it.protocol_id, it.controller, loc)
+                items.append(QueueItem(position=i, sample_id=planned.sample.id,
+                                       protocol=planned.protocol.model_dump(mode="json"),
                                        controller=it.controller.model_dump(mode="json"), status="pending"))
             q = RunQueue(name=body.name, status=QueueStatus.PENDING.value, rest_s=body.rest_s,
                          stop_on_failure=body.stop_on_failure, items=items)

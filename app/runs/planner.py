@@ -1,0 +1,172 @@
+"""The one place a run request becomes a validated plan: manual runs, queue items, sequence files and the client.
+
+`RunPlanner.plan` checks the sample (it exists, has a measured length), resolves the protocol (given
+or saved) and checks it against the rig, takes the calibrated K_c, plans the controller (`auto`'s
+prior and probe; the paper's MEC in place of `auto` on the paper's twin), builds it for the rig's
+period and travel, and runs admission (`controller.prediction.admit`). A queue validates each of
+its items here when it is created, and the manager again when the item starts, so the two can
+refuse nothing differently. Errors are domain errors with the field's location under `loc`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from sqlalchemy.orm import Session
+
+from controller import ControllerDesignError, ControllerKind, ControllerSettings, Program, TwoDofController, build_controller
+from controller.prediction import admit
+from controller.robust import AutoController
+from controller.stability import Compliance, fibril_stiffness_n_per_m, kelvin_voigt_compliance
+
+from .. import calibrations
+from ..control_plan import MODULUS_RANGE_PA, plan_controller, probe_note
+from ..errors import NotFound, Unprocessable
+from ..protocols import AnyProtocol, ProtocolError, check_for_rig, protocol_adapter
+from ..rt.process import RigInfo
+from ..storage.models import Sample, SavedProtocol
+
+Loc = tuple[str | int, ...]
+
+
+@dataclass(frozen=True)
+class SafetyDefaults:
+    """Console-wide safety settings (SI) that every run gets unless its protocol tightens them."""
+
+    strain_max: float = 0.6
+    slew_max_m_per_s: float = 2e-3
+    retract_m_per_s: float = 2e-6
+    stuck_ticks: int = 500
+    modulus_range_pa: tuple[float, float] = MODULUS_RANGE_PA
+    """Young's modulus a fibril may show during a test (toe of a soft fibril to a dry one), for admission and auto's prior."""
+    overshoot_limit_pct: float | None = 10.0
+    """largest predicted raw overshoot of a step a run is admitted with [% of the step] (None: stability only)."""
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """A run request that passed every check: what the manager needs to store the run and start the loop."""
+
+    sample: Sample
+    protocol: AnyProtocol
+    program: Program
+    controller: ControllerSettings
+    """the planned settings (auto's prior and probe placed), as stored with the run."""
+    built: TwoDofController | AutoController
+    kc_n_per_m: float
+    calibration: dict[str, Any]
+    admission: dict[str, Any] | None
+    note: str | None
+    """what the operator should know about the controller (a probe that cannot run, auto given way on the paper twin)."""
+
+
+def sample_snapshot(s: Sample) -> dict[str, Any]:
+    """What a run keeps of its sample (SI)."""
+    return {
+        "id": s.id, "label": s.label, "species": s.species, "tissue": s.tissue, "donor_age": s.donor_age,
+        "diameter_m": s.diameter_m, "length_m": s.length_m, "notes": s.notes,
+    }
+
+
+def controller_for_rig(controller: ControllerSettings, rig: RigInfo, loc: Loc) -> TwoDofController | AutoController:
+    """The controller built for this rig's period and travel; 422 at `loc` + nominal if its filters cannot run."""
+    try:
+        return build_controller(controller, rig.period_s, rig.limits.x_min_m, rig.limits.x_max_m)
+    except ControllerDesignError as exc:
+        raise Unprocessable(loc + ("nominal",), f"refused: {exc}. Choose another nominal model (K_c, K_f, D_f, M_f), "
+                            "or a controller that does not run this filter (2dof runs no estimator, fb neither)") from exc
+
+
+def paper_twin_fibril(info: dict[str, Any]) -> Compliance | None:
+    """The paper twin's own true fibril C(s) = 1/(M s² + D s + K) from its description; None on any other rig."""
+    twin = info.get("twin")
+    if not isinstance(twin, dict) or twin.get("fibril_model") != "paper":
+        return None
+    fib = twin.get("fibril") or {}
+    g = 1.0 + float(twin.get("model_error", 0.0))
+    return kelvin_voigt_compliance(float(fib["kf_n_per_m"]) * g, float(fib["df_ns_per_m"]) * g, float(fib["mf_kg"]) * g)
+
+
+_PAPER_NOTE = ("the paper's twin runs the paper's 2dof-mec in place of auto (auto assumes a fibril no stiffer than its "
+               "elastic spring at any frequency; this one has a damper in parallel)")
+
+
+class RunPlanner:
+    """Turns run requests into `RunPlan`s for one rig, under the console's safety defaults."""
+
+    def __init__(self, rig: RigInfo, safety: SafetyDefaults, rig_name: str) -> None:
+        self.rig = rig
+        self.safety = safety
+        self.rig_name = rig_name
+
+    def plan(self, s: Session, sample_id: int, protocol: AnyProtocol | None, protocol_id: int | None,
+             controller: ControllerSettings, loc: Loc = ("body",)) -> RunPlan:
+        """Validate a request in session `s`; NotFound or Unprocessable (located under `loc`) if it cannot run."""
+        where = "" if loc == ("body",) else f"{'.'.join(str(p) for p in loc[1:])}: "
+        sample = s.get(Sample, sample_id)
+        if sample is None:
+            raise NotFound(f"{where}sample {sample_id} does not exist")
+        if not sample.length_m:
+            raise Unprocessable(loc + ("sample_id",),
+                                f"sample {sample.label!r} has no measured length; set length_um before running a test")
+        if protocol is None:
+            if protocol_id is None:
+                raise Unprocessable(loc + ("protocol",), "give a protocol or a protocol_id")
+            saved = s.get(SavedProtocol, protocol_id)
+            if saved is None:
+                raise NotFound(f"{where}protocol {protocol_id} does not exist")
+            protocol = protocol_adapter.validate_python(saved.document)
+        try:
+            program = check_for_rig(protocol, self.rig.limits.force_max_n, self.rig.period_s, loc + ("protocol",))
+        except ProtocolError as exc:
+            raise Unprocessable(exc.loc, exc.message) from exc
+        info = self.rig.describe()
+        kc, calibration = calibrations.snapshot(s, self.rig_name, info)
+        note = None
+        paper = paper_twin_fibril(info)
+        if controller.kind is ControllerKind.AUTO and paper is not None:
+            # auto does not hold the paper twin's parallel-damper fibril; that twin reproduces the paper.
+            controller = controller.model_copy(update={"kind": ControllerKind.TWO_DOF_MEC})
+            note = _PAPER_NOTE
+        controller = plan_controller(controller, sample.diameter_m, sample.length_m, kc, program,
+                                     self.safety.modulus_range_pa[1])
+        built = controller_for_rig(controller, self.rig, loc + ("controller",))
+        admission = self._admit(sample, controller, kc, paper, loc + ("controller",))
+        return RunPlan(sample, protocol, program, controller, built, kc, calibration, admission,
+                       note or probe_note(controller, program))
+
+    def _admit(self, sample: Sample, controller: ControllerSettings, kc_n_per_m: float, paper: Compliance | None,
+               loc: Loc) -> dict[str, Any] | None:
+        """Refuse a controller predicted unstable, or to overshoot past the limit, on this fibril (E range, calibrated K_c).
+
+        On the paper's twin the prediction is made on the twin's own Kelvin–Voigt fibril, for stability
+        only: that twin reproduces the paper (its controllers' 13–14 % feed-forward spike included), it
+        is no fibril to protect. Returns the admission's summary (stored with the run), None for a
+        sample without a geometry on any other rig.
+        """
+        if paper is None and not (sample.diameter_m and sample.length_m):
+            return None
+        e_lo, e_hi = self.safety.modulus_range_pa
+        limit = math.inf if paper is not None or self.safety.overshoot_limit_pct is None else self.safety.overshoot_limit_pct
+        try:
+            if paper is not None:
+                kf = float(paper[1][-1])
+                report = admit(controller, kf, kf, kc_n_per_m, self.rig.period_s, overshoot_limit_pct=limit, fibril=paper)
+            else:
+                assert sample.diameter_m and sample.length_m
+                k_lo = fibril_stiffness_n_per_m(sample.diameter_m, sample.length_m, e_lo)
+                k_hi = fibril_stiffness_n_per_m(sample.diameter_m, sample.length_m, e_hi)
+                report = admit(controller, k_lo, k_hi, kc_n_per_m, self.rig.period_s, overshoot_limit_pct=limit)
+        except ValueError as exc:  # numpy's LinAlgError included: the linearised loop has no finite matrix
+            raise Unprocessable(loc, f"refused: the stability check cannot evaluate this controller for this fibril "
+                                f"({exc}); choose a nominal model closer to the fibril") from exc
+        if not report.admitted:
+            where = ("on the paper's twin" if paper is not None else
+                     f"(E = {e_lo / 1e6:.0f}–{e_hi / 1e6:.0f} MPa over this sample's geometry)")
+            raise Unprocessable(loc, f"refused: {report.message} {where}. Choose the controller auto, or a nominal "
+                                "model closer to this fibril")
+        return {"message": report.message, "worst_overshoot_pct": report.worst_overshoot_pct,
+                "overshoot_limit_pct": None if math.isinf(limit) else limit,
+                "modulus_range_pa": None if paper is not None else [e_lo, e_hi]}
