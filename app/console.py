@@ -23,7 +23,7 @@ from .runs.queue import QueueRunner
 from .settings import Settings
 from .storage.db import make_engine, make_session_factory, upgrade
 from .ticks import Ring
-from .view3d import RigView, start_view
+from .view3d import RigView
 
 log = logging.getLogger(__name__)
 
@@ -139,7 +139,18 @@ class Console:
         self.manager.start_recorder()
         self.queue.start()
         if st.viser_enabled:
-            self.view = start_view(self)
+            self.view = self.start_view()
+
+    def start_view(self) -> RigView:
+        """Start the 3D view of the rig (settings.viser_host:viser_port) on the ring."""
+        kc = float(self.rig.describe().get("kc_n_per_m", 5.0))
+
+        def length_m() -> float | None:
+            return self.manager.active_length_m if self.manager is not None else None
+
+        view = RigView(self.ring, self.settings.viser_host, self.settings.viser_port, kc_n_per_m=kc, length_m=length_m)
+        view.start()
+        return view
 
     def stop(self) -> None:
         """End any run cleanly, stop the threads, hold and close the rig."""

@@ -29,8 +29,6 @@ from .ticks import COL, Ring
 if TYPE_CHECKING:
     import viser
 
-    from .console import Console
-
 log = logging.getLogger(__name__)
 
 MAX_RATE_HZ = 30.0
@@ -240,16 +238,3 @@ class RigView:
                 self.update_once()
             except Exception:  # noqa: BLE001 — a drawing fault must not end the view thread
                 log.exception("3D view update failed")
-
-
-def start_view(console: Console) -> RigView:
-    """Start the 3D view of a console's rig (settings.viser_host:viser_port) on its ring."""
-    s = console.settings
-    kc = float(console.rig.describe().get("kc_n_per_m", 5.0))
-
-    def length_m() -> float | None:
-        return console.manager.active_length_m if console.manager is not None else None
-
-    view = RigView(console.ring, s.viser_host, s.viser_port, kc_n_per_m=kc, length_m=length_m)
-    view.start()
-    return view

@@ -39,7 +39,7 @@ from app.runs.manager import read_rows  # noqa: E402
 from app.settings import Settings  # noqa: E402
 from app.storage.models import Run, Sample  # noqa: E402
 from app.ticks import COL  # noqa: E402
-from app.view3d import start_view  # noqa: E402
+
 from controller import ControllerSettings  # noqa: E402
 
 
@@ -136,7 +136,7 @@ def main() -> int:
                 for cond in order:
                     client = None
                     if cond == "with view":
-                        console.view = start_view(console)
+                        console.view = console.start_view()
                         if not args.no_client:
                             client = subprocess.Popen([sys.executable, __file__, "--viser-client", console.view.url],
                                                       stdout=subprocess.PIPE, text=True)
