@@ -23,7 +23,7 @@ _ROW_BYTES = 8 * NCOL
 
 @dataclass(frozen=True)
 class StrainReference:
-    """Zero of strain: eps = (x_p − f/K_c − x_p0 + f0/K_c) / L0 (DESIGN.md)."""
+    """Zero of strain: eps = (x_p − f/K_c − x_p0 + f0/K_c) / L0 (docs/api.md, Strain)."""
 
     length_m: float
     kc_n_per_m: float

@@ -61,7 +61,7 @@ class Settings(BaseSettings):
                                                  "the console's other threads); false keeps it a thread of the console")
     realtime_priority: bool = Field(True, description="ask for SCHED_FIFO for the loop thread")
     loop_priority: int = Field(80, ge=2, le=98, description="SCHED_FIFO priority of the loop thread (above "
-                                                        "console_priority); see README \"Loop lateness under load\"")
+                                                        "console_priority); see docs/realtime-loop.md")
     loop_cpu: int | Literal["auto", "none"] = Field(
         "auto", description="CPU of the loop's process, the console's other threads keeping to the others: a CPU number, "
                             "'auto' (the last CPU the console may use, when it may use two or more) or 'none'")

@@ -23,7 +23,7 @@ d = 200 nm, L0 = 50 µm, E_lin = 300 MPa):
   the sample's nominal the MEC would be unstable over the whole toe-to-linear range. The law
   therefore builds the estimator as the exact discrete inverse of the feed-forward (eq. 9 is the
   analytic inverse of eq. 5–7), and that inner loop vanishes: stable from toe to linear with the
-  sample's nominal, and the limit the science notes (§6) expect appears, the true plant several
+  sample's nominal, and the MEC's expected limit appears, the true plant several
   times stiffer than the nominal (2.4× for a nominal at the toe stiffness).
   `LoopModel(separate_zoh_estimator=True)` models the separate discretisation, for comparison.
 """

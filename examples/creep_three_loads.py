@@ -79,8 +79,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def compliance(data: RunData, protocol: CreepProtocol, diameter_m: float) -> tuple[np.ndarray, np.ndarray, float]:
     """J(t) over the hold [1/Pa], time from the middle of the loading ramp [s], and the stress σ0 [Pa]."""
-    # The hold starts after the preload and the ramp; the science notes say to count creep time
-    # from the middle of the ramp (times shorter than ~10 ramp times are still ramp-affected).
+    # The hold starts after the preload and the ramp; creep time counts from the middle of the ramp
+    # (Zapas–Phillips, docs/analysis.md; times shorter than ~10 ramp times are still ramp-affected).
     hold_start = protocol.preload_s + protocol.ramp_s
     hold = (data.t_s >= hold_start) & (data.t_s < hold_start + protocol.hold_s)
     # Stress from the force the rig really held, not the setpoint: σ0 = mean(F) / A, A = π d²/4.

@@ -125,7 +125,7 @@ def test_dma_on_the_twin_recovers_the_linear_viscoelastic_moduli_without_noise()
     fib = RealisticFibrilParams().linear_viscoelastic()
     res = _sweep(fib, NO_NOISE, [8, 13, 23, 43])
     _assert_recovers(res, fib, e1_rel=0.01, e2_rel=0.05)
-    # The sweep spans tan δ from 0.031 at 1 Hz down to 0.009 at 10 Hz (science notes §1 table).
+    # The sweep spans tan δ from 0.031 at 1 Hz down to 0.009 at 10 Hz (docs/simulation.md, the realistic twin).
     assert res.points[0].tan_delta == pytest.approx(0.031, abs=0.002)
     assert res.points[-1].tan_delta == pytest.approx(0.009, abs=0.001)
 

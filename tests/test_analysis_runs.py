@@ -87,7 +87,7 @@ def test_a_controller_known_to_go_unstable_on_the_sample_is_refused(realistic: S
     with realistic.client() as c:
         sid = _sample(c, "U-1", "mouse", 200)
         step = {"kind": "step", "duration_s": 1.0, "step_at_s": 0.5}
-        # The MEC goes unstable once the fibril is a few times stiffer than its nominal (science notes §6):
+        # The MEC goes unstable once the fibril is a few times stiffer than its nominal (controller/stability.py):
         # a 0.002 N/m nominal against 0.019–0.57 N/m for this fibril. (Its filters on their own are
         # stable, |z| ≤ 0.89: it is the loop around this fibril that is not.)
         soft = {"kind": "2dof-mec", "nominal": {"kf_n_per_m": 0.002, "df_ns_per_m": 0.005, "mf_kg": 1e-5}}

@@ -36,7 +36,7 @@ def test_nominal_model_from_diameter_length_and_modulus(console: ServerProcess) 
         r = c.get(f"/api/samples/{sid}/nominal")
         assert r.status_code == 200, r.text
         n = r.json()
-        # K_f = E·A/L0 with A = πd²/4 at the default E = 300 MPa: 0.1885 N/m (science notes §1: 0.19 N/m linear).
+        # K_f = E·A/L0 with A = πd²/4 at the default E = 300 MPa: 0.1885 N/m (the realistic twin's default fibril: 0.19 N/m linear).
         kf = 300e6 * math.pi * (200e-9) ** 2 / 4 / 50e-6
         assert n["kf_n_per_m"] == pytest.approx(kf, rel=1e-12)
         assert n["kf_n_per_m"] == pytest.approx(0.19, abs=0.005)

@@ -22,7 +22,7 @@ S0 = 10e-6
 
 
 def test_defaults_match_the_science_notes() -> None:
-    # Science notes §1, "Default parameters": B = 76.8, A_t = 0.39 MPa, σ* = 3.5 MPa.
+    # The realistic fibril's defaults (docs/simulation.md): B = 76.8, A_t = 0.39 MPa, σ* = 3.5 MPa.
     p = RealisticFibrilParams()
     assert p.diameter_m == 200e-9 and p.length_m == 50e-6 and p.modulus_lin_pa == 300e6
     assert p.toe_exponent == pytest.approx(76.8, rel=1e-3)

@@ -1,6 +1,6 @@
 """Creep analysis of a force-hold run: creep compliance J(t), model fits, creep rate, recovery.
 
-Definitions (science notes §3):
+Definitions (docs/analysis.md, Creep):
 
 - zero reference: mean force F_ref and elongation X_ref over the last half (at most 1 s) of the
   preload; strain ε(t) = (X(t) − X_ref)/L0 with X = x_p − F/K_c;

@@ -9,7 +9,7 @@ three-parameter sine fit, extended), with
 
 for the force F and for the fibril elongation X = x_p − F/K_c (τ from the segment start). The
 drift is fitted jointly, not removed first: over a finite window t is not orthogonal to sin ωt,
-and the mean-load creep would otherwise leak into the loss modulus (science notes §2). With the
+and the mean-load creep would otherwise leak into the loss modulus (docs/analysis.md, DMA). With the
 phasors F̂ = a₁ + i b₁ and X̂ likewise (y = |ŷ| sin(ωτ + arg ŷ)):
 
     E* = (L0/A) F̂/X̂,  δ = arg F̂ − arg X̂,  E′ = |E*| cos δ,  E″ = |E*| sin δ,  tan δ = E″/E′

@@ -1,6 +1,6 @@
 """Access control: the API token, browser origins and the request body limit, as ASGI middleware.
 
-Rules (documented in the README):
+Rules (documented in docs/api.md, "Access and bad input"):
 
 - With `FIBRIL_API_TOKEN` set, every mutating request (POST, PUT, PATCH, DELETE) and every
   websocket must carry it: `Authorization: Bearer <token>`, or for websockets (browsers cannot

@@ -33,11 +33,9 @@ from ..ticks import Ring
 
 SPIN_NS = 60_000
 """The last stretch before a deadline is spun, not slept: sleep wakes up late (p50 ≈ 23 µs, p99
-50–130 µs at SCHED_FIFO on these VMs). Measured in the loop's own process on its own core at 3
-clients + 10 GET/s (benchmarks/console_load.py --repeat 6): sleeping all the way gave p99 64–167 µs;
-a 200 µs spin p99 under 61 µs, at or under cyclictest's late ticks on the same core in 3 of 6
-runs (187 vs 196 in all); this 60 µs spin p99 under 95 µs, at or under in 13 of 18 runs (321 vs
-354), at half the CPU (the console with its loop ≈ 14 % of a core instead of 30 %)."""
+50–130 µs at SCHED_FIFO on these VMs). The loop sleeps until this long before each deadline, then
+spins on the clock to it (`FIBRIL_LOOP_SPIN_US` overrides it; 0 sleeps all the way); a longer spin
+costs more CPU. Measurements: docs/realtime-loop.md, benchmarks/RESULTS.md."""
 
 
 class RigState(str, Enum):
@@ -456,5 +454,5 @@ class LoopThread(StatusReadings, threading.Thread):
 
 
 def configure_interpreter() -> None:
-    """Process-wide timing measures (DESIGN.md): a 100 µs GIL switch interval."""
+    """Process-wide timing measures (docs/realtime-loop.md): a 100 µs GIL switch interval."""
     sys.setswitchinterval(1e-4)

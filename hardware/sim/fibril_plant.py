@@ -1,6 +1,6 @@
 """A realistic fibril for the twin: toe–linear spring, Prony creep, flow, viscoplastic slip, rupture.
 
-Series elements share one stress σ = F/A (A = πd²/4); their strains add (science notes §1):
+Series elements share one stress σ = F/A (A = πd²/4); their strains add (docs/simulation.md, the realistic twin):
 
     ε = ΔL/L0 = ε_e + Σ_i ε_i + ε_M + ε_p
 
@@ -39,7 +39,7 @@ _MAX_ITER = 60
 
 
 class RealisticFibrilParams(BaseModel):
-    """A hydrated collagen fibril (defaults: science notes §1, plausible, not fitted)."""
+    """A hydrated collagen fibril (defaults: docs/simulation.md, plausible, not fitted)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
