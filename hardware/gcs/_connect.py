@@ -11,7 +11,7 @@ from .settings import GcsSettings
 def _socket_class() -> type:
     from pipython.pidevice.interfaces.pisocket import PISocket
 
-    class _Socket(PISocket):
+    class _Socket(PISocket):  # type: ignore[misc]  # pipython ships no type information
         """PISocket with a bounded connect and a close that is safe to call twice."""
 
         def __init__(self, host: str, port: int, connect_timeout_s: float) -> None:
