@@ -14,9 +14,18 @@ router = APIRouter(tags=["rig"])
 
 @router.get("/api/health")
 def health(console: ConsoleDep) -> dict[str, Any]:
-    """Answers as soon as the server takes requests."""
+    """Answers as soon as the server takes requests: "ok", or "fault" with the reason when the loop is gone or the rig faulted."""
     loop = console.loop
-    return {"status": "ok", "loop_alive": bool(loop and loop.is_alive()), "rig": console.rig.backend}
+    alive = bool(loop and loop.is_alive())
+    state = loop.state.value if loop is not None else None
+    reason = console.manager.last_fault if console.manager is not None else None
+    if not alive:
+        status_, reason = "fault", reason or "the control loop is not running"
+    elif state == "fault":
+        status_ = "fault"
+    else:
+        status_, reason = "ok", None
+    return {"status": status_, "loop_alive": alive, "rig": console.rig.backend, "rig_state": state, "reason": reason}
 
 
 @router.get("/api/rig")

@@ -223,6 +223,10 @@ class LoopThread(StatusReadings, threading.Thread):
         self._retract_target = float("nan")
         self._retract_step = 0.0
         self._fault_reason: str | None = None
+        self._rig_broken = False
+        """set by an exception from the rig: the loop then stops touching it until a re-arm succeeds."""
+        self.last_fault: str | None = None
+        """why the rig went to FAULT last (None once re-armed)."""
         self.priority: dict[str, Any] = {"requested": realtime_priority, "granted": False, "detail": "not started"}
         self._quit = False
         self._hold_x = float("nan")
@@ -312,25 +316,28 @@ class LoopThread(StatusReadings, threading.Thread):
                 pass
             now = clock()
             sq[0] = now
-            if commands:
-                self._handle_commands(now)
-            if self._fault_reason is not None:
-                self._fault(now)
-            active = self._active
-            if active is not None:
-                code = active.tick((now - deadline) * 1e-9)
-                sq[4] = active.k
-                if code != OK:
-                    self._stop_on_code(code, now)
-                elif active.done:
-                    self._end_run("completed", None, now)
-            else:
-                f, x = rig.read()
-                if self.state is RigState.RETRACTING:
-                    self._retract_tick()
-                rig.command(self._hold_x)
-                sd[5] = f
-                sd[6] = x
+            try:
+                if commands:
+                    self._handle_commands(now)
+                if self._fault_reason is not None:
+                    self._fault(now)
+                active = self._active
+                if active is not None:
+                    code = active.tick((now - deadline) * 1e-9)
+                    sq[4] = active.k
+                    if code != OK:
+                        self._stop_on_code(code, now)
+                    elif active.done:
+                        self._end_run("completed", None, now)
+                elif not self._rig_broken:
+                    f, x = rig.read()
+                    if self.state is RigState.RETRACTING:
+                        self._retract_tick()
+                    rig.command(self._hold_x)
+                    sd[5] = f
+                    sd[6] = x
+            except Exception as exc:  # noqa: BLE001 — a rig fault must never end the loop
+                self._rig_fault(exc, k, now)
             k += 1
             sq[1] = k
 
@@ -364,11 +371,49 @@ class LoopThread(StatusReadings, threading.Thread):
                     self.state = RigState.RETRACTING
             elif isinstance(cmd, Rearm):
                 if self.state in (RigState.ESTOPPED, RigState.FAULT):
-                    rearm = getattr(self.rig, "rearm", None)
-                    if rearm is not None:
-                        rearm()
-                    self.state = RigState.IDLE
-                    self.events.append(LoopEvent("rearmed", None, self.ring.head, now))
+                    self._rearm(now)
+
+    def _rearm(self, now: int) -> None:
+        """Leave ESTOPPED or FAULT; after a rig fault, resynchronise the rig and read it once, or stay in FAULT and say why."""
+        rig = self.rig
+        try:
+            if self._rig_broken:
+                recover = getattr(rig, "recover", None)
+                if recover is not None:
+                    recover()  # a driver's own resynchronisation (flush, identify) after a fault
+            rearm = getattr(rig, "rearm", None)
+            if rearm is not None:
+                rearm()
+            if self._rig_broken:
+                _, x = rig.read()  # one whole tick's I/O: the rig must answer and take a command again
+                rig.command(x)
+                self._hold_x = x
+        except Exception as exc:  # noqa: BLE001 — a rig that cannot come back keeps the console in FAULT
+            reason = f"re-arm failed: {type(exc).__name__}: {exc}"
+            self.last_fault = reason
+            self.events.append(LoopEvent("rearm_failed", None, self.ring.head, now, reason=reason))
+            return
+        self._rig_broken = False
+        self.last_fault = None
+        self.state = RigState.IDLE
+        self.events.append(LoopEvent("rearmed", None, self.ring.head, now))
+
+    def _rig_fault(self, exc: Exception, tick: int, now: int) -> None:
+        """An exception from the rig (or from the test's code) inside a tick: stop the rig, FAULT, end the run failed."""
+        active = self._active
+        where = f" in tick {active.k} of run {self.active_run_id}" if active is not None else f" at loop tick {tick}"
+        reason = f"rig fault{where}: {type(exc).__name__}: {exc}"
+        self._rig_broken = True
+        self.last_fault = reason
+        try:
+            self.rig.stop()
+        except Exception:  # noqa: BLE001 — stopping is best effort on a rig that just failed
+            pass
+        if active is not None:
+            self.state = RigState.FAULT
+            self._end_run("failed", reason, now, outcome="fault", data={"seq": active.k, "error": type(exc).__name__})
+        self.state = RigState.FAULT
+        self.events.append(LoopEvent("fault", None, self.ring.head, now, reason=reason))
 
     def _start_run(self, cmd: StartRun, now: int) -> None:
         if self.state is not RigState.IDLE or self._active is not None:
@@ -445,6 +490,7 @@ class LoopThread(StatusReadings, threading.Thread):
     def _fault(self, now: int) -> None:
         reason = self._fault_reason or "fault"
         self._fault_reason = None
+        self.last_fault = reason
         self.rig.stop()
         if self._active is not None:
             self.state = RigState.FAULT

@@ -87,6 +87,8 @@ class RunManager:
         self.held_by: int | None = None
         """Id of the queue that holds the rig; starts from elsewhere get 409 while it is set."""
         self.last_start_position_m: float | None = None
+        self.last_fault: str | None = None
+        """why the rig went to FAULT (from the loop's events), None once re-armed."""
         self._stop = threading.Event()
         self._idle = threading.Condition()
         self._thread = threading.Thread(target=self._record, name="fibril-recorder", daemon=True)
@@ -268,7 +270,11 @@ class RunManager:
             self._set_status(ev.run_id, RunStatus.FAILED, reason=ev.reason, event=("rejected", 0, ev.reason or "", {}))
             self._clear_active()
             self.publish({"type": "run", "event": "failed", "run_id": ev.run_id, "reason": ev.reason})
-        elif ev.kind in ("estop", "rearmed", "fault"):
+        elif ev.kind in ("estop", "rearmed", "fault", "rearm_failed"):
+            if ev.kind in ("fault", "rearm_failed"):
+                self.last_fault = ev.reason
+            elif ev.kind == "rearmed":
+                self.last_fault = None
             self.publish({"type": "rig", "event": ev.kind, "reason": ev.reason, **ev.data})
 
     def _flush(self, until: int | None = None) -> None:

@@ -1,0 +1,169 @@
+"""A rig fault never kills the control loop: FAULT with the reason, the rig stopped, the run failed with every tick kept.
+
+The rig is the twin with faults injected where a device fails (a read, a command; a driver's
+RigError or a library's bare ValueError); it recovers on re-arm only once its fault is cleared,
+as a real link comes back.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.api.rig import health
+from app.console import Console
+from app.protocols import StepProtocol
+from app.runs.manager import read_rows
+from app.runs.state import RunStatus
+from app.settings import Settings
+from app.storage.models import Run, Sample
+from app.ticks import COL
+from controller import ControllerKind, ControllerSettings
+from hardware import RigError
+from hardware.sim import SimulatedRig, TwinParams
+
+
+class FaultyRig(SimulatedRig):
+    """The twin, failing from the n-th read or command on (counted from arming) until `heal()`."""
+
+    def __init__(self, params: TwinParams) -> None:
+        super().__init__(params)
+        self.fail_read_after: int | None = None
+        self.fail_command_after: int | None = None
+        self.error: type[Exception] = RigError
+        self.reads = 0
+        self.commands = 0
+        self.stops = 0
+        self.recovered = 0
+
+    def arm(self, *, read_after: int | None = None, command_after: int | None = None, error: type[Exception] = RigError) -> None:
+        self.reads = self.commands = 0
+        self.fail_read_after, self.fail_command_after, self.error = read_after, command_after, error
+
+    def heal(self) -> None:
+        self.fail_read_after = self.fail_command_after = None
+
+    def read(self) -> tuple[float, float]:
+        self.reads += 1
+        if self.fail_read_after is not None and self.reads > self.fail_read_after:
+            raise self.error("link lost: no answer to the position query")
+        return super().read()
+
+    def command(self, x_p_m: float) -> None:
+        self.commands += 1
+        if self.fail_command_after is not None and self.commands > self.fail_command_after:
+            raise self.error("controller error 10: value out of limits")
+        super().command(x_p_m)
+
+    def stop(self) -> None:
+        self.stops += 1
+        super().stop()
+
+    def recover(self) -> None:
+        self.recovered += 1
+
+
+@pytest.fixture
+def rig_console(tmp_path: Path):  # type: ignore[no-untyped-def]
+    rig = FaultyRig(TwinParams(fibril_model="paper"))
+    c = Console(Settings(data_dir=tmp_path, viser_enabled=False, loop_process=False, watchdog_s=0.25), rig=rig)
+    c.start()
+    try:
+        yield c, rig
+    finally:
+        rig.heal()
+        c.stop()
+
+
+def _sample(c: Console) -> int:
+    assert c.sessions is not None
+    with c.sessions() as s:
+        sample = Sample(label=f"F-{time.monotonic_ns()}", length_m=50e-6, diameter_m=200e-9)
+        s.add(sample)
+        s.commit()
+        return sample.id
+
+
+def _until(cond, timeout: float = 10.0) -> None:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return
+        time.sleep(0.02)
+    raise AssertionError("condition not met in time")
+
+
+def _run(c: Console, run_id: int) -> Run:
+    assert c.sessions is not None
+    with c.sessions() as s:
+        run = s.get(Run, run_id)
+        assert run is not None
+        return run
+
+
+def _ticking(c: Console) -> bool:
+    """The loop still ticks: its tick counter moves."""
+    assert c.loop is not None
+    t0 = c.loop.ticks
+    time.sleep(0.05)
+    return c.loop.ticks > t0 + 10
+
+
+@pytest.mark.parametrize("where", ["read", "command"])
+@pytest.mark.parametrize("error", [RigError, ValueError])
+def test_a_fault_during_a_run_fails_it_keeps_every_tick_and_the_loop_ticks_on(rig_console, where: str, error: type) -> None:  # type: ignore[no-untyped-def]
+    c, rig = rig_console
+    assert c.manager is not None and c.sessions is not None
+    sid = _sample(c)
+    run_id = c.manager.start(sid, StepProtocol(step_at_s=0.3, duration_s=3.0), None,
+                             ControllerSettings(kind=ControllerKind.TWO_DOF_MEC))
+    _until(lambda: _run(c, run_id).status == RunStatus.RUNNING.value)
+    time.sleep(0.2)
+    rig.arm(**{f"{where}_after": 50}, error=error)  # type: ignore[arg-type]
+    _until(lambda: RunStatus(_run(c, run_id).status).finished)
+    run = _run(c, run_id)
+    assert run.status == "failed" and run.outcome == "fault"
+    assert run.failure_reason is not None and error.__name__ in run.failure_reason and "rig fault" in run.failure_reason
+    rows = read_rows(c.sessions, run_id)
+    assert rows.shape[0] == run.stored_ticks > 0
+    np.testing.assert_array_equal(rows[:, COL["seq"]], np.arange(rows.shape[0]))
+    assert rig.held and rig.stops >= 1  # the rig was stopped
+    assert c.loop is not None and c.loop.is_alive() and _ticking(c)
+    assert c.loop.state.value == "fault"
+    h = health(c)
+    assert h["status"] == "fault" and h["loop_alive"] and error.__name__ in (h["reason"] or "")
+
+    # Re-arm while the link is still down: refused, still FAULT, and health says why.
+    c.manager.rearm()
+    _until(lambda: "re-arm failed" in (c.manager.last_fault or ""))  # type: ignore[union-attr]
+    assert c.loop.state.value == "fault" and c.loop.is_alive()
+    # The link comes back: re-arm resynchronises the rig and the next run completes.
+    rig.heal()
+    c.manager.rearm()
+    _until(lambda: c.loop.state.value == "idle")  # type: ignore[union-attr]
+    assert rig.recovered >= 2 and health(c)["status"] == "ok"
+    again = c.manager.start(sid, StepProtocol(step_at_s=0.2, duration_s=0.5), None,
+                            ControllerSettings(kind=ControllerKind.TWO_DOF_MEC))
+    _until(lambda: RunStatus(_run(c, again).status).finished)
+    assert _run(c, again).status == "completed"
+
+
+def test_a_fault_while_idle_puts_the_rig_in_fault_and_the_loop_stays_alive(rig_console) -> None:  # type: ignore[no-untyped-def]
+    c, rig = rig_console
+    assert c.loop is not None and c.manager is not None
+    rig.arm(read_after=5)
+    _until(lambda: c.loop.state.value == "fault")  # type: ignore[union-attr]
+    assert c.loop.is_alive() and _ticking(c)
+    assert "at loop tick" in (c.manager.last_fault or "") or "at loop tick" in (c.loop.last_fault or "")  # type: ignore[union-attr]
+    reads = rig.reads
+    time.sleep(0.1)
+    assert rig.reads == reads  # in FAULT the loop leaves the broken rig alone
+    with pytest.raises(Exception, match="re-arm|fault"):
+        c.manager.start(_sample(c), StepProtocol(step_at_s=0.2, duration_s=0.5), None, ControllerSettings())
+    rig.heal()
+    c.manager.rearm()
+    _until(lambda: c.loop.state.value == "idle")  # type: ignore[union-attr]
+    assert rig.reads > reads
