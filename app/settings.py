@@ -119,6 +119,14 @@ class Settings(BaseSettings):
         """loop_spin_us in ns (None: the loop chooses by its priority)."""
         return None if self.loop_spin_us is None else int(round(self.loop_spin_us * 1000))
 
+    @field_validator("admission_overshoot_pct", mode="before")
+    @classmethod
+    def _no_overshoot_limit(cls, v: object) -> object:
+        # The environment has no None: an empty value, "null" or "none" turns the overshoot limit off.
+        if isinstance(v, str) and v.strip().lower() in ("", "null", "none"):
+            return None
+        return v
+
     @model_validator(mode="after")
     def _modulus_range(self) -> Settings:
         lo, hi = self.admission_modulus_mpa

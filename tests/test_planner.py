@@ -74,3 +74,11 @@ def test_the_queue_refuses_at_creation_every_item_a_manual_run_refuses(http: Tes
             assert queued.json()["detail"][0]["loc"][:3] == ["body", "items", 1], what
     assert len(http.get("/api/runs").json()) == runs_before
     assert len(http.get("/api/queue").json()) == queues_before
+
+
+def test_results_filter_by_every_controller_kind_including_auto(http: TestClient) -> None:
+    for kind in ("auto", "fb", "2dof", "2dof-mec"):
+        r = http.get("/api/results", params={"kind": "step", "controller": kind})
+        assert r.status_code == 200, (kind, r.text)
+        assert all(row["controller"] == kind for row in r.json()["rows"])
+    assert http.get("/api/results", params={"kind": "step", "controller": "pid"}).status_code == 422

@@ -153,3 +153,14 @@ def test_serve_options_win_over_the_environment(tmp_path: Path) -> None:
         assert not (tmp_path / "env-data" / "fibril.sqlite").exists()
     finally:
         srv.stop()
+
+
+def test_the_overshoot_limit_of_admission_can_be_turned_off_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    for off in ("", "null", "none"):
+        monkeypatch.setenv("FIBRIL_ADMISSION_OVERSHOOT_PCT", off)
+        assert Settings().admission_overshoot_pct is None
+    monkeypatch.setenv("FIBRIL_ADMISSION_OVERSHOOT_PCT", "25")
+    assert Settings().admission_overshoot_pct == 25.0
+    monkeypatch.setenv("FIBRIL_ADMISSION_OVERSHOOT_PCT", "-3")
+    with pytest.raises(ValidationError):
+        Settings()

@@ -11,6 +11,8 @@ from fastapi.responses import Response
 from pydantic import AfterValidator
 from sqlalchemy import func, select
 
+from controller import ControllerKind
+
 from ..storage.models import Run, Sample
 from ..text import single_line
 from .deps import SessionDep
@@ -93,7 +95,7 @@ def results(
     sample_id: Annotated[int | None, Query(ge=1, le=DB_ID_MAX)] = None,
     diameter_min_nm: Annotated[float | None, Query(ge=0, le=1e6, allow_inf_nan=False)] = None,
     diameter_max_nm: Annotated[float | None, Query(ge=0, le=1e6, allow_inf_nan=False)] = None,
-    controller: Annotated[Literal["fb", "2dof", "2dof-mec"] | None, Query()] = None,
+    controller: Annotated[ControllerKind | None, Query(description="only runs with this controller")] = None,
     format: Annotated[Literal["json", "csv"], Query()] = "json",
 ) -> Any:
     """Per-run (DMA: per run and frequency) analysed values in display units, with the sample's fields."""
@@ -111,9 +113,9 @@ def results(
     if diameter_max_nm is not None:
         q = q.where(Sample.diameter_m <= diameter_max_nm * 1e-9)
     if controller:
-        q = q.where(Run.controller_kind == controller)
+        q = q.where(Run.controller_kind == controller.value)
     rows: list[dict[str, Any]] = []
-    for run, sample in session.execute(q.order_by(Run.id)).tuples():
+    for run, sample in session.execute(q.order_by(Run.id)).all():
         a = (run.results or {}).get("analysis") or {}
         if not a or a.get("error"):
             continue

@@ -68,7 +68,7 @@ def list_samples(
         q = q.where(exists().where((Run.sample_id == Sample.id) & (Run.kind == has_run_kind)))
     rows = session.scalars(q.order_by(Sample.id).limit(limit).offset(offset)).all()
     counts = dict(session.execute(select(Run.sample_id, func.count()).where(Run.sample_id.in_([s.id for s in rows]))
-                                  .group_by(Run.sample_id)).tuples().all())
+                                  .group_by(Run.sample_id)).all())
     return [SampleRead.of(s, counts.get(s.id, 0)) for s in rows]
 
 
