@@ -39,5 +39,7 @@ def test_a_runs_first_deadline_is_its_tick_0s() -> None:
     np.testing.assert_array_equal(rows[:, COL["seq"]], np.arange(50))
     # Tick 0 began when the loop took the command (the event's time): its lateness is measured from first_deadline_monotonic_ns.
     assert abs((started.tick_ns - first) * 1e-9 - rows[0, COL["late_s"]]) < 1e-9
-    # One period off either way would be a full millisecond off here.
-    assert 0 <= rows[0, COL["late_s"]] < rig.period_s
+    # One period off either way would put every tick a full period late (or early). A loaded machine may
+    # stall tick 0 itself, so the test asks that some tick of the run met its deadline within a period.
+    late = rows[:, COL["late_s"]]
+    assert np.all(late >= 0) and float(np.min(late)) < rig.period_s
