@@ -10,6 +10,7 @@ refuse nothing differently. Errors are domain errors with the field's location u
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -17,7 +18,7 @@ from typing import Any
 from sqlalchemy.orm import Session
 
 from controller import ControllerDesignError, ControllerKind, ControllerSettings, Program, TwoDofController, build_controller
-from controller.prediction import admit
+from controller.prediction import Admission, admit
 from controller.robust import AutoController
 from controller.stability import Compliance, fibril_stiffness_n_per_m, kelvin_voigt_compliance
 
@@ -89,6 +90,13 @@ def paper_twin_fibril(info: dict[str, Any]) -> Compliance | None:
     return kelvin_voigt_compliance(float(fib["kf_n_per_m"]) * g, float(fib["df_ns_per_m"]) * g, float(fib["mf_kg"]) * g)
 
 
+@functools.lru_cache(maxsize=256)
+def _admit_cached(controller: ControllerSettings, kf_lo: float, kf_hi: float, kc: float, period_s: float, limit: float,
+                  fibril: tuple[tuple[float, ...], tuple[float, ...]] | None) -> Admission:
+    """`admit`, remembered: the same sample, controller and cantilever are judged once (a prediction costs ~0.5 s)."""
+    return admit(controller, kf_lo, kf_hi, kc, period_s, overshoot_limit_pct=limit, fibril=fibril)
+
+
 _PAPER_NOTE = ("the paper's twin runs the paper's 2dof-mec in place of auto (auto assumes a fibril no stiffer than its "
                "elastic spring at any frequency; this one has a damper in parallel)")
 
@@ -153,12 +161,13 @@ class RunPlanner:
         try:
             if paper is not None:
                 kf = float(paper[1][-1])
-                report = admit(controller, kf, kf, kc_n_per_m, self.rig.period_s, overshoot_limit_pct=limit, fibril=paper)
+                report = _admit_cached(controller, kf, kf, kc_n_per_m, self.rig.period_s, limit,
+                                       (tuple(paper[0]), tuple(paper[1])))
             else:
                 assert sample.diameter_m and sample.length_m
                 k_lo = fibril_stiffness_n_per_m(sample.diameter_m, sample.length_m, e_lo)
                 k_hi = fibril_stiffness_n_per_m(sample.diameter_m, sample.length_m, e_hi)
-                report = admit(controller, k_lo, k_hi, kc_n_per_m, self.rig.period_s, overshoot_limit_pct=limit)
+                report = _admit_cached(controller, k_lo, k_hi, kc_n_per_m, self.rig.period_s, limit, None)
         except ValueError as exc:  # numpy's LinAlgError included: the linearised loop has no finite matrix
             raise Unprocessable(loc, f"refused: the stability check cannot evaluate this controller for this fibril "
                                 f"({exc}); choose a nominal model closer to the fibril") from exc
