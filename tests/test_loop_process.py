@@ -119,7 +119,8 @@ def test_estop_reaches_the_loop_process_within_two_ticks(server: ServerProcess) 
         run = wait_status(c, run_id, {"aborted"})
         assert run["outcome"] == "estop"
         latency = next(e["data"] for e in run["events"] if e["kind"] == "estop")  # type: ignore[index, union-attr]
-        assert latency["latency_ticks"] <= 2.0
+        assert 1.0 <= latency["latency_ticks"] <= 2.0, "taken at the first tick after it reached the loop's queue"
+        assert latency["latency_ms"] > 0
         assert c.get("/api/rig").json()["rig"]["state"] == "estopped"
         assert c.post("/api/rig/rearm").status_code == 200
         deadline = time.monotonic() + 5

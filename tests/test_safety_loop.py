@@ -214,7 +214,7 @@ def test_estop_holds_within_two_ticks_needs_rearm_and_keeps_the_data(make_consol
     run = _wait_end(c, run_id)
     assert run.status == "aborted" and run.outcome == "estop"
     latency = [e.data for e in _events(c, run_id) if e.kind == "estop"][0]
-    assert latency is not None and latency["latency_ticks"] <= 2.0
+    assert latency is not None and 1.0 <= latency["latency_ticks"] <= 2.0
     rows = _assert_ticks_complete(c, run)
     assert 300 < rows.shape[0] < 5000
     assert c.loop.state.value == "estopped" and rig.held

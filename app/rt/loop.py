@@ -21,7 +21,7 @@ import sys
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Any
 
@@ -159,6 +159,9 @@ class EStop:
 
     reason: str = "e-stop"
     submitted_ns: int = 0
+    """When the console asked (CLOCK_MONOTONIC); 0 if unknown."""
+    queued_tick: int = -1
+    """The loop's tick count when the command reached its queue (stamped by `LoopThread.submit`)."""
 
 
 @dataclass(frozen=True)
@@ -259,7 +262,9 @@ class LoopThread(StatusReadings, threading.Thread):
 
     # -- control from other threads --------------------------------------------------------
     def submit(self, command: Command) -> None:
-        """Queue a command; the loop takes it at its next tick."""
+        """Queue a command; the loop takes it at its next tick (an e-stop is stamped with the tick count, to report its latency)."""
+        if type(command) is EStop:
+            command = replace(command, queued_tick=self.status.ticks)
         self.commands.append(command)
 
     def shutdown(self, timeout: float = 2.0) -> None:
@@ -480,12 +485,23 @@ class LoopThread(StatusReadings, threading.Thread):
 
     def _estop(self, cmd: EStop, now: int) -> None:
         self.rig.stop()
-        latency = {"latency_ticks": (now - cmd.submitted_ns) / (self.period_s * 1e9)} if cmd.submitted_ns else {}
+        latency = self._estop_latency(cmd, now)
         if self._active is not None:
             self.state = RigState.ESTOPPED
             self._end_run("aborted", cmd.reason, now, hold=True, outcome="estop", data=latency)
         self.state = RigState.ESTOPPED
         self.events.append(LoopEvent("estop", None, self.ring.head, now, reason=cmd.reason, data=latency))
+
+    def _estop_latency(self, cmd: EStop, now: int) -> dict[str, float]:
+        """`latency_ticks`: the loop's ticks from the command reaching its queue to the hold, the holding tick
+        included (at most 2: commands are taken at every tick). `latency_ms`: wall time from the console's request,
+        through any process boundary and scheduling delay of this machine."""
+        out: dict[str, float] = {}
+        if cmd.queued_tick >= 0:
+            out["latency_ticks"] = float(self.status.ticks - cmd.queued_tick + 1)
+        if cmd.submitted_ns:
+            out["latency_ms"] = (now - cmd.submitted_ns) * 1e-6
+        return out
 
     def _fault(self, now: int) -> None:
         reason = self._fault_reason or "fault"
