@@ -65,7 +65,7 @@ def test_normalised_force_input_reads_the_same_force(sim: GcsSimulator) -> None:
     rig.close()
 
 
-def test_one_tick_is_mov_pos_and_force_query_with_err_on_schedule(sim: GcsSimulator) -> None:
+def test_one_tick_is_mov_pos_and_force_query_with_err_and_ovf_on_schedule(sim: GcsSimulator) -> None:
     rig = make(sim, error_check_every=5)
     rig.open()
     sim.received.clear()
@@ -77,7 +77,8 @@ def test_one_tick_is_mov_pos_and_force_query_with_err_on_schedule(sim: GcsSimula
     assert sim.received.count("TSP? 2") == 10
     assert sum(line.startswith("MOV 1 ") for line in sim.received) == 10
     assert sim.received.count("ERR?") == 2
-    assert len(sim.received) == 32
+    assert sim.received.count("OVF? 1") == 2  # the overflow state is asked with every ERR?
+    assert len(sim.received) == 34
     assert sim.moves_um[-1] == pytest.approx(20.9)
     rig.close()
 

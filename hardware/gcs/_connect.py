@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import select
 import socket
 from typing import Any
 
@@ -12,7 +13,13 @@ def _socket_class() -> type:
     from pipython.pidevice.interfaces.pisocket import PISocket
 
     class _Socket(PISocket):  # type: ignore[misc]  # pipython ships no type information
-        """PISocket with a bounded connect and a close that is safe to call twice."""
+        """PISocket with a bounded connect, reads that wait in select() and report a closed connection, and a close
+        that is safe to call twice.
+
+        PISocket's read() returns '' both when nothing has arrived and when the controller has closed the connection
+        (so a lost controller looks like a slow one until the timeout, and its flush() never ends); here a closed
+        connection raises ConnectionError.
+        """
 
         def __init__(self, host: str, port: int, connect_timeout_s: float) -> None:
             self._connect_timeout_s = connect_timeout_s
@@ -28,6 +35,30 @@ def _socket_class() -> type:
             self.flush()
             self.call_connection_status_changed_callback(self)
 
+        def read(self) -> str:
+            try:
+                ready, _, _ = select.select([self._socket], [], [], _POLL_S)
+            except (ValueError, OSError) as exc:  # closed socket: no file descriptor any more
+                raise ConnectionError(f"the connection to {self._host}:{self._port} is closed") from exc
+            if not ready:
+                return ""
+            try:
+                received = self._socket.recv(2048)
+            except BlockingIOError:
+                return ""
+            if not received:
+                raise ConnectionError(f"the controller at {self._host}:{self._port} closed the connection")
+            return str(received.decode(encoding="cp1252", errors="ignore"))
+
+        def flush(self) -> None:
+            while True:
+                try:
+                    received = self._socket.recv(2048)
+                except BlockingIOError:
+                    return
+                if not received:
+                    raise ConnectionError(f"the controller at {self._host}:{self._port} closed the connection")
+
         def close(self) -> None:
             if not self._connected:
                 return
@@ -40,6 +71,15 @@ def _socket_class() -> type:
             self.call_connection_status_changed_callback(self)
 
     return _Socket
+
+
+_POLL_S = 1e-3
+"""longest wait in one read() for bytes to arrive [s]; select() returns as soon as they do."""
+
+
+def interface(dev: Any) -> Any:
+    """The pipython gateway under a GCSDevice (send(str), read() -> str without waiting for a whole answer)."""
+    return dev.gcsdevice.messages.interface
 
 
 def connect(settings: GcsSettings) -> Any:

@@ -1,4 +1,4 @@
-"""Settings of a rig on a PI digital piezo controller (GCS 2 command set, e.g. E-709, E-727)."""
+"""Settings of a rig on a PI digital piezo controller (GCS 2 command set, e.g. E-709, E-727, E-754)."""
 
 from __future__ import annotations
 
@@ -46,7 +46,18 @@ class GcsSettings(BaseModel):
     analog_target_param: int | None = Field(
         0x06000500,
         description="parameter naming the input channel that drives the axis target (E-709/E-727 'ADC Channel for "
-        "Target'); open() refuses when it is the force channel; None skips the check",
+        "Target'); open() refuses when it is the force channel or not an analog input; None skips the check",
+    )
+    controller_model: Literal["auto", "E-709", "E-727", "E-754"] = Field(
+        "auto", description="controller model whose channel layout open() checks; auto: the model *IDN? names"
+    )
+    analog_input_channels: tuple[int, ...] | None = Field(
+        None, description="input signal channels that are analog inputs, where this controller's variant differs "
+        "from the model's table; None: the table's"
+    )
+    check_overflow: bool = Field(True, description="ask OVF? at open, re-arm and with every ERR?; an axis in overflow is a fault")
+    recover_quiet_s: float = Field(
+        0.05, gt=0, le=5, description="recover(): the link counts as flushed after this long without a byte [s]"
     )
 
     @model_validator(mode="after")
@@ -59,6 +70,8 @@ class GcsSettings(BaseModel):
             raise ValueError("interface serial needs serial_port")
         if self.interface == "usb" and not self.usb_serial_number:
             raise ValueError("interface usb needs usb_serial_number")
+        if self.analog_input_channels is not None and not all(1 <= c <= 64 for c in self.analog_input_channels):
+            raise ValueError("analog_input_channels must be input signal channels 1..64")
         if self.interface == "usb" and not self.use_gcs_library and self.usb_product_id is None:
             raise ValueError("native USB without PI's library needs usb_product_id")
         return self
