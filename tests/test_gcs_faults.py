@@ -203,7 +203,7 @@ def test_persisting_controller_error_keeps_rearm_refused_until_it_clears(rig: Gc
 
 def test_controller_that_restarts_is_reconnected_by_rearm(rig: GcsRig, sim: GcsSimulator) -> None:
     sim.drop_clients()  # power cycle: the connection closes, the controller listens again
-    with pytest.raises(RigError, match="while reading: ConnectionError"):
+    with pytest.raises(RigError, match=r"while reading: Connection\w*Error"):  # closed or reset
         rig.read()
     sim.position_um = 25.0
     rig.rearm()
