@@ -14,15 +14,15 @@ from hardware.sim import SimulatedRig, TwinParams
 
 from . import calibrations
 from .live import Hub
-from .rt.loop import LoopThread, configure_interpreter
-from .rt.priority import raise_process_priority
-from .rt.process import Loop, LoopProcess, RigInfo
-from .rt.watchdog import Watchdog
+from .loop.thread import LoopThread, configure_interpreter
+from .loop.priority import raise_process_priority
+from .loop.process import LoopProcess
+from .loop.watchdog import Watchdog
 from .runs.manager import RunManager, SafetyDefaults
 from .runs.queue import QueueRunner
 from .settings import Settings
 from .storage.db import make_engine, make_session_factory, upgrade
-from .ticks import Ring
+from .loop import Loop, RigInfo, Ring
 from .view3d import RigView
 
 log = logging.getLogger(__name__)
@@ -109,16 +109,7 @@ class Console:
             self._rig = build_rig(self.settings, chosen[1] if chosen else None)
         st = self.settings
         assert self._rig is not None
-        if self._loop_process is not None:
-            self._loop_process.start(self._rig)  # the loop's process opens the rig and owns it from now on
-            if not self._loop_process.wait_ready():
-                self._loop_process.shutdown()
-                raise RuntimeError("the control loop's process did not report ready within 30 s")
-            self.loop = self._loop_process
-        else:
-            self._rig.open()
-            self.loop = LoopThread(self._rig, self.ring, st.loop_period_s, st.realtime_priority,
-                                   fifo_priority=st.loop_priority, spin_ns=st.loop_spin_ns)
+        self.loop = self._start_loop(self._rig)
         safety = SafetyDefaults(strain_max=st.strain_limit_pct / 100, slew_max_m_per_s=st.slew_max_um_per_s * 1e-6,
                                 retract_m_per_s=st.retract_um_per_s * 1e-6, stuck_ticks=st.stuck_ticks,
                                 modulus_range_pa=(st.admission_modulus_mpa[0] * 1e6, st.admission_modulus_mpa[1] * 1e6),
@@ -129,17 +120,31 @@ class Console:
         self.interrupted_runs = self.manager.recover()
         self.queue = QueueRunner(self.sessions, self.manager, self.hub.publish, safety.retract_m_per_s)
         self.queue.recover()
-        if isinstance(self.loop, LoopThread):
-            self.loop.start()
-            if not self.loop.wait_ready():
-                self.loop.shutdown()
-                raise RuntimeError("the control loop did not take its first reading of the rig within 5 s")
         self.watchdog = Watchdog(self.loop, st.watchdog_s)
         self.watchdog.start()
         self.manager.start_recorder()
         self.queue.start()
         if st.viser_enabled:
             self.view = self.start_view()
+
+    def _start_loop(self, rig: Rig) -> Loop:
+        """Open the rig and start the loop on it: in a process of its own (which opens and owns the rig) or as a thread."""
+        st = self.settings
+        if self._loop_process is not None:
+            self._loop_process.start(rig)
+            loop: Loop = self._loop_process
+            what = "the control loop's process did not report ready within 30 s"
+        else:
+            rig.open()
+            thread = LoopThread(rig, self.ring, st.loop_period_s, st.realtime_priority,
+                                fifo_priority=st.loop_priority, spin_ns=st.loop_spin_ns)
+            thread.start()
+            loop = thread
+            what = "the control loop did not take its first reading of the rig within 5 s"
+        if not loop.wait_ready():
+            loop.shutdown()
+            raise RuntimeError(what)
+        return loop
 
     def start_view(self) -> RigView:
         """Start the 3D view of the rig (settings.viser_host:viser_port) on the ring."""

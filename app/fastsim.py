@@ -30,14 +30,14 @@ from controller import Hold, Program, Ramp, Sine, TwoDofController
 from hardware.sim import PaperPlant, SimulatedRig, TwinParams
 from hardware.sim.twin import NOISE_BLOCK
 
-from .closed_loop import ClosedLoop, run_offline
-from .ticks import COL, NCOL
+from .loop import COL, COLUMNS, NCOL, ClosedLoop, run_offline
 
 Engine = Literal["compiled", "python"]
 """How an offline test runs: the compiled kernel where it applies (else Python), or always `ClosedLoop.tick`."""
 
 
-_ROW = ("seq", "t_s", "f_cmd_n", "f_n", "x_p_cmd_m", "x_p_m", "strain", "x_ff_m", "x_fb_m", "f_cmp_n", "late_s")
+_ROW = COLUMNS
+"""The kernel writes its eleven values of a tick in this order (`cols` maps each to its column of the row)."""
 _MODE = {(False, False): 0, (True, False): 1, (True, True): 2}  # (use_ff, use_mec): FB only, 2-DOF, 2-DOF + MEC
 _HOLD, _RAMP, _SINE = 0, 1, 2
 _F = NDArray[np.float64]

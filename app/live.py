@@ -26,7 +26,7 @@ import numpy as np
 import orjson
 from numpy.typing import NDArray
 
-from .ticks import COL, DISPLAY_COLUMNS, Ring
+from .loop import COL, DISPLAY_COLUMNS, Ring, column_table
 
 # Live frames carry every display column but seq (given once per frame as seq0).
 _FRAME_COLUMNS = tuple(c for c in DISPLAY_COLUMNS if c[0] != "seq")
@@ -86,7 +86,7 @@ class Hub:
     def add_client(self) -> Client:
         c = Client(asyncio.Queue(self.client_queue))
         self.clients.add(c)
-        c.queue.put_nowait(encode({"type": "state", **self.state()}))
+        c.queue.put_nowait(encode({"type": "state", **self.state(), "columns": column_table()}))
         return c
 
     def remove_client(self, c: Client) -> None:

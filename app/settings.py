@@ -66,9 +66,9 @@ class Settings(BaseSettings):
         "auto", description="CPU of the loop's process, the console's other threads keeping to the others: a CPU number, "
                             "'auto' (the last CPU the console may use, when it may use two or more) or 'none'")
     loop_spin_us: float | None = Field(None, ge=0, le=1000, description="spin this long before each deadline instead of "
-                                       "sleeping [µs]; unset: 60 (see app/rt/loop.py SPIN_NS)")
+                                       "sleeping [µs]; unset: 60 (see app/loop/thread.py SPIN_NS)")
     console_priority: int = Field(5, ge=0, le=98, description="SCHED_FIFO priority of the console's other threads, below "
-                                                        "the loop's (0 = ordinary scheduling); see app/rt/priority.py")
+                                                        "the loop's (0 = ordinary scheduling); see app/loop/priority.py")
     viser_enabled: bool = Field(True, description="serve the live 3D rig view")
     viser_host: str = Field("127.0.0.1", description="address the 3D view binds")
     viser_port: int = Field(8081, ge=0, le=65535, description="port of the 3D view (0 = any free port)")

@@ -35,9 +35,8 @@ from hardware.sim.twin import SensorParams
 
 from .control_plan import MODULUS_RANGE_PA, identified_nominal, prior_settings, with_probe
 
-from .closed_loop import ClosedLoop, StrainReference
 from .fastsim import Engine, run
-from .ticks import COL, DISPLAY_COLUMNS, Ring
+from .loop import COL, DISPLAY_COLUMNS, ClosedLoop, Ring, StrainReference
 
 DEFAULT_FIBRIL_LENGTH_M = 50e-6
 """Initial fibril length L0 used for the strain column of simulated runs [m] (typical gauge length)."""
@@ -102,7 +101,7 @@ class StepExperiment(BaseModel):
 
 @dataclass(frozen=True)
 class SimulationResult:
-    """Every tick of one experiment (rows as in `app.ticks.COLUMNS`, SI) and its step metrics."""
+    """Every tick of one experiment (rows as in `app.loop.COLUMNS`, SI) and its step metrics."""
 
     experiment: StepExperiment
     rows: NDArray[np.float64]
@@ -251,9 +250,7 @@ def simulate(exp: StepExperiment) -> SimulationResult:
     rows = run(loop, exp.engine)
     t, f, r = rows[:, COL["t_s"]], rows[:, COL["f_n"]], rows[:, COL["f_cmd_n"]]
     noise = exp.twin_params().sensors.force_noise_n
-    report = getattr(loop.controller, "report", None)
-    return SimulationResult(exp, rows, step_metrics(t, f, r, exp.step_at_s, noise_std_n=noise),
-                            report() if report is not None else None)
+    return SimulationResult(exp, rows, step_metrics(t, f, r, exp.step_at_s, noise_std_n=noise), loop.controller.report())
 
 
 def simulate_all(base: StepExperiment, kinds: Iterable[ControllerKind]) -> list[SimulationResult]:

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .settings import is_loopback
-from .ticks import COL, Ring
+from .loop import COL, Ring
 
 if TYPE_CHECKING:
     import viser

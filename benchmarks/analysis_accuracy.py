@@ -20,8 +20,8 @@ import time
 import numpy as np
 
 from app.analysis import analyze_creep, analyze_dma
-from app.closed_loop import ClosedLoop, StrainReference, column, run_offline
-from app.ticks import Ring
+from app.loop.tick import ClosedLoop, StrainReference, column, run_offline
+from app.loop import Ring
 from controller import ControllerKind, ControllerSettings, PIGains, Program, build_controller, creep, sine
 from controller.stability import sample_nominal
 from hardware.sim import RealisticFibrilParams, SensorParams, SimulatedRig, sample_twin_params

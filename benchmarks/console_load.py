@@ -72,7 +72,7 @@ def loop_cpu(console_pid: int) -> int | None:
     """The CPU the console's loop process is pinned to (None: not pinned, or the loop is a thread of the console)."""
     for pid in _children(console_pid):
         try:
-            if b"app.rt.process" not in Path(f"/proc/{pid}/cmdline").read_bytes():
+            if b"app.loop.process" not in Path(f"/proc/{pid}/cmdline").read_bytes():
                 continue
             cpus = os.sched_getaffinity(pid)
         except OSError:

@@ -5,10 +5,10 @@ band max(5 % of the load, 3σ noise)), and J(t) at 0.1, 1 and 10 s beside the fi
 viscoelastic closed form. Run: `.venv/bin/python benchmarks/creep_hold.py` (about a minute).
 """
 import numpy as np
-from app.closed_loop import ClosedLoop, StrainReference, run_offline
+from app.loop.tick import ClosedLoop, StrainReference, run_offline
 from app.control_plan import plan_controller
 from app.simulation import fibril_twin, toe_end_force_n
-from app.ticks import COL, Ring
+from app.loop import COL, Ring
 from app.analysis.creep import analyze_creep
 from controller import ControllerSettings, build_controller, creep
 from hardware.sim import SimulatedRig

@@ -34,9 +34,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app import fastsim  # noqa: E402
-from app.closed_loop import ClosedLoop, run_offline  # noqa: E402
+from app.loop.tick import ClosedLoop, run_offline  # noqa: E402
 from app.simulation import StepExperiment, build_loop  # noqa: E402
-from app.ticks import COL  # noqa: E402
+from app.loop import COL  # noqa: E402
 from controller import ControllerKind  # noqa: E402
 from controller.laws import discretise_estimator, discretise_feedforward  # noqa: E402
 from hardware.sim.paper_plant import continuous_matrices  # noqa: E402

@@ -38,7 +38,7 @@ from app.protocols import StepProtocol  # noqa: E402
 from app.runs.manager import read_rows  # noqa: E402
 from app.settings import Settings  # noqa: E402
 from app.storage.models import Run, Sample  # noqa: E402
-from app.ticks import COL  # noqa: E402
+from app.loop import COL  # noqa: E402
 
 from controller import ControllerSettings  # noqa: E402
 

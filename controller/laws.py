@@ -19,7 +19,7 @@ and piezo position:
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -89,10 +89,17 @@ class ForceController(Protocol):
     x_fb: float
     f_cmp: float
     f_hat: float
+    use_mec: bool
+    """True when `f_cmp` is the MEC's modelling-error estimate (the rupture detector then watches it)."""
+    refused: str | None
+    """Set when the controller asks the loop to end the run (an untrusted identification), with the reason."""
 
     def reset(self, x_p0: float, f0: float) -> None: ...
 
     def step(self, f_cmd: float, f_res: float, x_p_res: float) -> float: ...
+
+    def report(self) -> dict[str, Any] | None:
+        """What the run stores about the controller at its end (the nominal in use, an identification); None: nothing."""
 
 
 class TwoDofController:
@@ -151,6 +158,12 @@ class TwoDofController:
         self.ff.reset()
         self.estimator.reset()
         self.x_ff = self.x_fb = self.f_cmp = self.f_hat = 0.0
+
+    refused: str | None = None  # the paper's laws never refuse a run
+
+    def report(self) -> dict[str, Any] | None:
+        """Nothing beyond the settings the run stores already."""
+        return None
 
     def step(self, f_cmd: float, f_res: float, x_p_res: float) -> float:
         """Piezo position command [m] for this tick."""

@@ -94,6 +94,8 @@ class Probe:
 class AutoController:
     """Robust force controller (`auto`): the same `reset`/`step` interface as the paper's three."""
 
+    use_mec = False  # its f_cmp is the Q-filtered observer's, not the paper's MEC estimate
+
     __slots__ = (
         "kind", "settings", "period_s", "x_min", "x_max", "kc", "k_prior", "k", "inv_k", "pi", "alpha",
         "ki_norm", "kp_norm", "_a", "_b", "_ah", "_bh", "_s1", "_s2", "_s3", "c1", "c2", "wn_assumed",

@@ -4,7 +4,8 @@ Nothing here knows about HTTP, the database or the control law.
 """
 
 from .calibration import Calibration, CalibrationError
-from .link_timing import LinkStats
-from .rig import Rig, RigError, RigLimits
+from .link_timing import LinkChecking, LinkStats
+from .rig import FibrilMount, Recovering, Rig, RigError, RigLimits
 
-__all__ = ["Calibration", "CalibrationError", "LinkStats", "Rig", "RigError", "RigLimits"]
+__all__ = ["Calibration", "CalibrationError", "FibrilMount", "LinkChecking", "LinkStats", "Recovering", "Rig",
+           "RigError", "RigLimits"]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Protocol, runtime_checkable
+
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -72,3 +74,14 @@ def require_fast_link(stats: LinkStats, period_s: float, budget: float, what: st
             f"but the loop allows {allowed * 1e3:.3f} ms ({budget:.0%} of the {period_s * 1e3:.3f} ms period). "
             "Use a faster link (TCP/IP rather than USB or RS-232), a longer loop period, or the DAQ backend."
         )
+
+
+@runtime_checkable
+class LinkChecking(Protocol):
+    """A rig whose link to its controller can be timed at a loop rate (`fibril rig check`)."""
+
+    link_check: LinkStats | None
+    """The figures of the last check (also kept when it failed)."""
+
+    def check_link(self, period_s: float | None = None, ticks: int | None = None) -> LinkStats:
+        """Run `ticks` hold ticks at `period_s`; RigError if the link cannot keep that rate."""

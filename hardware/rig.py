@@ -2,7 +2,13 @@
 
 A rig reads the cantilever force and the piezo position, takes a piezo position command, and
 knows its limits. `open()` connects, `stop()` holds the piezo where it is (safe to call twice),
-`close()` disconnects; nothing happens in `__init__`. All values are SI (N, m, s).
+`rearm()` lets commands through again, `close()` disconnects; nothing happens in `__init__`.
+All values are SI (N, m, s).
+
+Some rigs can do more, each named by a small protocol of its own that the console checks with
+`isinstance`: `Recovering` (resynchronise a link after a fault), `FibrilMount` (the twin: mount
+a simulated fibril of a given geometry), and `LinkChecking` in `link_timing.py` (time the link
+at a loop rate).
 """
 
 from __future__ import annotations
@@ -49,8 +55,32 @@ class Rig(Protocol):
     def stop(self) -> None:
         """Hold the piezo where it is; idempotent."""
 
+    def rearm(self) -> None:
+        """Take commands again after `stop()` (or a fault the rig latched); RigError if it cannot."""
+
+    @property
+    def held(self) -> bool:
+        """True from `stop()` (or a latched fault) until `rearm()`: commands do not reach the piezo."""
+
     def close(self) -> None:
         """Release the rig; idempotent."""
 
     def describe(self) -> dict[str, Any]:
         """What a run stores about the rig it ran on (backend, limits, model or calibration)."""
+
+
+@runtime_checkable
+class Recovering(Protocol):
+    """A rig whose link can be resynchronised after a fault (flush stale replies, identify, reopen)."""
+
+    def recover(self) -> None:
+        """Bring the link back to a known state; RigError saying why if it cannot."""
+
+
+@runtime_checkable
+class FibrilMount(Protocol):
+    """A rig that can mount a fibril of a given geometry (the simulated twin)."""
+
+    def mount(self, diameter_m: float, length_m: float) -> bool:
+        """Mount a fibril of this geometry; True if mounted."""
+

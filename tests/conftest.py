@@ -188,3 +188,23 @@ def wait_status(client: httpx.Client, run_id: int, statuses: set[str], timeout: 
             return run  # type: ignore[no-any-return]
         time.sleep(0.05)
     raise AssertionError(f"run {run_id} still {run['status']} after {timeout} s ({run.get('failure_reason')})")
+
+
+def in_process_settings(data_dir: Path, **overrides: object) -> Any:
+    """Settings of a console inside the test process: the loop as a thread, the paper's twin, no 3D view."""
+    from app.settings import Settings
+
+    values: dict[str, object] = {"data_dir": data_dir, "loop_process": False, "viser_enabled": False,
+                                 "twin_model": "paper", "watchdog_s": 0.25, **overrides}
+    return Settings(**values)  # type: ignore[arg-type]
+
+
+@pytest.fixture
+def app_client(tmp_path: Path) -> Iterator[Any]:
+    """FastAPI's TestClient on a whole console in this process (router rules, schemas, the live stream's format)."""
+    from fastapi.testclient import TestClient
+
+    from app.api import create_app
+
+    with TestClient(create_app(in_process_settings(tmp_path / "data"))) as client:
+        yield client

@@ -9,8 +9,8 @@ from unittest.mock import patch
 import numpy as np
 from numpy.typing import NDArray
 
-from app.closed_loop import ClosedLoop, StrainReference, column, run_offline
-from app.ticks import Ring
+from app.loop.tick import ClosedLoop, StrainReference, column, run_offline
+from app.loop import Ring
 from controller import ControllerKind, ControllerSettings, PIGains, Program, build_controller
 from controller import laws
 from controller.stability import sample_nominal

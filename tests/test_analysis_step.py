@@ -66,7 +66,7 @@ def test_the_run_results_and_the_analysis_give_one_set_of_step_metrics() -> None
     from app.protocols import StepProtocol
     from app.runs.results import run_results
     from app.simulation import StepExperiment, simulate
-    from app.ticks import COL
+    from app.loop import COL
     from controller import ControllerKind
 
     proto = StepProtocol(preload_uN=0.2, step_uN=0.5, step_at_s=0.5, duration_s=1.5)

@@ -14,10 +14,10 @@ import control
 import numpy as np
 import pytest
 
-from app.closed_loop import ClosedLoop, StrainReference, run_offline
+from app.loop.tick import ClosedLoop, StrainReference, run_offline
 from app.control_plan import plan_controller, prior_settings
 from app.simulation import fibril_experiment, fibril_twin, simulate, strain_step_force_n, toe_end_force_n
-from app.ticks import COL, Ring
+from app.loop import COL, Ring
 from controller import ControllerKind, ControllerSettings, build_controller, creep
 from controller.prediction import admit, auto_loop_matrix, predict
 from controller.robust import piezo_wn, series_stiffness

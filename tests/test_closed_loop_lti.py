@@ -30,7 +30,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from app.closed_loop import run_offline
+from app.loop.tick import run_offline
 from app.simulation import StepExperiment, build_loop, rest_position_m, simulate
 from controller import ControllerKind
 from hardware.sim import LinearFibrilParams, SensorParams, TwinParams

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from app.closed_loop import ClosedLoop, StrainReference, run_offline
+from app.loop.tick import ClosedLoop, StrainReference, run_offline
 from app.simulation import StepExperiment, simulate
-from app.ticks import Ring
+from app.loop import Ring
 from controller import ControllerDesignError, ControllerKind, ControllerSettings, Hold, Program, build_controller
 from controller.laws import estimator_tf, feedforward_tf
 from controller.pi import PI

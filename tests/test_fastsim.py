@@ -12,9 +12,9 @@ import pytest
 
 import app.fastsim as fastsim
 from app.cli import main
-from app.closed_loop import ClosedLoop, run_offline
+from app.loop.tick import ClosedLoop, run_offline
 from app.simulation import StepExperiment, build_loop, simulate
-from app.ticks import COL, COLUMNS, Ring
+from app.loop import COL, COLUMNS, Ring
 from controller import ControllerKind, Hold, Program, Ramp, Sine, creep, sine
 from controller.safety import LimitMonitor, SafetyLimits
 from hardware.sim import PaperPlant, SensorParams, SimulatedRig, TwinParams

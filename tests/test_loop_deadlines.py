@@ -6,9 +6,10 @@ import time
 
 import numpy as np
 
-from app.closed_loop import LoopPlan, StrainReference
-from app.rt.loop import LoopThread, StartRun
-from app.ticks import COL, Ring
+from app.loop.tick import LoopPlan, StrainReference
+from app.loop import StartRun
+from app.loop.thread import LoopThread
+from app.loop import COL, Ring
 from controller import ControllerSettings, Hold, Program, build_controller
 from hardware.sim import SimulatedRig
 

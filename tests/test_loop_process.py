@@ -35,13 +35,13 @@ def _children(pid: int) -> list[int]:
 
 
 def _loop_pid(srv: ServerProcess) -> int:
-    """PID of the console's loop process (its child running app.rt.process)."""
+    """PID of the console's loop process (its child running app.loop.process)."""
     for pid in _children(srv.proc.pid):
         try:
             cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if b"app.rt.process" in cmd:
+        if b"app.loop.process" in cmd:
             return pid
     raise AssertionError(f"no loop process among the children of {srv.proc.pid}")
 

@@ -16,7 +16,7 @@ from app.runs.manager import read_rows
 from app.runs.state import RunStatus
 from app.settings import Settings
 from app.storage.models import Run, RunEvent, Sample
-from app.ticks import COL
+from app.loop import COL
 from controller import ControllerKind, ControllerSettings, PIGains
 from hardware import RigLimits
 from hardware.sim import SimulatedRig, TwinParams

@@ -18,7 +18,7 @@ import zstandard
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from app.ticks import COL, NCOL, Ring
+from app.loop import COL, NCOL, Ring
 from app.view3d import CANTILEVER_UM, STRAIN_FULL_SCALE, RigView, cantilever_points, strain_colour
 
 from conftest import ServerProcess, start_server, wait_status

@@ -17,7 +17,7 @@ from ..runs.analysis import analyze_run
 from ..runs.manager import read_rows
 from ..runs.state import RunStatus
 from ..storage.models import Run, RunEvent
-from ..ticks import COL, DISPLAY_COLUMNS
+from ..loop import COL, DISPLAY_COLUMNS
 from .deps import ConsoleDep, ManagerDep, SessionDep
 from .problems import DB_ID_MAX, responses
 from .schemas import RunCreate, RunRead, run_read

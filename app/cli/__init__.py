@@ -10,7 +10,7 @@ from collections.abc import Sequence
 
 # Before numpy loads: no BLAS worker pool. `fibril serve` puts the console's threads on
 # SCHED_FIFO, and a pool spinning for work at that priority does not yield its core (see
-# app.rt.process.SINGLE_THREADED_NUMERICS); the console's matrices are small anyway.
+# app.loop.process.SINGLE_THREADED_NUMERICS); the console's matrices are small anyway.
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 

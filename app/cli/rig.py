@@ -12,7 +12,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from hardware import Rig, RigError
+from hardware import LinkChecking, Rig, RigError
 from hardware.calibration import Calibration
 
 
@@ -111,16 +111,15 @@ def check(rig: Rig, ticks: int, period_s: float | None) -> dict[str, Any]:
                 rig.command(x)
                 readings.append({"force_uN": f * 1e6, "position_um": x * 1e6})
             report["readings"] = readings
-            check_link = getattr(rig, "check_link", None)
             try:
-                if check_link is not None:
-                    report["link"] = check_link(period_s=period, ticks=ticks).model_dump()
+                if isinstance(rig, LinkChecking):
+                    report["link"] = rig.check_link(period_s=period, ticks=ticks).model_dump()
                 else:
                     report["link"] = _time_ticks(rig, ticks)
                 report["ok"] = True
             except RigError as exc:
                 report["problem"] = str(exc)
-                stats = getattr(rig, "link_check", None)
+                stats = rig.link_check if isinstance(rig, LinkChecking) else None
                 report["link"] = stats.model_dump() if stats is not None else None
             report["describe"] = rig.describe()
         finally:

@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from ..analysis import ANALYSIS_VERSION, AnalysisError, analyze_creep, analyze_dma, analyze_step
 from ..protocols import protocol_adapter
-from ..ticks import COL
+from ..loop import COL
 
 
 def analyze_run(kind: str, protocol: dict[str, Any], rows: NDArray[np.float64], sample: dict[str, Any],

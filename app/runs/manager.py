@@ -23,15 +23,28 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from controller import ControllerSettings, Program
 from controller.safety import LimitMonitor, RuptureDetector, SafetyLimits
+from hardware import FibrilMount
 
-from ..closed_loop import LoopPlan, StrainReference
 from ..errors import Conflict, NotFound
 from ..protocols import AnyProtocol
-from ..rt.loop import AbortRun, EStop, LoopEvent, Rearm, RigState, StartRun
-from ..rt.process import Loop, RigInfo
 from ..storage import chunks
 from ..storage.models import Run, RunChunk, RunEvent, utcnow
-from ..ticks import COLUMNS, NCOL, Ring
+from ..loop import (
+    COLUMNS,
+    NCOL,
+    AbortRun,
+    EStop,
+    EventKind,
+    Loop,
+    LoopEvent,
+    LoopPlan,
+    Rearm,
+    RigInfo,
+    RigState,
+    Ring,
+    StartRun,
+    StrainReference,
+)
 from .analysis import analyze_run
 from .planner import RunPlanner, SafetyDefaults, controller_for_rig, sample_snapshot
 
@@ -175,9 +188,8 @@ class RunManager:
                 planned = self.planner.plan(s, sample_id, protocol, protocol_id, controller)
                 sample, protocol, program = planned.sample, planned.protocol, planned.program
                 controller, ctrl, kc = planned.controller, planned.built, planned.kc_n_per_m
-                mount = getattr(self.rig, "mount", None)
-                if mount is not None and sample.diameter_m and sample.length_m:
-                    mount(sample.diameter_m, sample.length_m)  # the twin: this sample's fibril
+                if isinstance(self.rig, FibrilMount) and sample.diameter_m and sample.length_m:
+                    self.rig.mount(sample.diameter_m, sample.length_m)  # the twin: this sample's fibril
                 rig_info = self.rig.describe()
                 rig_info["calibration_in_use"] = planned.calibration
                 if planned.admission is not None:
@@ -257,25 +269,25 @@ class RunManager:
 
     def _on_event(self, ev: LoopEvent) -> None:
         active = self._active
-        if ev.kind == "started" and active is not None and active.run_id == ev.run_id:
+        if ev.kind is EventKind.STARTED and active is not None and active.run_id == ev.run_id:
             active.ring_start = ev.ring_head
             self.last_start_position_m = ev.data.get("x_p0_m")
             self._set_status(ev.run_id, RunStatus.RUNNING, event=("started", 0, "", ev.data), started=True)
             self.publish({"type": "run", "event": "started", "run_id": ev.run_id, "kind": active.kind,
                           "expected_ticks": active.expected, "ring_start": ev.ring_head})
-        elif ev.kind == "ended" and active is not None and active.run_id == ev.run_id:
+        elif ev.kind is EventKind.ENDED and active is not None and active.run_id == ev.run_id:
             self._flush(until=ev.ring_head)
             self._finish(active, RunStatus(ev.status or "completed"), ev.reason, ev.data)
-        elif ev.kind == "rejected" and active is not None and active.run_id == ev.run_id:
+        elif ev.kind is EventKind.REJECTED and active is not None and active.run_id == ev.run_id:
             self._set_status(ev.run_id, RunStatus.FAILED, reason=ev.reason, event=("rejected", 0, ev.reason or "", {}))
             self._clear_active()
             self.publish({"type": "run", "event": "failed", "run_id": ev.run_id, "reason": ev.reason})
-        elif ev.kind in ("estop", "rearmed", "fault", "rearm_failed"):
-            if ev.kind in ("fault", "rearm_failed"):
+        elif ev.kind in (EventKind.ESTOP, EventKind.REARMED, EventKind.FAULT, EventKind.REARM_FAILED):
+            if ev.kind in (EventKind.FAULT, EventKind.REARM_FAILED):
                 self.last_fault = ev.reason
-            elif ev.kind == "rearmed":
+            elif ev.kind is EventKind.REARMED:
                 self.last_fault = None
-            self.publish({"type": "rig", "event": ev.kind, "reason": ev.reason, **ev.data})
+            self.publish({"type": "rig", "event": ev.kind.value, "reason": ev.reason, **ev.data})
 
     def _flush(self, until: int | None = None) -> None:
         active = self._active
@@ -397,7 +409,7 @@ def _guarded(what: str, fn: Callable[..., dict[str, Any]], *args: Any) -> dict[s
 
 def _rupture_results(rows: NDArray[np.float64], data: dict[str, Any]) -> dict[str, Any]:
     """Rupture force and strain: the peak force in the ticks before the drop was detected, and its strain."""
-    from ..ticks import COL
+    from ..loop import COL
 
     seq = int(data.get("seq", rows.shape[0] - 1))
     lo = max(0, seq - 10)

@@ -26,7 +26,7 @@ from .. import calibrations
 from ..control_plan import MODULUS_RANGE_PA, plan_controller, probe_note
 from ..errors import NotFound, Unprocessable
 from ..protocols import AnyProtocol, ProtocolError, check_for_rig, protocol_adapter
-from ..rt.process import RigInfo
+from ..loop import RigInfo
 from ..storage.models import Sample, SavedProtocol
 
 Loc = tuple[str | int, ...]

@@ -23,7 +23,7 @@ from controller import ControllerSettings
 
 from ..errors import Conflict, NotFound, Unprocessable
 from ..protocols import protocol_adapter
-from ..rt.loop import Retract, RigState
+from ..loop import Retract, RigState
 from ..sequences import QueueCreate
 from ..storage.models import QueueItem, Run, RunQueue, utcnow
 from .manager import RunManager

@@ -9,7 +9,7 @@ from numpy.typing import NDArray
 
 from controller import step_metrics
 
-from ..ticks import COL
+from ..loop import COL
 
 
 def timing_figures(rows: NDArray[np.float64], period_s: float) -> dict[str, Any]:

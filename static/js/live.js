@@ -66,6 +66,7 @@ class LiveStream extends EventTarget {
     switch (msg.type) {
       case "state": {
         // The REST /api/rig answer has limits and period; keep them when the stream omits them.
+        if (msg.columns) this.series.setColumns(msg.columns); // the console's column table, in its first frame
         const prev = this.state && this.state.rig ? this.state.rig : {};
         this.state = { ...msg, rig: { ...pickStatic(prev), ...msg.rig } };
         if (msg.run && msg.run.id !== this.series.runId) this.startRun(msg.run.id);

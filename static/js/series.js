@@ -1,7 +1,9 @@
 // Columnar tick store for the live charts: every tick of the current run inside a moving
 // window (seconds of run time), in display units, as Float64Arrays that grow by doubling.
+// The columns are the console's own table (the "columns" of its first "state" frame, also
+// GET /api/ticks/columns); the store adds strain_pct (strain × 100) for the charts.
 
-export const COLUMNS = ["t_s", "f_cmd_uN", "f_uN", "x_p_cmd_um", "x_p_um", "strain_pct", "x_ff_um", "x_fb_um", "f_cmp_uN", "late_us"];
+const DERIVED = ["strain_pct"];
 
 const FINE_US = 2000; // 1 µs bins below
 const COARSE_US = 100;
@@ -20,13 +22,26 @@ function binLow(i) {
 export class TickSeries {
   constructor(windowS = 10) {
     this.windowS = windowS; // 0 = the whole run
+    this.columns = []; // display columns of a ticks frame (seq excluded: frames carry seq0)
     this.reset(null);
+  }
+
+  /** Take the console's column table (a list of {name, unit, ...}); a change clears the store. */
+  setColumns(table) {
+    const names = table.map((c) => c.name).filter((n) => n !== "seq");
+    if (names.join() === this.columns.join()) return;
+    this.columns = names;
+    this.reset(this.runId);
+  }
+
+  get stored() {
+    return [...this.columns, ...DERIVED];
   }
 
   reset(runId) {
     this.runId = runId;
     this.cap = 4096;
-    this.cols = Object.fromEntries(COLUMNS.map((c) => [c, new Float64Array(this.cap)]));
+    this.cols = Object.fromEntries(this.stored.map((c) => [c, new Float64Array(this.cap)]));
     this.start = 0;
     this.end = 0;
     this.received = 0; // ticks received for this run
@@ -49,7 +64,7 @@ export class TickSeries {
     const need = live + n;
     let cap = this.cap;
     while (cap < need * 1.5) cap *= 2;
-    for (const c of COLUMNS) {
+    for (const c of this.stored) {
       const a = new Float64Array(cap);
       a.set(this.cols[c].subarray(this.start, this.end));
       this.cols[c] = a;
@@ -66,18 +81,13 @@ export class TickSeries {
     this._grow(n);
     const e = this.end;
     const c = this.cols;
+    for (const name of this.columns) {
+      const src = frame[name];
+      if (src) c[name].set(src, e);
+    }
     for (let i = 0; i < n; i++) {
-      c.t_s[e + i] = frame.t_s[i];
-      c.f_cmd_uN[e + i] = frame.f_cmd_uN[i];
-      c.f_uN[e + i] = frame.f_uN[i];
-      c.x_p_cmd_um[e + i] = frame.x_p_cmd_um[i];
-      c.x_p_um[e + i] = frame.x_p_um[i];
       c.strain_pct[e + i] = frame.strain[i] * 100;
-      c.x_ff_um[e + i] = frame.x_ff_um[i];
-      c.x_fb_um[e + i] = frame.x_fb_um[i];
-      c.f_cmp_uN[e + i] = frame.f_cmp_uN[i];
       const late = frame.late_us[i];
-      c.late_us[e + i] = late;
       if (late > this.lateMax) this.lateMax = late;
       if (late > periodUs) this.lateOver++;
       this.lateHist[lateBin(late)]++;

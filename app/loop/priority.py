@@ -7,7 +7,7 @@ load: p99 lateness 0.8–80 ms with only the loop at FIFO, 0.25–0.33 ms with t
 threads at a lower FIFO priority. The kernel's real-time throttling (sched_rt_runtime_us, 95 %
 by default) still leaves the rest of the machine its share should a console thread spin.
 
-With the loop in a process of its own (the default, `app.rt.process`) no GIL is shared with it;
+With the loop in a process of its own (the default, `app.loop.process`) no GIL is shared with it;
 the console's threads stay at this priority so that an e-stop, the watchdog and the live stream
 still get the CPU ahead of other processes, and the loop's process gives its mailer thread the
 same priority below its loop thread.

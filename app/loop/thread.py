@@ -10,7 +10,7 @@ atomic under the GIL, so nothing here takes a lock): `commands` in, `events` out
 `LoopStatus` block it overwrites every tick (heartbeat, tick count, rig state, the active run and
 its progress, the force and position at rest). It never does I/O, never waits for another
 thread, and allocates only small tuples. The same thread runs inside the console process or in a
-process of its own (`app.rt.process`), where the status block and the ring live in shared memory.
+process of its own (`app.loop.process`), where the status block and the ring live in shared memory.
 """
 
 from __future__ import annotations
@@ -21,183 +21,23 @@ import sys
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field, replace
-from enum import Enum
+from dataclasses import replace
 from typing import Any
 
 from controller.safety import OK, REASONS, RUPTURE, UNTRUSTED
-from hardware import Rig
+from hardware import Recovering, Rig
 
-from ..closed_loop import ClosedLoop, LoopPlan
-from ..ticks import Ring
+from .columns import COL
+from .messages import AbortRun, Command, EStop, EventKind, Fault, LoopEvent, Rearm, Retract, StartRun
+from .ring import Ring
+from .status import NO_RUN, STATES, LoopStatus, RigState, StatusReadings
+from .tick import ClosedLoop
 
 SPIN_NS = 60_000
 """The last stretch before a deadline is spun, not slept: sleep wakes up late (p50 ≈ 23 µs, p99
 50–130 µs at SCHED_FIFO on these VMs). The loop sleeps until this long before each deadline, then
 spins on the clock to it (`FIBRIL_LOOP_SPIN_US` overrides it; 0 sleeps all the way); a longer spin
 costs more CPU. Measurements: docs/realtime-loop.md, benchmarks/RESULTS.md."""
-
-
-class RigState(str, Enum):
-    """What the rig is doing."""
-
-    IDLE = "idle"
-    RUNNING = "running"
-    RETRACTING = "retracting"
-    ESTOPPED = "estopped"
-    FAULT = "fault"
-
-
-_STATES = tuple(RigState)
-_NO_RUN = -1
-
-
-class LoopStatus:
-    """What the loop publishes every tick, in a 64-byte block (own memory, or shared with other processes).
-
-    int64 slots: heartbeat [CLOCK_MONOTONIC ns], ticks, rig state, active run id (−1: none), ticks of
-    the active run, commands taken so far (slot 7); float64 slots 5–6: force [N] and piezo position
-    [m] read while no test runs. One writer (the loop); each slot is one aligned 8-byte store, so a reader never sees half a value.
-    """
-
-    SIZE = 64
-
-    def __init__(self, buffer: memoryview | None = None) -> None:
-        raw = memoryview(bytearray(self.SIZE)) if buffer is None else buffer.cast("B")
-        if len(raw) != self.SIZE:
-            raise ValueError(f"a loop status block is {self.SIZE} bytes")
-        self.q = raw.cast("q")
-        self.d = raw.cast("d")
-
-    def init(self) -> None:
-        """Zero everything (no run, idle, nothing read yet); only the writer calls this."""
-        q, d = self.q, self.d
-        q[0] = q[1] = q[2] = q[4] = q[7] = 0  # state 0 is IDLE
-        q[3] = _NO_RUN
-        d[5] = d[6] = float("nan")
-
-    @property
-    def heartbeat_ns(self) -> int:
-        return self.q[0]
-
-    @property
-    def ticks(self) -> int:
-        return self.q[1]
-
-    @property
-    def state(self) -> RigState:
-        return _STATES[self.q[2]]
-
-    @property
-    def active_run_id(self) -> int | None:
-        v = self.q[3]
-        return None if v == _NO_RUN else v
-
-    @property
-    def active_k(self) -> int:
-        return self.q[4]
-
-    @property
-    def latest(self) -> tuple[float, float]:
-        return self.d[5], self.d[6]
-
-    @property
-    def commands_taken(self) -> int:
-        return self.q[7]
-
-
-class StatusReadings:
-    """What any form of the loop shows of its `status` block (the loop thread itself, or a process's parent side)."""
-
-    status: LoopStatus
-
-    @property
-    def heartbeat_ns(self) -> int:
-        return self.status.heartbeat_ns
-
-    @property
-    def ticks(self) -> int:
-        return self.status.ticks
-
-    @property
-    def latest(self) -> tuple[float, float]:
-        return self.status.latest
-
-    @property
-    def active_k(self) -> int:
-        """Ticks the active run has done so far."""
-        return self.status.active_k
-
-
-@dataclass(frozen=True)
-class StartRun:
-    """Start a prepared test (its parts built off the loop thread; the loop wires them to its rig and ring).
-
-    After a limit the rig holds (`on_limit="hold"`) or moves back to the test's start position
-    at `retract_m_per_s` (`"retract"`): the fibril is then at the force it started with, or
-    slack if it lengthened plastically. (Stopping at the first zero-force reading instead would
-    leave a viscoelastic fibril to pull the force back up as it relaxes.)
-    """
-
-    run_id: int
-    plan: LoopPlan
-    on_limit: str = "hold"
-    retract_m_per_s: float = 2e-6
-
-
-@dataclass(frozen=True)
-class AbortRun:
-    """End the active run as aborted."""
-
-    run_id: int
-    reason: str
-
-
-@dataclass(frozen=True)
-class EStop:
-    """Hold the piezo where it is, end any run; stay stopped until re-armed."""
-
-    reason: str = "e-stop"
-    submitted_ns: int = 0
-    """When the console asked (CLOCK_MONOTONIC); 0 if unknown."""
-    queued_tick: int = -1
-    """The loop's tick count when the command reached its queue (stamped by `LoopThread.submit`)."""
-
-
-@dataclass(frozen=True)
-class Rearm:
-    """Leave the e-stopped state."""
-
-
-@dataclass(frozen=True)
-class Fault:
-    """End any run as failed and stay in FAULT (from a watchdog outside the loop's process)."""
-
-    reason: str
-
-
-@dataclass(frozen=True)
-class Retract:
-    """While idle, move the piezo to `target_m` at `rate_m_per_s` (unloading between queued runs)."""
-
-    target_m: float
-    rate_m_per_s: float
-
-
-Command = StartRun | AbortRun | EStop | Rearm | Retract | Fault
-
-
-@dataclass(frozen=True)
-class LoopEvent:
-    """Something the loop reports: a run started or ended (with the ring position), an e-stop."""
-
-    kind: str
-    run_id: int | None
-    ring_head: int
-    tick_ns: int
-    status: str | None = None
-    reason: str | None = None
-    data: dict[str, Any] = field(default_factory=dict)
 
 
 class LoopThread(StatusReadings, threading.Thread):
@@ -244,7 +84,7 @@ class LoopThread(StatusReadings, threading.Thread):
     @state.setter
     def state(self, value: RigState) -> None:
         self._state = value
-        self.status.q[2] = _STATES.index(value)
+        self.status.fields.state = STATES.index(value)
 
     @property
     def active_run_id(self) -> int | None:
@@ -253,7 +93,7 @@ class LoopThread(StatusReadings, threading.Thread):
     @active_run_id.setter
     def active_run_id(self, value: int | None) -> None:
         self._active_run_id = value
-        self.status.q[3] = _NO_RUN if value is None else value
+        self.status.fields.active_run_id = NO_RUN if value is None else value
 
     @property
     def pending_commands(self) -> int:
@@ -310,7 +150,7 @@ class LoopThread(StatusReadings, threading.Thread):
         self._ready.set()
         k = 0
         commands = self.commands
-        sq, sd = self.status.q, self.status.d
+        st = self.status.fields
         while not self._quit:
             deadline = t0 + k * period_ns
             now = clock()
@@ -320,7 +160,7 @@ class LoopThread(StatusReadings, threading.Thread):
             while clock() < deadline:
                 pass
             now = clock()
-            sq[0] = now
+            st.heartbeat_ns = now
             try:
                 if commands:
                     self._handle_commands(now)
@@ -329,7 +169,7 @@ class LoopThread(StatusReadings, threading.Thread):
                 active = self._active
                 if active is not None:
                     code = active.tick((now - deadline) * 1e-9)
-                    sq[4] = active.k
+                    st.active_k = active.k
                     if code != OK:
                         self._stop_on_code(code, now)
                     elif active.done:
@@ -339,12 +179,12 @@ class LoopThread(StatusReadings, threading.Thread):
                     if self.state is RigState.RETRACTING:
                         self._retract_tick()
                     rig.command(self._hold_x)
-                    sd[5] = f
-                    sd[6] = x
+                    st.idle_force_n = f
+                    st.idle_x_p_m = x
             except Exception as exc:  # noqa: BLE001 — a rig fault must never end the loop
                 self._rig_fault(exc, k, now)
             k += 1
-            sq[1] = k
+            st.ticks = k
 
     def _retract_tick(self) -> None:
         x, target, step = self._hold_x, self._retract_target, self._retract_step
@@ -356,10 +196,10 @@ class LoopThread(StatusReadings, threading.Thread):
 
     def _handle_commands(self, now: int) -> None:
         commands = self.commands
-        q = self.status.q
+        st = self.status.fields
         while commands:
             cmd = commands.popleft()
-            q[7] += 1
+            st.commands_taken += 1
             if isinstance(cmd, StartRun):
                 self._start_run(cmd, now)
             elif isinstance(cmd, AbortRun):
@@ -382,13 +222,9 @@ class LoopThread(StatusReadings, threading.Thread):
         """Leave ESTOPPED or FAULT; after a rig fault, resynchronise the rig and read it once, or stay in FAULT and say why."""
         rig = self.rig
         try:
-            if self._rig_broken:
-                recover = getattr(rig, "recover", None)
-                if recover is not None:
-                    recover()  # a driver's own resynchronisation (flush, identify) after a fault
-            rearm = getattr(rig, "rearm", None)
-            if rearm is not None:
-                rearm()
+            if self._rig_broken and isinstance(rig, Recovering):
+                rig.recover()  # a driver's own resynchronisation (flush, identify) after a fault
+            rig.rearm()
             if self._rig_broken:
                 _, x = rig.read()  # one whole tick's I/O: the rig must answer and take a command again
                 rig.command(x)
@@ -396,12 +232,12 @@ class LoopThread(StatusReadings, threading.Thread):
         except Exception as exc:  # noqa: BLE001 — a rig that cannot come back keeps the console in FAULT
             reason = f"re-arm failed: {type(exc).__name__}: {exc}"
             self.last_fault = reason
-            self.events.append(LoopEvent("rearm_failed", None, self.ring.head, now, reason=reason))
+            self.events.append(LoopEvent(EventKind.REARM_FAILED, None, self.ring.head, now, reason=reason))
             return
         self._rig_broken = False
         self.last_fault = None
         self.state = RigState.IDLE
-        self.events.append(LoopEvent("rearmed", None, self.ring.head, now))
+        self.events.append(LoopEvent(EventKind.REARMED, None, self.ring.head, now))
 
     def _rig_fault(self, exc: Exception, tick: int, now: int) -> None:
         """An exception from the rig (or from the test's code) inside a tick: stop the rig, FAULT, end the run failed."""
@@ -418,11 +254,11 @@ class LoopThread(StatusReadings, threading.Thread):
             self.state = RigState.FAULT
             self._end_run("failed", reason, now, outcome="fault", data={"seq": active.k, "error": type(exc).__name__})
         self.state = RigState.FAULT
-        self.events.append(LoopEvent("fault", None, self.ring.head, now, reason=reason))
+        self.events.append(LoopEvent(EventKind.FAULT, None, self.ring.head, now, reason=reason))
 
     def _start_run(self, cmd: StartRun, now: int) -> None:
         if self.state is not RigState.IDLE or self._active is not None:
-            self.events.append(LoopEvent("rejected", cmd.run_id, self.ring.head, now, reason=f"rig is {self.state.value}"))
+            self.events.append(LoopEvent(EventKind.REJECTED, cmd.run_id, self.ring.head, now, reason=f"rig is {self.state.value}"))
             return
         loop = cmd.plan.build(self.rig, self.ring)
         loop.start()
@@ -430,11 +266,11 @@ class LoopThread(StatusReadings, threading.Thread):
         gc.disable()
         self._start = cmd
         self._active = loop
-        self.status.q[4] = 0
+        self.status.fields.active_k = 0
         self.active_run_id = cmd.run_id
         self.state = RigState.RUNNING
-        first_deadline = self.epoch_ns + self.status.q[1] * self.period_ns  # this tick's
-        self.events.append(LoopEvent("started", cmd.run_id, self.ring.head, now,
+        first_deadline = self.epoch_ns + self.status.fields.ticks * self.period_ns  # this tick's
+        self.events.append(LoopEvent(EventKind.STARTED, cmd.run_id, self.ring.head, now,
                                      data={"x_p0_m": loop.x_p0, "f0_n": loop.f0, "first_deadline_monotonic_ns": first_deadline}))
 
     def _stop_on_code(self, code: int, now: int) -> None:
@@ -444,12 +280,13 @@ class LoopThread(StatusReadings, threading.Thread):
         data = {"code": code, "seq": seq, "t_s": seq * active.period_s}
         row = self.ring.rows(self.ring.head - 1, self.ring.head)
         if row.shape[0]:
-            data.update({"force_n": float(row[0, 3]), "strain": float(row[0, 6]), "x_p_m": float(row[0, 5])})
+            last = row[0]
+            data.update({"force_n": float(last[COL["f_n"]]), "strain": float(last[COL["strain"]]), "x_p_m": float(last[COL["x_p_m"]])})
         if code == RUPTURE:
             self._end_run("completed", REASONS[code], now, outcome="ruptured", data=data)
             return
         if code == UNTRUSTED:
-            reason = getattr(active.controller, "refused", None) or REASONS[code]
+            reason = active.controller.refused or REASONS[code]
             self._end_run("aborted", reason, now, outcome="identification", data=data)
             return
         on_limit = self._start.on_limit
@@ -476,12 +313,12 @@ class LoopThread(StatusReadings, threading.Thread):
         gc.unfreeze()
         gc.enable()
         payload = dict(data or {})
-        report = getattr(active.controller, "report", None) if active is not None else None
+        report = active.controller.report() if active is not None else None
         if report is not None:
-            payload["controller"] = report()  # once, at the run's end: the nominal in use and the identification
+            payload["controller"] = report  # once, at the run's end: the nominal in use and the identification
         if outcome:
             payload["outcome"] = outcome
-        self.events.append(LoopEvent("ended", run_id, self.ring.head, now, status=status, reason=reason, data=payload))
+        self.events.append(LoopEvent(EventKind.ENDED, run_id, self.ring.head, now, status=status, reason=reason, data=payload))
 
     def _estop(self, cmd: EStop, now: int) -> None:
         self.rig.stop()
@@ -490,7 +327,7 @@ class LoopThread(StatusReadings, threading.Thread):
             self.state = RigState.ESTOPPED
             self._end_run("aborted", cmd.reason, now, hold=True, outcome="estop", data=latency)
         self.state = RigState.ESTOPPED
-        self.events.append(LoopEvent("estop", None, self.ring.head, now, reason=cmd.reason, data=latency))
+        self.events.append(LoopEvent(EventKind.ESTOP, None, self.ring.head, now, reason=cmd.reason, data=latency))
 
     def _estop_latency(self, cmd: EStop, now: int) -> dict[str, float]:
         """`latency_ticks`: the loop's ticks from the command reaching its queue to the hold, the holding tick
@@ -512,7 +349,7 @@ class LoopThread(StatusReadings, threading.Thread):
             self.state = RigState.FAULT
             self._end_run("failed", reason, now, hold=True, outcome="fault")
         self.state = RigState.FAULT
-        self.events.append(LoopEvent("fault", None, self.ring.head, now, reason=reason))
+        self.events.append(LoopEvent(EventKind.FAULT, None, self.ring.head, now, reason=reason))
 
 
 def configure_interpreter() -> None:

@@ -15,7 +15,8 @@ from controller import ForceController, Program
 from controller.safety import OK, RUPTURE, UNTRUSTED, LimitMonitor, RuptureDetector
 from hardware import Rig
 
-from .ticks import COL, NCOL, Ring, pack_row
+from .columns import COL, NCOL
+from .ring import Ring, pack_row
 
 
 _ROW_BYTES = 8 * NCOL
@@ -67,7 +68,7 @@ class ClosedLoop:
         self.rig = rig
         self.monitor = monitor
         self.rupture = rupture
-        self._mec = bool(getattr(controller, "use_mec", False))
+        self._mec = controller.use_mec
         self._refusable = hasattr(controller, "refused")
         """`auto` may refuse to go on after its probe (`on_untrusted="refuse"`)."""
         self.controller = controller
@@ -126,7 +127,7 @@ class ClosedLoop:
         if code == OK:
             u = self._step(f_cmd, f, x)
             rupture = self.rupture
-            if self._refusable and ctrl.refused is not None:  # type: ignore[attr-defined]
+            if self._refusable and ctrl.refused is not None:
                 code = UNTRUSTED
                 u = last
             elif rupture is not None and rupture.update(f, f_cmd, ctrl.f_cmp if self._mec else None):

@@ -17,7 +17,7 @@ kernel until a message arrives or the loop wakes it (a byte on a pipe when it qu
 so no other thread asks the child's GIL periodically. The watchdog runs in the console, reading
 the heartbeat from shared memory.
 
-The child is `python -m app.rt.process` started with the socket and the memfd as its only open
+The child is `python -m app.loop.process` started with the socket and the memfd as its only open
 descriptors (not `multiprocessing`'s spawn, which would import the console's main script again).
 
 The child owns the rig: it opens it, runs the loop, and on shutdown (or when the
@@ -42,22 +42,29 @@ import time
 from collections import deque
 from multiprocessing.connection import Connection, wait
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
-from hardware import Rig, RigLimits
+from hardware import FibrilMount, Rig, RigLimits
 
-from ..ticks import SharedRing, ring_bytes
-from .loop import (
+from .messages import (
+    ChildFailed,
+    ChildReady,
+    ChildStart,
+    Closed,
     Command,
+    EventKind,
     Fault,
+    FromChild,
     LoopEvent,
-    LoopStatus,
-    LoopThread,
-    RigState,
-    StatusReadings,
-    configure_interpreter,
+    Quit,
+    RigCall,
+    RigReply,
+    ToChild,
 )
 from .priority import raise_process_priority, single_threaded_numerics
+from .ring import SharedRing, ring_bytes
+from .status import LoopStatus, RigState, StatusReadings
+from .thread import LoopThread, configure_interpreter
 
 log = logging.getLogger(__name__)
 
@@ -83,25 +90,15 @@ def _views(buf: mmap.mmap, capacity: int) -> tuple[LoopStatus, SharedRing]:
     return status, ring
 
 
-class RigInfo(Protocol):
-    """What the console's other parts use of the rig: what it is, and what it reports (never read or command)."""
-
-    backend: str
-    period_s: float
-    limits: RigLimits
-
-    def describe(self) -> dict[str, Any]: ...
-
-
 class RigProxy:
     """The rig as the console sees it while the loop's process owns it (a `RigInfo`, plus the twin's `mount`)."""
 
-    def __init__(self, loop: LoopProcess, info: dict[str, Any]) -> None:
+    def __init__(self, loop: LoopProcess, info: ChildReady) -> None:
         self._loop = loop
-        self.backend: str = info["backend"]
-        self.period_s: float = info["period_s"]
-        self.limits: RigLimits = info["limits"]
-        self.virtual_time: bool = info["virtual_time"]
+        self.backend = info.backend
+        self.period_s = info.period_s
+        self.limits = info.limits
+        self.virtual_time = info.virtual_time
 
     def describe(self) -> dict[str, Any]:
         """The rig's own description (asked of the real rig, so a twin's mounted fibril shows)."""
@@ -167,12 +164,12 @@ class LoopProcess(StatusReadings):
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p),
                **SINGLE_THREADED_NUMERICS}
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "app.rt.process", str(theirs.fileno()), str(self._fd)],
+            [sys.executable, "-m", "app.loop.process", str(theirs.fileno()), str(self._fd)],
             pass_fds=(theirs.fileno(), self._fd), env=env, stdin=subprocess.DEVNULL)
         theirs.close()
         self._conn = Connection(ours.detach())
-        self._send(("start", self.capacity, rig, self.period_s, self.realtime_priority, self.loop_priority,
-                    self.spin_ns, self.helper_priority, self.cpu))
+        self._send(ChildStart(self.capacity, rig, self.period_s, self.realtime_priority, self.loop_priority,
+                              self.spin_ns, self.helper_priority, self.cpu))
         if self.cpu is not None:
             # The console's own threads keep off the loop's core (one core may be all they have:
             # no BLAS pool spinning there).
@@ -199,7 +196,7 @@ class LoopProcess(StatusReadings):
         self._closing = True
         if self._conn is not None and self._dead is None:
             try:
-                self._send(("quit",))
+                self._send(Quit())
             except OSError:
                 pass
         if self._proc is not None:
@@ -230,7 +227,7 @@ class LoopProcess(StatusReadings):
             return
         with self._send_lock:
             assert self._conn is not None, "the loop's process has not started"
-            self._conn.send(("cmd", command))
+            self._conn.send(command)
             self._submitted += 1
 
     @property
@@ -258,7 +255,7 @@ class LoopProcess(StatusReadings):
         slot = _Reply()
         self._calls[call_id] = slot
         try:
-            self._send(("call", call_id, method, args))
+            self._send(RigCall(call_id, method, args))
             if not slot.done.wait(timeout):
                 raise TimeoutError(f"the rig did not answer {method}() within {timeout:.0f} s")
         finally:
@@ -268,7 +265,7 @@ class LoopProcess(StatusReadings):
         return slot.value
 
     # -- the pipe --------------------------------------------------------------------------
-    def _send(self, msg: tuple[Any, ...]) -> None:
+    def _send(self, msg: ToChild) -> None:
         assert self._conn is not None, "the loop's process has not started"
         with self._send_lock:
             self._conn.send(msg)
@@ -279,25 +276,23 @@ class LoopProcess(StatusReadings):
         reason = "its pipe closed"
         try:
             while True:
-                msg = conn.recv()
-                kind = msg[0]
-                if kind == "event":
-                    self.events.append(msg[1])
-                elif kind == "reply":
-                    slot = self._calls.get(msg[1])
+                msg: FromChild = conn.recv()
+                if isinstance(msg, LoopEvent):
+                    self.events.append(msg)
+                elif isinstance(msg, RigReply):
+                    slot = self._calls.get(msg.call_id)
                     if slot is not None:
-                        slot.set(msg[2], msg[3])
-                elif kind == "ready":
-                    info = msg[1]
-                    self.priority = info["priority"]
-                    self.epoch_ns = info["epoch_ns"]
-                    self.helper_priority_info = info["helper_priority"]
-                    self.rig = RigProxy(self, info)
+                        slot.set(msg.ok, msg.value)
+                elif isinstance(msg, ChildReady):
+                    self.priority = msg.priority
+                    self.epoch_ns = msg.epoch_ns
+                    self.helper_priority_info = msg.helper_priority
+                    self.rig = RigProxy(self, msg)
                     self._ready.set()
-                elif kind == "failed":
-                    reason = msg[1]
+                elif isinstance(msg, ChildFailed):
+                    reason = msg.reason
                     break
-                elif kind == "closed":
+                elif isinstance(msg, Closed):
                     return
         except (EOFError, OSError) as exc:
             reason = f"its pipe closed ({type(exc).__name__})"
@@ -322,28 +317,27 @@ class LoopProcess(StatusReadings):
         message = f"the control loop's process ended unexpectedly ({self._dead}); the rig is in FAULT"
         run_id = self.status.active_run_id
         if run_id is not None:
-            self.events.append(LoopEvent("ended", run_id, self.ring.head, now, status="failed", reason=message,
+            self.events.append(LoopEvent(EventKind.ENDED, run_id, self.ring.head, now, status="failed", reason=message,
                                          data={"outcome": "fault"}))
-        self.events.append(LoopEvent("fault", None, self.ring.head, now, reason=message))
+        self.events.append(LoopEvent(EventKind.FAULT, None, self.ring.head, now, reason=message))
 
 
 # -- the child ---------------------------------------------------------------------------------
 def main(argv: list[str]) -> None:
-    """Entry point of the loop's process: `python -m app.rt.process PIPE_FD MEMFD`."""
+    """Entry point of the loop's process: `python -m app.loop.process PIPE_FD MEMFD`."""
     # Ctrl+C in the console's terminal reaches the whole process group: the console ends this
     # process itself (or its pipe closes), so that it first ends the run cleanly.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     conn = Connection(int(argv[1]))
     fd = int(argv[2])
-    msg = conn.recv()
-    if msg[0] != "start":
+    start = conn.recv()
+    if not isinstance(start, ChildStart):
         return
-    _, capacity, rig, period_s, realtime_priority, loop_priority, spin_ns, helper_priority, cpu = msg
-    buf = mmap.mmap(fd, _layout(capacity))
+    buf = mmap.mmap(fd, _layout(start.capacity))
     os.close(fd)
-    if cpu is not None:
-        os.sched_setaffinity(0, {cpu})
-    _run_child(conn, buf, capacity, rig, period_s, realtime_priority, loop_priority, spin_ns, helper_priority)
+    if start.cpu is not None:
+        os.sched_setaffinity(0, {start.cpu})
+    _run_child(conn, buf, start)
 
 
 class _WakingDeque(deque[LoopEvent]):
@@ -361,33 +355,32 @@ class _WakingDeque(deque[LoopEvent]):
             pass  # the mailer has a wake-up pending already
 
 
-def _run_child(conn: Connection, buf: mmap.mmap, capacity: int, rig: Rig, period_s: float, realtime_priority: bool,
-               loop_priority: int, spin_ns: int | None, helper_priority: int) -> None:
+def _run_child(conn: Connection, buf: mmap.mmap, start: ChildStart) -> None:
     configure_interpreter()
-    status, ring = _views(buf, capacity)
+    rig, realtime_priority = start.rig, start.realtime_priority
+    status, ring = _views(buf, start.capacity)
     wake_r, wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
     try:
         rig.open()  # before real-time priority: opening may compute (the twin discretises its plant) or wait on a link
     except Exception as exc:  # noqa: BLE001 — reported to the console, which refuses to start
-        conn.send(("failed", f"{type(exc).__name__}: {exc}"))
+        conn.send(ChildFailed(f"{type(exc).__name__}: {exc}"))
         return
     not_asked = {"requested": False, "granted": False, "detail": "not requested"}
-    helper = raise_process_priority(helper_priority) if realtime_priority else not_asked
+    helper = raise_process_priority(start.helper_priority) if realtime_priority else not_asked
     memory = lock_memory() if realtime_priority else not_asked
     try:
-        loop = LoopThread(rig, ring, period_s, realtime_priority, status, loop_priority, spin_ns, _WakingDeque(wake_w))
+        loop = LoopThread(rig, ring, start.period_s, realtime_priority, status, start.loop_priority, start.spin_ns,
+                          _WakingDeque(wake_w))
         loop.start()
         if not loop.wait_ready():
             loop.shutdown()
             raise TimeoutError("the loop did not take its first reading of the rig within 5 s")
     except Exception as exc:  # noqa: BLE001 — reported to the console, which refuses to start
-        conn.send(("failed", f"{type(exc).__name__}: {exc}"))
+        conn.send(ChildFailed(f"{type(exc).__name__}: {exc}"))
         return
-    conn.send(("ready", {"priority": {**loop.priority, "memory_locked": memory}, "helper_priority": helper,
-                         "epoch_ns": loop.epoch_ns,
-                         "backend": rig.backend,
-                         "period_s": rig.period_s, "limits": rig.limits,
-                         "virtual_time": bool(getattr(rig, "virtual_time", False))}))
+    conn.send(ChildReady(priority={**loop.priority, "memory_locked": memory}, helper_priority=helper,
+                         epoch_ns=loop.epoch_ns, backend=rig.backend, period_s=rig.period_s, limits=rig.limits,
+                         virtual_time=rig.virtual_time))
     try:
         _mail(conn, loop, rig, wake_r)
     finally:
@@ -396,7 +389,7 @@ def _run_child(conn: Connection, buf: mmap.mmap, capacity: int, rig: Rig, period
         rig.close()
         _forward(conn, loop.events)
         try:
-            conn.send(("closed",))
+            conn.send(Closed())
         except OSError:
             pass
 
@@ -433,39 +426,35 @@ def _mail(conn: Connection, loop: LoopThread, rig: Rig, wake_fd: int) -> None:
                     pass
             _forward(conn, loop.events)
             if conn in ready:
-                msg = conn.recv()
-                kind = msg[0]
-                if kind == "cmd":
-                    loop.submit(msg[1])
-                elif kind == "call":
-                    _answer(conn, rig, msg[1], msg[2], msg[3])
-                elif kind == "quit":
+                msg: ToChild = conn.recv()
+                if isinstance(msg, RigCall):
+                    _answer(conn, rig, msg)
+                elif isinstance(msg, Quit):
                     return
+                elif not isinstance(msg, ChildStart):
+                    loop.submit(msg)
         except (EOFError, OSError):
             return  # the console is gone: stop the loop and hold the rig
 
 
-def _answer(conn: Connection, rig: Rig, call_id: int, method: str, args: tuple[Any, ...]) -> None:
-    if method not in ("describe", "mount"):
-        conn.send(("reply", call_id, False, AttributeError(f"the rig does not offer {method}() to the console")))
-        return
-    fn = getattr(rig, method, None)
-    if fn is None:
-        conn.send(("reply", call_id, True, False if method == "mount" else None))
-        return
+def _answer(conn: Connection, rig: Rig, call: RigCall) -> None:
+    """Run a console call on the rig: `describe()`, or `mount(d, L)` (False on a rig that mounts nothing)."""
     try:
-        conn.send(("reply", call_id, True, fn(*args)))
+        if call.method == "describe":
+            value: Any = rig.describe()
+        elif call.method == "mount":
+            value = rig.mount(*call.args) if isinstance(rig, FibrilMount) else False
+        else:
+            raise AttributeError(f"the rig does not offer {call.method}() to the console")
     except Exception as exc:  # noqa: BLE001 — the caller gets the rig's error
-        conn.send(("reply", call_id, False, exc))
+        conn.send(RigReply(call.call_id, False, exc))
+        return
+    conn.send(RigReply(call.call_id, True, value))
 
 
 def _forward(conn: Connection, events: deque[LoopEvent]) -> None:
     while events:
-        conn.send(("event", events.popleft()))
-
-
-Loop = LoopThread | LoopProcess
-"""Either form of the control loop, as the console's other parts see it."""
+        conn.send(events.popleft())
 
 
 if __name__ == "__main__":

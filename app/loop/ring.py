@@ -1,4 +1,4 @@
-"""The per-tick record and the preallocated ring buffer the loop writes it into.
+"""The preallocated ring buffer the loop writes its tick rows into (columns: `app.loop.columns`).
 
 Each tick is one row of float64 columns (SI units). The ring is a flat `array('d')` written by
 exactly one thread (the loop), one row per `pack_row` call, no allocation; readers take numpy
@@ -14,28 +14,7 @@ from array import array
 import numpy as np
 from numpy.typing import NDArray
 
-COLUMNS: tuple[str, ...] = (
-    "seq", "t_s", "f_cmd_n", "f_n", "x_p_cmd_m", "x_p_m", "strain", "x_ff_m", "x_fb_m", "f_cmp_n", "late_s",
-)
-"""Column names of a tick row, SI units ("strain" is dimensionless, "late_s" the tick's lateness)."""
-
-NCOL = len(COLUMNS)
-COL = {name: i for i, name in enumerate(COLUMNS)}
-
-DISPLAY_COLUMNS: tuple[tuple[str, str, float], ...] = (
-    ("seq", "seq", 1.0),
-    ("t_s", "t_s", 1.0),
-    ("f_cmd_uN", "f_cmd_n", 1e6),
-    ("f_uN", "f_n", 1e6),
-    ("x_p_cmd_um", "x_p_cmd_m", 1e6),
-    ("x_p_um", "x_p_m", 1e6),
-    ("strain", "strain", 1.0),
-    ("x_ff_um", "x_ff_m", 1e6),
-    ("x_fb_um", "x_fb_m", 1e6),
-    ("f_cmp_uN", "f_cmp_n", 1e6),
-    ("late_us", "late_s", 1e6),
-)
-"""(display name, tick column, scale from SI) of every column where ticks leave the console (exports, live frames)."""
+from .columns import NCOL
 
 pack_row = struct.Struct(f"{NCOL}d").pack_into
 """pack_row(ring.data, byte_offset, *row): write one row in a single call (native float64, as `array('d')`)."""

@@ -6,7 +6,7 @@ import threading
 import time
 from typing import Protocol
 
-from .loop import RigState
+from .status import RigState
 
 
 class Watched(Protocol):
