@@ -9,8 +9,9 @@ from collections.abc import Callable, Iterator
 import pytest
 from gcs_simulator import GcsSimulator
 
-from app.rt.loop import LoopThread, Rearm
-from app.ticks import Ring
+from app.loop import Rearm
+from app.loop.thread import LoopThread
+from app.loop import Ring
 from hardware.calibration import Calibration
 from hardware.gcs import GcsRig, GcsSettings
 
