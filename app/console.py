@@ -14,15 +14,15 @@ from hardware.sim import SimulatedRig, TwinParams
 
 from . import calibrations
 from .live import Hub
-from .loop.thread import LoopThread, configure_interpreter
+from .loop import Loop, RigInfo, Ring
 from .loop.priority import raise_process_priority
 from .loop.process import LoopProcess
+from .loop.thread import LoopThread, configure_interpreter
 from .loop.watchdog import Watchdog
 from .runs.manager import RunManager, SafetyDefaults
 from .runs.queue import QueueRunner
 from .settings import Settings
 from .storage.db import make_engine, make_session_factory, upgrade
-from .loop import Loop, RigInfo, Ring
 from .view3d import RigView
 
 log = logging.getLogger(__name__)

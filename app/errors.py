@@ -1,18 +1,31 @@
-"""Domain errors; the API turns them into HTTP answers (404, 409, 422)."""
+"""Domain errors: what the console refuses, and why. The API answers each in one place
+(`app.api.problems.domain_error`): NotFound 404, Conflict 409, Unprocessable 422 naming the field."""
 
 from __future__ import annotations
 
 
-class NotFound(LookupError):
+class DomainError(Exception):
+    """A request the console refuses; `status_code` is the HTTP answer the API gives it."""
+
+    status_code = 400
+
+
+class NotFound(DomainError, LookupError):
     """A resource that does not exist."""
 
+    status_code = 404
 
-class Conflict(RuntimeError):
+
+class Conflict(DomainError, RuntimeError):
     """The request cannot be done in the present state (rig busy, run already ended)."""
 
+    status_code = 409
 
-class Unprocessable(ValueError):
+
+class Unprocessable(DomainError, ValueError):
     """A well-formed request that cannot be carried out; `loc` names the field."""
+
+    status_code = 422
 
     def __init__(self, loc: tuple[str | int, ...], message: str) -> None:
         super().__init__(message)

@@ -34,7 +34,6 @@ from hardware.sim.fibril_plant import FibrilPlant, RealisticFibrilParams
 from hardware.sim.twin import SensorParams
 
 from .control_plan import MODULUS_RANGE_PA, identified_nominal, prior_settings, with_probe
-
 from .fastsim import Engine, run
 from .loop import COL, DISPLAY_COLUMNS, ClosedLoop, Ring, StrainReference
 

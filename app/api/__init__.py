@@ -7,20 +7,18 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
 
-from fastapi import FastAPI, Request, status
+from fastapi import FastAPI
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ..console import Console
-from ..errors import Conflict, NotFound, Unprocessable
-from ..runs.state import IllegalTransition
+from ..errors import DomainError
 from ..settings import Settings
 from . import calibrations, live, protocols, queue, results, rig, runs, samples
 from .auth import AccessMiddleware, BodyLimitMiddleware, document_access, install_log_redaction
-from .problems import http_error, validation_error
+from .problems import domain_error, http_error, validation_error
 
 STATIC_DIR = Path(__file__).resolve().parents[2] / "static"
 
@@ -54,22 +52,7 @@ def create_app(settings: Settings, console: Console | None = None) -> FastAPI:
     app.add_exception_handler(RequestValidationError, validation_error)  # type: ignore[arg-type]
     app.add_exception_handler(StarletteHTTPException, http_error)  # type: ignore[arg-type]
 
-    @app.exception_handler(NotFound)
-    async def _not_found(_: Request, exc: NotFound) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status.HTTP_404_NOT_FOUND)
-
-    @app.exception_handler(Conflict)
-    async def _conflict(_: Request, exc: Conflict) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status.HTTP_409_CONFLICT)
-
-    @app.exception_handler(IllegalTransition)
-    async def _illegal(_: Request, exc: IllegalTransition) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status.HTTP_409_CONFLICT)
-
-    @app.exception_handler(Unprocessable)
-    async def _unprocessable(_: Request, exc: Unprocessable) -> JSONResponse:
-        return JSONResponse({"detail": [{"loc": list(exc.loc), "msg": exc.message, "type": "value_error"}]},
-                            status.HTTP_422_UNPROCESSABLE_CONTENT)
+    app.add_exception_handler(DomainError, domain_error)  # type: ignore[arg-type]
 
     for r in (samples.router, protocols.router, runs.router, queue.router, calibrations.router, results.router, rig.router, live.router):
         app.include_router(r)

@@ -5,13 +5,14 @@ from __future__ import annotations
 from datetime import date
 from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, Path, Query, status
+from fastapi import APIRouter, Path, Query, status
 from pydantic import AfterValidator, BaseModel
 from sqlalchemy import select
 
 from hardware import Calibration
 
 from .. import calibrations
+from ..errors import NotFound
 from ..storage.models import CalibrationRecord
 from ..text import single_line
 from .deps import SessionDep
@@ -67,7 +68,7 @@ def add_calibration(
 def get_calibration(calibration_id: CalibrationId, session: SessionDep) -> CalibrationRead:
     rec = session.get(CalibrationRecord, calibration_id)
     if rec is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, f"calibration {calibration_id} does not exist")
+        raise NotFound(f"calibration {calibration_id} does not exist")
     return CalibrationRead.of(rec)
 
 

@@ -1,4 +1,5 @@
-"""Error answers of the API: the `Message` body, the `responses=` declarations, a safe 422 renderer."""
+"""Error answers of the API: the `Message` body, the `responses=` declarations, and the handlers that
+turn domain errors, validation errors and HTTP errors into `{"detail": ...}` answers."""
 
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from ..errors import DomainError, Unprocessable
 
 DB_ID_MAX = 2**31 - 1
 """Largest id a client may name: ids are 32-bit integers on PostgreSQL (SQLite takes 64 bits)."""
@@ -67,3 +70,12 @@ async def http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
         detail = ("the request body could not be parsed: send UTF-8 JSON with Content-Type application/json "
                   "(numbers of at most 4300 digits)")
     return JSONResponse({"detail": _safe(detail)}, exc.status_code, headers=getattr(exc, "headers", None))
+
+
+async def domain_error(_: Request, exc: DomainError) -> JSONResponse:
+    """A domain error as its status: a message (404, 409), or field errors shaped like pydantic's (422)."""
+    if isinstance(exc, Unprocessable):
+        body: Any = [{"loc": list(exc.loc), "msg": exc.message, "type": "value_error"}]
+    else:
+        body = str(exc)
+    return JSONResponse({"detail": _safe(body)}, exc.status_code)

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, HTTPException, Path, status
+from fastapi import APIRouter, Path, status
 from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 
+from ..errors import Conflict, NotFound
 from ..storage.models import SavedProtocol
 from .deps import SessionDep
 from .problems import DB_ID_MAX, responses
@@ -27,14 +28,14 @@ def list_protocols(session: SessionDep) -> list[ProtocolRead]:
 def create_protocol(body: ProtocolCreate, session: SessionDep) -> ProtocolRead:
     """Save a validated protocol under a new name."""
     if session.scalar(select(SavedProtocol.id).where(SavedProtocol.name == body.name)) is not None:
-        raise HTTPException(status.HTTP_409_CONFLICT, f"a protocol named {body.name!r} exists already")
+        raise Conflict(f"a protocol named {body.name!r} exists already")
     p = SavedProtocol(name=body.name, kind=body.protocol.kind, document=body.protocol.model_dump(mode="json"))
     session.add(p)
     try:
         session.commit()
     except IntegrityError:
         session.rollback()
-        raise HTTPException(status.HTTP_409_CONFLICT, f"a protocol named {body.name!r} exists already") from None
+        raise Conflict(f"a protocol named {body.name!r} exists already") from None
     return ProtocolRead.of(p)
 
 
@@ -42,7 +43,7 @@ def create_protocol(body: ProtocolCreate, session: SessionDep) -> ProtocolRead:
 def get_protocol(protocol_id: ProtocolId, session: SessionDep) -> ProtocolRead:
     p = session.get(SavedProtocol, protocol_id)
     if p is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, f"protocol {protocol_id} does not exist")
+        raise NotFound(f"protocol {protocol_id} does not exist")
     return ProtocolRead.of(p)
 
 
@@ -51,6 +52,6 @@ def delete_protocol(protocol_id: ProtocolId, session: SessionDep) -> None:
     """Delete a template (runs keep their own snapshot of it)."""
     p = session.get(SavedProtocol, protocol_id)
     if p is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, f"protocol {protocol_id} does not exist")
+        raise NotFound(f"protocol {protocol_id} does not exist")
     session.delete(p)
     session.commit()

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, Path, Query, status
+from fastapi import APIRouter, Path, Query, status
 from pydantic import BaseModel
 from sqlalchemy import select
 
+from ..errors import NotFound
+from ..runs.queue import QueueStatus
 from ..sequences import QueueCreate
 from ..storage.models import RunQueue
 from .deps import ConsoleDep, SessionDep
@@ -54,7 +56,7 @@ def _read(session: SessionDep, queue_id: int) -> QueueRead:
     session.expire_all()
     q = session.get(RunQueue, queue_id)
     if q is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, f"queue {queue_id} does not exist")
+        raise NotFound(f"queue {queue_id} does not exist")
     return QueueRead.of(q)
 
 
@@ -68,12 +70,12 @@ def create_queue(body: QueueCreate, console: ConsoleDep, session: SessionDep) ->
 @router.get("", response_model=list[QueueRead])
 def list_queues(
     session: SessionDep,
-    status_: Annotated[str | None, Query(alias="status", pattern="^(pending|running|paused|completed|cancelled|failed)$")] = None,
+    status_: Annotated[QueueStatus | None, Query(alias="status")] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
 ) -> list[QueueRead]:
     q = select(RunQueue)
     if status_:
-        q = q.where(RunQueue.status == status_)
+        q = q.where(RunQueue.status == status_.value)
     return [QueueRead.of(x) for x in session.scalars(q.order_by(RunQueue.id.desc()).limit(limit)).all()]
 
 

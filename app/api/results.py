@@ -6,16 +6,15 @@ import csv
 import io
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Depends, Query
 from fastapi.responses import Response
-from pydantic import AfterValidator
-from sqlalchemy import func, select
+from sqlalchemy import select
 
 from controller import ControllerKind
 
 from ..storage.models import Run, Sample
-from ..text import single_line
 from .deps import SessionDep
+from .filters import SampleFilter, sample_filter
 from .problems import DB_ID_MAX
 from .schemas import step_key_results
 
@@ -89,29 +88,16 @@ def _step_row(a: dict[str, Any]) -> dict[str, Any]:
 def results(
     session: SessionDep,
     kind: Annotated[Literal["step", "creep", "dma"], Query(description="which analysis")],
-    species: Annotated[str | None, Query(max_length=200), AfterValidator(single_line)] = None,
-    tissue: Annotated[str | None, Query(max_length=200), AfterValidator(single_line)] = None,
-    label: Annotated[str | None, Query(max_length=200, description="sample label contains"), AfterValidator(single_line)] = None,
+    where: Annotated[SampleFilter, Depends(sample_filter)],
     sample_id: Annotated[int | None, Query(ge=1, le=DB_ID_MAX)] = None,
-    diameter_min_nm: Annotated[float | None, Query(ge=0, le=1e6, allow_inf_nan=False)] = None,
-    diameter_max_nm: Annotated[float | None, Query(ge=0, le=1e6, allow_inf_nan=False)] = None,
     controller: Annotated[ControllerKind | None, Query(description="only runs with this controller")] = None,
     format: Annotated[Literal["json", "csv"], Query()] = "json",
 ) -> Any:
     """Per-run (DMA: per run and frequency) analysed values in display units, with the sample's fields."""
     q = select(Run, Sample).join(Sample, Run.sample_id == Sample.id).where(Run.kind == kind)
-    if species:
-        q = q.where(func.lower(Sample.species) == species.lower())
-    if tissue:
-        q = q.where(func.lower(Sample.tissue) == tissue.lower())
-    if label:
-        q = q.where(func.lower(Sample.label).contains(label.lower(), autoescape=True))
+    q = where.apply(q)
     if sample_id is not None:
         q = q.where(Sample.id == sample_id)
-    if diameter_min_nm is not None:
-        q = q.where(Sample.diameter_m >= diameter_min_nm * 1e-9)
-    if diameter_max_nm is not None:
-        q = q.where(Sample.diameter_m <= diameter_max_nm * 1e-9)
     if controller:
         q = q.where(Run.controller_kind == controller.value)
     rows: list[dict[str, Any]] = []

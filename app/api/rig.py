@@ -8,11 +8,12 @@ from fastapi import APIRouter
 
 from .deps import ConsoleDep, ManagerDep
 from .problems import responses
+from .schemas import ConsoleStateRead, HealthRead, RigCommandRead
 
 router = APIRouter(tags=["rig"])
 
 
-@router.get("/api/health")
+@router.get("/api/health", response_model=HealthRead)
 def health(console: ConsoleDep) -> dict[str, Any]:
     """Answers as soon as the server takes requests: "ok", or "fault" with the reason when the loop is gone or the rig faulted."""
     loop = console.loop
@@ -28,7 +29,7 @@ def health(console: ConsoleDep) -> dict[str, Any]:
     return {"status": status_, "loop_alive": alive, "rig": console.rig.backend, "rig_state": state, "reason": reason}
 
 
-@router.get("/api/rig")
+@router.get("/api/rig", response_model=ConsoleStateRead)
 def rig_state(console: ConsoleDep) -> dict[str, Any]:
     """Rig state, the latest reading (µN, µm), the active run and its progress."""
     info = console.state()
@@ -40,14 +41,14 @@ def rig_state(console: ConsoleDep) -> dict[str, Any]:
     return info
 
 
-@router.post("/api/rig/estop")
+@router.post("/api/rig/estop", response_model=RigCommandRead)
 def estop(manager: ManagerDep, console: ConsoleDep) -> dict[str, Any]:
     """Hold the piezo where it is at the next tick; a running run ends aborted. Re-arm to continue."""
     manager.estop()
     return {"accepted": True, **console.state()}
 
 
-@router.post("/api/rig/rearm", responses=responses(409))
+@router.post("/api/rig/rearm", response_model=RigCommandRead, responses=responses(409))
 def rearm(manager: ManagerDep, console: ConsoleDep) -> dict[str, Any]:
     """Leave the e-stopped state."""
     manager.rearm()

@@ -8,17 +8,19 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 import orjson
-from fastapi import APIRouter, HTTPException, Path, Query, status
+from fastapi import APIRouter, Path, Query, status
 from fastapi.responses import Response, StreamingResponse
 from sqlalchemy import select
 from sqlalchemy.orm import selectinload
 
+from ..errors import Conflict, NotFound
+from ..loop import COL, DISPLAY_COLUMNS
 from ..runs.analysis import analyze_run
 from ..runs.manager import read_rows
 from ..runs.state import RunStatus
 from ..storage.models import Run, RunEvent
-from ..loop import COL, DISPLAY_COLUMNS
 from .deps import ConsoleDep, ManagerDep, SessionDep
+from .filters import RunKind
 from .problems import DB_ID_MAX, responses
 from .schemas import RunCreate, RunRead, run_read
 
@@ -42,8 +44,8 @@ def start_run(body: RunCreate, manager: ManagerDep, session: SessionDep) -> RunR
 def list_runs(
     session: SessionDep,
     sample_id: Annotated[int | None, Query(ge=1, le=DB_ID_MAX)] = None,
-    kind: Annotated[str | None, Query(pattern="^(step|creep|dma|ramp)$")] = None,
-    status_: Annotated[str | None, Query(alias="status", pattern="^(pending|running|completed|aborted|failed|interrupted)$")] = None,
+    kind: Annotated[RunKind | None, Query()] = None,
+    status_: Annotated[RunStatus | None, Query(alias="status")] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 200,
     offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
 ) -> list[RunRead]:
@@ -52,9 +54,9 @@ def list_runs(
     if sample_id is not None:
         q = q.where(Run.sample_id == sample_id)
     if kind:
-        q = q.where(Run.kind == kind)
+        q = q.where(Run.kind == kind.value)
     if status_:
-        q = q.where(Run.status == status_)
+        q = q.where(Run.status == status_.value)
     runs = session.scalars(q.order_by(Run.id.desc()).limit(limit).offset(offset)).all()
     return [run_read(r, with_events=False) for r in runs]
 
@@ -62,7 +64,7 @@ def list_runs(
 def _get(session: SessionDep, run_id: int) -> Run:
     run = session.scalars(select(Run).where(Run.id == run_id).options(selectinload(Run.events))).first()
     if run is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run_id} does not exist")
+        raise NotFound(f"run {run_id} does not exist")
     return run
 
 
@@ -86,12 +88,12 @@ def analyze(run_id: RunId, console: ConsoleDep, session: SessionDep) -> RunRead:
     """Redo the analysis of a finished run from its stored ticks with the present analysis version."""
     run = _get(session, run_id)
     if not RunStatus(run.status).finished:
-        raise HTTPException(status.HTTP_409_CONFLICT, f"run {run_id} is {run.status}; analyse it once it has ended")
+        raise Conflict(f"run {run_id} is {run.status}; analyse it once it has ended")
     assert console.sessions is not None
     rows = read_rows(console.sessions, run.id)
     kc = float((run.rig.get("calibration_in_use") or {}).get("kc_n_per_m") or run.rig.get("kc_n_per_m") or 0.0)
     if kc <= 0:
-        raise HTTPException(status.HTTP_409_CONFLICT, f"run {run_id} stored no cantilever calibration to analyse with")
+        raise Conflict(f"run {run_id} stored no cantilever calibration to analyse with")
     results = dict(run.results or {})
     results["analysis"] = analyze_run(run.kind, run.protocol, rows, run.sample_snapshot, kc)
     run.results = results

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, HTTPException, Path, Query, status
-from pydantic import AfterValidator, BaseModel, Field, ValidationError
+from fastapi import APIRouter, Depends, Path, Query, status
+from pydantic import BaseModel, Field, ValidationError
 from sqlalchemy import exists, func, select
 from sqlalchemy.exc import IntegrityError
 
@@ -14,10 +14,10 @@ from controller.stability import sample_nominal
 
 from .. import calibrations
 from ..control_plan import identified_nominal
-from ..errors import NotFound
+from ..errors import Conflict, NotFound, Unprocessable
 from ..storage.models import Run, Sample
-from ..text import single_line
 from .deps import ConsoleDep, SessionDep
+from .filters import RunKind, SampleFilter, sample_filter
 from .problems import DB_ID_MAX, responses
 from .schemas import SampleCreate, SampleDetail, SampleRead, SampleUpdate, run_summary
 
@@ -42,30 +42,15 @@ def _to_columns(data: dict[str, object]) -> dict[str, object]:
 @router.get("", response_model=list[SampleRead])
 def list_samples(
     session: SessionDep,
-    label: Annotated[str | None, Query(max_length=200, description="label contains (case-insensitive)"),
-                     AfterValidator(single_line)] = None,
-    species: Annotated[str | None, Query(max_length=200), AfterValidator(single_line)] = None,
-    tissue: Annotated[str | None, Query(max_length=200), AfterValidator(single_line)] = None,
-    diameter_min_nm: Annotated[float | None, Query(ge=0, le=1e6, allow_inf_nan=False)] = None,
-    diameter_max_nm: Annotated[float | None, Query(ge=0, le=1e6, allow_inf_nan=False)] = None,
-    has_run_kind: Annotated[str | None, Query(pattern="^(step|creep|dma|ramp)$", description="only samples with a run of this kind")] = None,
+    where: Annotated[SampleFilter, Depends(sample_filter)],
+    has_run_kind: Annotated[RunKind | None, Query(description="only samples with a run of this kind")] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 200,
     offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
 ) -> list[SampleRead]:
     """Samples matching every filter given."""
-    q = select(Sample)
-    if label:
-        q = q.where(func.lower(Sample.label).contains(label.lower(), autoescape=True))
-    if species:
-        q = q.where(func.lower(Sample.species) == species.lower())
-    if tissue:
-        q = q.where(func.lower(Sample.tissue) == tissue.lower())
-    if diameter_min_nm is not None:
-        q = q.where(Sample.diameter_m >= diameter_min_nm * 1e-9)
-    if diameter_max_nm is not None:
-        q = q.where(Sample.diameter_m <= diameter_max_nm * 1e-9)
+    q = where.apply(select(Sample))
     if has_run_kind:
-        q = q.where(exists().where((Run.sample_id == Sample.id) & (Run.kind == has_run_kind)))
+        q = q.where(exists().where((Run.sample_id == Sample.id) & (Run.kind == has_run_kind.value)))
     rows = session.scalars(q.order_by(Sample.id).limit(limit).offset(offset)).all()
     counts = dict(session.execute(select(Run.sample_id, func.count()).where(Run.sample_id.in_([s.id for s in rows]))
                                   .group_by(Run.sample_id)).all())
@@ -76,14 +61,14 @@ def list_samples(
 def create_sample(body: SampleCreate, session: SessionDep) -> SampleRead:
     """Register a sample (the label must be new)."""
     if session.scalar(select(Sample.id).where(Sample.label == body.label)) is not None:
-        raise HTTPException(status.HTTP_409_CONFLICT, f"a sample labelled {body.label!r} exists already")
+        raise Conflict(f"a sample labelled {body.label!r} exists already")
     s = Sample(**_to_columns(body.model_dump()))
     session.add(s)
     try:
         session.commit()
     except IntegrityError:
         session.rollback()
-        raise HTTPException(status.HTTP_409_CONFLICT, f"a sample labelled {body.label!r} exists already") from None
+        raise Conflict(f"a sample labelled {body.label!r} exists already") from None
     return SampleRead.of(s)
 
 
@@ -92,7 +77,7 @@ def get_sample(sample_id: SampleId, session: SessionDep) -> SampleDetail:
     """One sample with its runs and their key results."""
     s = session.get(Sample, sample_id)
     if s is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, _NOT_FOUND.format(sample_id))
+        raise NotFound(_NOT_FOUND.format(sample_id))
     base = SampleRead.of(s, len(s.runs))
     return SampleDetail(**base.model_dump(), runs=[run_summary(r) for r in s.runs])
 
@@ -102,21 +87,19 @@ def update_sample(sample_id: SampleId, body: SampleUpdate, session: SessionDep) 
     """Change a sample's fields (those given)."""
     s = session.get(Sample, sample_id)
     if s is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, _NOT_FOUND.format(sample_id))
+        raise NotFound(_NOT_FOUND.format(sample_id))
     changes = _to_columns(body.model_dump(exclude_unset=True))
     if "label" in changes and changes["label"] is None:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
-                            [{"loc": ["body", "label"], "msg": "label cannot be removed; give a new label or leave it out",
-                              "type": "value_error"}])
+        raise Unprocessable(("body", "label"), "label cannot be removed; give a new label or leave it out")
     if changes.get("label") not in (None, s.label) and session.scalar(select(Sample.id).where(Sample.label == changes["label"])):
-        raise HTTPException(status.HTTP_409_CONFLICT, f"a sample labelled {changes['label']!r} exists already")
+        raise Conflict(f"a sample labelled {changes['label']!r} exists already")
     for k, v in changes.items():
         setattr(s, k, v)
     try:
         session.commit()
     except IntegrityError:
         session.rollback()
-        raise HTTPException(status.HTTP_409_CONFLICT, f"a sample labelled {changes['label']!r} exists already") from None
+        raise Conflict(f"a sample labelled {changes['label']!r} exists already") from None
     return SampleRead.of(s, len(s.runs))
 
 
@@ -125,16 +108,15 @@ def delete_sample(sample_id: SampleId, session: SessionDep) -> None:
     """Delete a sample that has no runs (runs are never deleted with their sample)."""
     s = session.get(Sample, sample_id)
     if s is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, _NOT_FOUND.format(sample_id))
+        raise NotFound(_NOT_FOUND.format(sample_id))
     if s.runs:
-        raise HTTPException(status.HTTP_409_CONFLICT, f"sample {s.label!r} has {len(s.runs)} runs and cannot be deleted")
+        raise Conflict(f"sample {s.label!r} has {len(s.runs)} runs and cannot be deleted")
     session.delete(s)
     try:
         session.commit()
     except IntegrityError:
         session.rollback()
-        raise HTTPException(status.HTTP_409_CONFLICT,
-                            f"sample {s.label!r} is still named by a run queue and cannot be deleted") from None
+        raise Conflict(f"sample {s.label!r} is still named by a run queue and cannot be deleted") from None
 
 
 class SampleNominal(BaseModel):
@@ -159,12 +141,10 @@ def sample_nominal_model(
     """Nominal model for the controller from the sample's diameter and length: K_f = E·A/L0, A = πd²/4."""
     s = session.get(Sample, sample_id)
     if s is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, _NOT_FOUND.format(sample_id))
+        raise NotFound(_NOT_FOUND.format(sample_id))
     missing = [name for name, v in (("diameter_nm", s.diameter_m), ("length_um", s.length_m)) if not v]
     if missing:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
-                            [{"loc": ["path", "sample_id"], "type": "value_error",
-                              "msg": f"sample {s.label!r} has no {' and no '.join(missing)}; set it to compute a nominal model"}])
+        raise Unprocessable(("path", "sample_id"), f"sample {s.label!r} has no {' and no '.join(missing)}; set it to compute a nominal model")
     try:
         kc, cal = calibrations.snapshot(session, console.settings.rig_name, console.rig.describe())
         source = f"calibration record {cal['id']}" if cal.get("source") == "record" else str(cal.get("source"))
@@ -176,9 +156,7 @@ def sample_nominal_model(
     except ValidationError as exc:
         first = exc.errors()[0]
         why = f"{'.'.join(str(p) for p in first['loc'])}: {first['msg']}"
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
-                            [{"loc": ["query", "modulus_MPa"], "type": "value_error",
-                              "msg": f"at {modulus_MPa:g} MPa this sample's nominal model leaves the controller's bounds ({why})"}]) from None
+        raise Unprocessable(("query", "modulus_MPa"), f"at {modulus_MPa:g} MPa this sample's nominal model leaves the controller's bounds ({why})") from None
     return SampleNominal(**nominal.model_dump(), modulus_MPa=modulus_MPa, kc_source=source)
 
 
@@ -200,7 +178,7 @@ def sample_identified(sample_id: SampleId, session: SessionDep) -> SampleIdentif
     """The newest run of this sample whose identification at the preload was trusted, as a nominal for the paper's controllers."""
     s = session.get(Sample, sample_id)
     if s is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, _NOT_FOUND.format(sample_id))
+        raise NotFound(_NOT_FOUND.format(sample_id))
     runs = session.scalars(select(Run).where(Run.sample_id == sample_id).order_by(Run.id.desc())).all()
     for run in runs:
         ident = ((run.results or {}).get("controller") or {}).get("identification") or {}
@@ -216,5 +194,5 @@ def sample_identified(sample_id: SampleId, session: SessionDep) -> SampleIdentif
             piezo_bandwidth_Hz=ident.get("piezo_bandwidth_hz"), force_at_probe_uN=ident["force_at_probe_n"] * 1e6,
             nominal=identified_nominal(kc, float(kf)) if kf else NominalModel(kc_n_per_m=kc),
         )
-    raise HTTPException(status.HTTP_404_NOT_FOUND, f"no run of sample {s.label!r} has a trusted identification yet: "
+    raise NotFound(f"no run of sample {s.label!r} has a trusted identification yet: "
                         "run a test with the controller auto and a preload hold of at least 0.35 s")

@@ -14,6 +14,7 @@ from ..storage.models import Run, Sample, SavedProtocol
 from ..text import FreeText, Line
 from .problems import DB_ID_MAX
 
+
 def _utc(v: datetime) -> datetime:
     # SQLite hands back naive datetimes; every stored time is UTC.
     return v if v.tzinfo is not None else v.replace(tzinfo=timezone.utc)
@@ -213,3 +214,70 @@ def run_read(run: Run, with_events: bool = True) -> RunRead:
         events=[RunEventRead(seq=e.seq, kind=e.kind, message=e.message, data=e.data, created_at=e.created_at)
                 for e in run.events] if with_events else [],
     )
+
+
+# -- the rig and the console's live state (GET /api/rig, the e-stop and re-arm answers, /ws/live "state") ----
+class RigLimitsRead(BaseModel):
+    x_min_um: float = Field(description="lowest piezo position command [µm]")
+    x_max_um: float = Field(description="highest piezo position command [µm]")
+    force_max_uN: float = Field(description="largest force the sensor measures [µN]")
+
+
+class RigStatusRead(BaseModel):
+    backend: str = Field(description="sim, gcs or daq")
+    state: str = Field(description="idle, running, retracting, estopped, fault; offline before the loop runs")
+    force_uN: float | None = Field(None, description="force read while no test runs [µN]")
+    x_p_um: float | None = Field(None, description="piezo position read while no test runs [µm]")
+    ticks: int | None = Field(None, description="ticks the loop has done since it started")
+    realtime_priority: bool | None = Field(None, description="whether the loop runs at SCHED_FIFO")
+    loop_epoch_monotonic_ns: int | None = Field(
+        None, description="tick k is due at this + k·period_s on the host's CLOCK_MONOTONIC [ns]")
+    limits: RigLimitsRead | None = None
+    period_s: float | None = Field(None, description="the loop's period [s]")
+
+
+class RunProgressRead(BaseModel):
+    id: int
+    elapsed_s: float
+    total_s: float
+    elapsed_ticks: int
+    expected_ticks: int
+    phase: str = Field(description="name of the protocol segment running now; done at the end")
+
+
+class QueueProgressRead(BaseModel):
+    id: int
+    name: str | None
+    status: str
+    items: int
+    done: int = Field(description="items that have ended")
+    current_position: int | None = Field(description="position of the item running now")
+
+
+class ViewRead(BaseModel):
+    url: str
+    port: int
+    loopback_only: bool
+    deflection_gain: float
+    frames: int
+
+
+class ConsoleStateRead(BaseModel):
+    """The rig, the running test's progress, the open queue and the 3D view."""
+
+    rig: RigStatusRead
+    run: RunProgressRead | None = None
+    queue: QueueProgressRead | None = None
+    view: ViewRead | None = None
+
+
+class RigCommandRead(ConsoleStateRead):
+    accepted: bool = Field(description="the command was passed to the loop (it acts at its next tick)")
+
+
+class HealthRead(BaseModel):
+    status: str = Field(description="ok, or fault (with the reason) when the loop is gone or the rig faulted")
+    loop_alive: bool
+    rig: str = Field(description="the rig's backend")
+    rig_state: str | None
+    reason: str | None

@@ -44,7 +44,7 @@ from multiprocessing.connection import Connection, wait
 from pathlib import Path
 from typing import Any
 
-from hardware import FibrilMount, Rig, RigLimits
+from hardware import FibrilMount, Rig
 
 from .messages import (
     ChildFailed,

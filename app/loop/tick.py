@@ -18,7 +18,6 @@ from hardware import Rig
 from .columns import COL, NCOL
 from .ring import Ring, pack_row
 
-
 _ROW_BYTES = 8 * NCOL
 
 

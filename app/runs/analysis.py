@@ -12,8 +12,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..analysis import ANALYSIS_VERSION, AnalysisError, analyze_creep, analyze_dma, analyze_step
-from ..protocols import protocol_adapter
 from ..loop import COL
+from ..protocols import protocol_adapter
 
 
 def analyze_run(kind: str, protocol: dict[str, Any], rows: NDArray[np.float64], sample: dict[str, Any],

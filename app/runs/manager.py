@@ -26,9 +26,6 @@ from controller.safety import LimitMonitor, RuptureDetector, SafetyLimits
 from hardware import FibrilMount
 
 from ..errors import Conflict, NotFound
-from ..protocols import AnyProtocol
-from ..storage import chunks
-from ..storage.models import Run, RunChunk, RunEvent, utcnow
 from ..loop import (
     COLUMNS,
     NCOL,
@@ -45,6 +42,9 @@ from ..loop import (
     StartRun,
     StrainReference,
 )
+from ..protocols import AnyProtocol
+from ..storage import chunks
+from ..storage.models import Run, RunChunk, RunEvent, utcnow
 from .analysis import analyze_run
 from .planner import RunPlanner, SafetyDefaults, controller_for_rig, sample_snapshot
 

@@ -17,7 +17,14 @@ from typing import Any
 
 from sqlalchemy.orm import Session
 
-from controller import ControllerDesignError, ControllerKind, ControllerSettings, Program, TwoDofController, build_controller
+from controller import (
+    ControllerDesignError,
+    ControllerKind,
+    ControllerSettings,
+    Program,
+    TwoDofController,
+    build_controller,
+)
 from controller.prediction import Admission, admit
 from controller.robust import AutoController
 from controller.stability import Compliance, fibril_stiffness_n_per_m, kelvin_voigt_compliance
@@ -25,8 +32,8 @@ from controller.stability import Compliance, fibril_stiffness_n_per_m, kelvin_vo
 from .. import calibrations
 from ..control_plan import MODULUS_RANGE_PA, plan_controller, probe_note
 from ..errors import NotFound, Unprocessable
-from ..protocols import AnyProtocol, ProtocolError, check_for_rig, protocol_adapter
 from ..loop import RigInfo
+from ..protocols import AnyProtocol, ProtocolError, check_for_rig, protocol_adapter
 from ..storage.models import Sample, SavedProtocol
 
 Loc = tuple[str | int, ...]

@@ -22,8 +22,8 @@ from sqlalchemy.orm import Session, sessionmaker
 from controller import ControllerSettings
 
 from ..errors import Conflict, NotFound, Unprocessable
-from ..protocols import protocol_adapter
 from ..loop import Retract, RigState
+from ..protocols import protocol_adapter
 from ..sequences import QueueCreate
 from ..storage.models import QueueItem, Run, RunQueue, utcnow
 from .manager import RunManager

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from enum import Enum
 
+from ..errors import Conflict
+
 
 class RunStatus(str, Enum):
     """Lifecycle of a run."""
@@ -32,7 +34,7 @@ _ALLOWED: dict[RunStatus, frozenset[RunStatus]] = {
 }
 
 
-class IllegalTransition(RuntimeError):
+class IllegalTransition(Conflict):
     """A run was asked to move to a state it cannot reach from where it is (the API answers 409)."""
 
 
