@@ -167,3 +167,62 @@ def test_a_fault_while_idle_puts_the_rig_in_fault_and_the_loop_stays_alive(rig_c
     c.manager.rearm()
     _until(lambda: c.loop.state.value == "idle")  # type: ignore[union-attr]
     assert rig.reads > reads
+
+
+class LinkDownRig(SimulatedRig):
+    """The twin whose link is down while the file `down_flag` exists (a rig in the loop's own process,
+    where a test cannot reach it): every read raises a RigError, and `recover()` says the controller
+    does not answer, as a real one does, until the file is removed."""
+
+    def __init__(self, params: TwinParams, down_flag: Path) -> None:
+        super().__init__(params)
+        self.down_flag = down_flag
+
+    def read(self) -> tuple[float, float]:
+        if self.down_flag.exists():
+            raise RigError("link lost: no answer to the position query")
+        return super().read()
+
+    def recover(self) -> None:
+        if self.down_flag.exists():
+            raise RigError("the controller does not answer *IDN?")
+
+
+def test_in_the_loops_own_process_a_rig_fault_fails_the_run_and_re_arm_recovers_once_the_link_is_back(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).resolve().parent))  # the child unpickles this module's rig
+    flag = tmp_path / "link-down"
+    rig = LinkDownRig(TwinParams(fibril_model="paper"), flag)
+    c = Console(Settings(data_dir=tmp_path, viser_enabled=False, loop_process=True, watchdog_s=0.25), rig=rig)
+    c.start()
+    try:
+        assert c.manager is not None and c.sessions is not None and c.loop is not None
+        sid = _sample(c)
+        run_id = c.manager.start(sid, StepProtocol(step_at_s=0.3, duration_s=5.0), None,
+                                 ControllerSettings(kind=ControllerKind.TWO_DOF_MEC))
+        _until(lambda: c.loop.active_k > 500)  # type: ignore[union-attr]
+        flag.touch()
+        _until(lambda: RunStatus(_run(c, run_id).status).finished)
+        run = _run(c, run_id)
+        assert run.status == "failed" and run.outcome == "fault"
+        assert "RigError" in (run.failure_reason or "") and "link lost" in (run.failure_reason or "")
+        rows = read_rows(c.sessions, run_id)
+        assert 500 < rows.shape[0] == run.stored_ticks < run.expected_ticks, "every tick the loop made is stored"
+        np.testing.assert_array_equal(rows[:, COL["seq"]], np.arange(rows.shape[0]))
+        assert c.loop.is_alive() and _ticking(c), "the loop's process ticks on"
+        h = health(c)
+        assert h["status"] == "fault" and h["loop_alive"] and "link lost" in (h["reason"] or "")
+
+        c.manager.rearm()  # the link is still down: refused, and health says why
+        _until(lambda: "re-arm failed" in (c.manager.last_fault or ""))  # type: ignore[union-attr]
+        assert c.loop.state.value == "fault" and "*IDN?" in (health(c)["reason"] or "")
+        flag.unlink()
+        c.manager.rearm()
+        _until(lambda: c.loop.state.value == "idle")  # type: ignore[union-attr]
+        assert health(c)["status"] == "ok"
+        again = c.manager.start(sid, StepProtocol(step_at_s=0.2, duration_s=0.5), None,
+                                ControllerSettings(kind=ControllerKind.TWO_DOF_MEC))
+        _until(lambda: RunStatus(_run(c, again).status).finished)
+        assert _run(c, again).status == "completed"
+    finally:
+        c.stop()
