@@ -61,24 +61,28 @@ def test_step_on_the_twin_reports_the_fibril_creep_under_the_step_hold() -> None
     assert res.strain_init == pytest.approx(s1 * float(creep_compliance_per_pa(fib, 1.9)), rel=0.01)
 
 
-def test_the_run_results_and_the_analysis_give_one_set_of_step_metrics() -> None:
-    """`run_results` (the stored command) and `analyze_step` (the program) make the same call with the same windows."""
+def test_a_runs_step_figures_are_its_analysis_and_need_no_geometry() -> None:
+    """The run's analysis gives the step metrics of `analyze_step`; without a diameter it still gives the force figures."""
     from app.protocols import StepProtocol
-    from app.runs.results import run_results
+    from app.runs.analysis import analyze_run
     from app.simulation import StepExperiment, simulate
     from app.loop import COL
-    from controller import ControllerKind
+    from controller import ControllerKind, step_metrics
 
     proto = StepProtocol(preload_uN=0.2, step_uN=0.5, step_at_s=0.5, duration_s=1.5)
     sim = simulate(StepExperiment(controller=ControllerKind.TWO_DOF_MEC, preload_n=0.2e-6, step_n=0.5e-6,
                                   step_at_s=0.5, duration_s=1.5))
     rows = sim.rows
-    stored = run_results("step", proto.model_dump(), rows)["step"]
-    analysed = analyze_step(rows[:, COL["t_s"]], rows[:, COL["f_n"]], rows[:, COL["x_p_m"]], proto.program(),
-                            diameter_m=D, length_m=L0, kc_n_per_m=KC).as_dict()["metrics"]
-    assert isinstance(analysed, dict)
-    for key in ("overshoot_n", "overshoot_pct", "settling_time_s", "settling_band_n", "noise_std_n", "rise_time_s",
-                "steady_state_error_n", "iae_n_s"):
-        assert stored[key] == analysed[key], key
-    assert stored["smoothed"] == analysed["smoothed"]
-    assert stored["settling_time_s"] is not None and stored["overshoot_n"] > stored["smoothed"]["overshoot_n"]
+    t, f = rows[:, COL["t_s"]], rows[:, COL["f_n"]]
+    stored = analyze_run("step", proto.model_dump(), rows, {"diameter_m": D, "length_m": L0}, KC)
+    assert "error" not in stored
+    no_diameter = analyze_run("step", proto.model_dump(), rows, {"diameter_m": None, "length_m": L0}, KC)
+    assert "diameter" in no_diameter["error"]
+    # Independently: the metrics of the stored command column (the loop's own record of the program).
+    expected = step_metrics(t, f, rows[:, COL["f_cmd_n"]], 0.5).as_dict()
+    for got in (stored["metrics"], no_diameter["metrics"]):
+        for key in ("overshoot_n", "overshoot_pct", "settling_time_s", "settling_band_n", "noise_std_n", "rise_time_s",
+                    "steady_state_error_n", "iae_n_s"):
+            assert got[key] == expected[key], key
+        assert got["smoothed"] == expected["smoothed"]
+    assert expected["settling_time_s"] is not None and expected["overshoot_n"] > expected["smoothed"]["overshoot_n"]

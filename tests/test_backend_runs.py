@@ -188,7 +188,8 @@ def test_step_run_streams_and_stores_every_tick(srv: ServerProcess) -> None:
         # The command is the step itself.
         expect_cmd = np.where(d["t_s"] < 1.0 - 1e-9, 0.2, 0.7)
         np.testing.assert_allclose(d["f_cmd_uN"], expect_cmd, rtol=0, atol=1e-9)
-        step = run["results"]["step"]
+        assert run["results"]["version"] == "3" and "step" not in run["results"], "one copy of the step figures"
+        step = run["results"]["analysis"]["metrics"]
         assert step["step_n"] == pytest.approx(0.5e-6, rel=1e-9)
         # The force settled on the command: final mean within 5 nN of 0.7 µN (sensor noise is a few nN).
         late = d["t_s"] > 2.5
@@ -198,10 +199,6 @@ def test_step_run_streams_and_stores_every_tick(srv: ServerProcess) -> None:
         assert step["settling_band_n"] == pytest.approx(0.05 * 0.5e-6)
         assert step["settling_time_s"] is not None and run["key_results"]["settling_time_s"] == step["settling_time_s"]
         assert run["key_results"]["smoothed_overshoot_pct"] == step["smoothed"]["overshoot_pct"]
-        # The stored results and the analysis are one set of step metrics.
-        a = run["results"]["analysis"]["metrics"]
-        assert a["overshoot_n"] == step["overshoot_n"] and a["settling_time_s"] == step["settling_time_s"]
-        assert a["smoothed"] == step["smoothed"]
         listed = c.get("/api/samples/" + str(sample["id"])).json()["runs"]
         assert [r["id"] for r in listed] == [run["id"]] and listed[0]["key_results"]["rise_time_s"] == step["rise_time_s"]
 
@@ -217,10 +214,14 @@ def test_creep_run_streams_and_stores_every_tick(srv: ServerProcess) -> None:
         d = run["_data"]
         hold = (d["t_s"] >= 0.35) & (d["t_s"] < 1.35)
         np.testing.assert_allclose(d["f_cmd_uN"][hold], 1.0, rtol=0, atol=1e-9)
-        creep = run["results"]["creep"]
+        creep = run["results"]["analysis"]
+        assert "creep" not in run["results"], "one copy of the creep figures: the analysis"
         assert creep["hold_force_mean_n"] == pytest.approx(float(np.mean(d["f_uN"][hold])) * 1e-6, rel=1e-6)
-        assert creep["strain_hold_end"] == pytest.approx(float(d["strain"][hold][-1]), abs=1e-8)
-        assert creep["strain_hold_end"] > creep["strain_hold_start"]  # the plastic extension (eq. 19) creeps
+        # Strain from the preload's zero (the mean over its last half), from the exported strain column.
+        zero = float(np.mean(d["strain"][(d["t_s"] >= 0.15) & (d["t_s"] < 0.3)]))
+        assert creep["strain_at_hold_end"] == pytest.approx(float(d["strain"][hold][-1]) - zero, abs=3e-5)
+        assert run["key_results"]["creep_strain_end_pct"] == pytest.approx(creep["strain_at_hold_end"] * 100)
+        assert creep["creep_rate_per_s"] > 0  # the plastic extension (eq. 19) creeps
 
 
 def test_dma_run_streams_and_stores_every_tick(srv: ServerProcess) -> None:

@@ -307,9 +307,8 @@ def test_a_failing_analysis_does_not_keep_the_run_active(make_console, monkeypat
     assert first.status == "completed" and first.stored_ticks == first.expected_ticks == 300
     _assert_ticks_complete(c, first)
     assert first.results is not None and "IndexError" in first.results["analysis"]["error"]
-    step = first.results["step"]  # the figures that could be computed are kept
-    assert step["overshoot_pct"] is not None and step["settling_band_n"] > 0
-    assert step["smoothed"]["overshoot_pct"] is not None
+    # The figures that could be computed are kept: the whole record's.
+    assert 0.4e-6 < first.results["max_force_n"] < 0.8e-6 and first.results["force_error_rms_n"] > 0
     assert c.manager is not None and c.manager.active_run_id is None
     second = _wait_end(c, _start(c, protocol))
     assert second.status == "completed" and second.stored_ticks == 300

@@ -1,8 +1,8 @@
 """Step analysis: the force step-response metrics (`controller.step_metrics`) plus the strain response.
 
-The metrics are those of a run's stored results (`app.runs.results`, the same call and windows):
-overshoot and settling of the raw force against the command, and the paper's smoothed figures
-under `metrics["smoothed"]`.
+The metrics (`force_step_metrics`, the only place a run's step figures are made) are overshoot and
+settling of the raw force against the command, and the paper's smoothed figures under
+`metrics["smoothed"]`.
 
 Strain ε = (X − X_0)/L0 with X = x_p − F/K_c and X_0 its value at the record's first sample (the
 zero reference). Reported: the strain at the preload (mean over the pre-step window) and at the
@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from controller import Program, step_metrics
+from controller import Program, StepMetrics, step_metrics
 
 from ._common import ANALYSIS_VERSION, AnalysisError, as_arrays, check_geometry, elongation_m, to_jsonable
 
@@ -31,6 +31,13 @@ def step_time_s(program: Program) -> float:
         if seg.at(0.0) != prev.end_value():
             return program.starts[i]
     raise AnalysisError("the program has no force step")
+
+
+def force_step_metrics(t_s: ArrayLike, f_n: ArrayLike, program: Program, pre_window_s: float = 0.2,
+                       **metric_options: float) -> StepMetrics:
+    """The force figures of a step against the program's command: the one place a run's step metrics are made."""
+    t, f = np.asarray(t_s, dtype=np.float64), np.asarray(f_n, dtype=np.float64)
+    return step_metrics(t, f, program.values(t), step_time_s(program), pre_window_s=pre_window_s, **metric_options)
 
 
 @dataclass(frozen=True)
@@ -75,8 +82,7 @@ def analyze_step(
     t, f, x = as_arrays(t_s, f_n, x_p_m)
     area = check_geometry(diameter_m, length_m, kc_n_per_m)
     t_step = step_time_s(program)
-    f_cmd = program.values(t)
-    m = step_metrics(t, f, f_cmd, t_step, pre_window_s=pre_window_s, **metric_options)
+    m = force_step_metrics(t, f, program, pre_window_s=pre_window_s, **metric_options)
     x_el = elongation_m(f, x, kc_n_per_m)
     pre = (t < t_step) & (t >= t_step - pre_window_s)
     post = t >= t_step

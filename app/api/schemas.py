@@ -9,6 +9,8 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from controller import ControllerSettings
 
+from ..analysis import RunResults
+
 from ..protocols import Protocol
 from ..storage.models import Run, Sample, SavedProtocol
 from ..text import FreeText, Line
@@ -142,7 +144,8 @@ class RunRead(BaseModel):
     period_s: float
     expected_ticks: int
     stored_ticks: int
-    results: dict[str, Any] | None = Field(description="results in SI units (N, m, s)")
+    results: RunResults | None = Field(description="results in SI units (N, m, s): the whole record's figures, the "
+                                               "analysis by kind, what stopped the run")
     key_results: dict[str, Any] = Field(description="headline figures in display units")
     timing: dict[str, Any] | None = Field(description="loop lateness over the run [s] and real-time priority")
     failure_reason: str | None
@@ -182,19 +185,19 @@ def step_key_results(step: dict[str, Any]) -> dict[str, Any]:
 
 
 def key_results(run: Run) -> dict[str, Any]:
-    """Headline figures of a run in display units."""
-    r = run.results or {}
+    """Headline figures of a run in display units (from its results document, any version)."""
+    r = RunResults.model_validate(run.results or {})
     out: dict[str, Any] = {}
-    if "max_force_n" in r:
-        out["max_force_uN"] = r["max_force_n"] * 1e6
-        out["max_strain_pct"] = r["max_strain"] * 100
-    step = r.get("step")
+    if r.max_force_n is not None:
+        out["max_force_uN"] = r.max_force_n * 1e6
+    if r.max_strain is not None:
+        out["max_strain_pct"] = r.max_strain * 100
+    step = r.step_metrics()
     if step:
         out.update(step_key_results(step))
-    creep = r.get("creep")
-    if creep:
-        out["creep_strain_end_pct"] = creep["strain_hold_end"] * 100
-        out["hold_force_mean_uN"] = creep["hold_force_mean_n"] * 1e6
+    hold = r.creep_hold()
+    if hold is not None:
+        out["hold_force_mean_uN"], out["creep_strain_end_pct"] = hold[0] * 1e6, hold[1] * 100
     return out
 
 

@@ -12,6 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..analysis import ANALYSIS_VERSION, AnalysisError, analyze_creep, analyze_dma, analyze_step
+from ..analysis.step import force_step_metrics
 from ..loop import COL
 from ..protocols import protocol_adapter
 
@@ -21,12 +22,18 @@ def analyze_run(kind: str, protocol: dict[str, Any], rows: NDArray[np.float64], 
     """The analysis of a run's rows, or {"error": ...} saying why there is none."""
     out: dict[str, Any] = {"version": ANALYSIS_VERSION, "kind": kind, "kc_n_per_m": kc_n_per_m}
     d, length = sample.get("diameter_m"), sample.get("length_m")
-    if not d or not length:
-        return {**out, "error": "the sample needs a diameter and a length for stress and moduli"}
     if rows.shape[0] < 10:
         return {**out, "error": "too few ticks stored to analyse"}
     program = protocol_adapter.validate_python(protocol).program()
     t, f, x = rows[:, COL["t_s"]], rows[:, COL["f_n"]], rows[:, COL["x_p_m"]]
+    if not d or not length:
+        missing = {**out, "error": "the sample needs a diameter and a length for stress and moduli"}
+        if kind == "step":  # the force figures need no geometry
+            try:
+                missing["metrics"] = force_step_metrics(t, f, program).as_dict()
+            except (AnalysisError, ValueError):
+                pass
+        return missing
     geometry = {"diameter_m": float(d), "length_m": float(length), "kc_n_per_m": kc_n_per_m}
     analyse = {"step": analyze_step, "creep": analyze_creep, "dma": analyze_dma}.get(kind)
     if analyse is None:

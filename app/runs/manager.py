@@ -338,7 +338,7 @@ class RunManager:
         outcome = data.pop("outcome", None)
         controller_report = data.pop("controller", None)
         rows = read_rows(self.sessions, active.run_id)
-        results = _guarded(f"run {active.run_id}: results", run_results, active.kind, active.protocol, rows)
+        results = _guarded(f"run {active.run_id}: results", run_results, rows)
         results["analysis"] = _guarded(f"run {active.run_id}: analysis", analyze_run, active.kind, active.protocol,
                                        rows, active.sample, active.kc_n_per_m)
         if outcome == "ruptured":

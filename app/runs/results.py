@@ -1,4 +1,4 @@
-"""Results and loop-timing figures of a finished run, computed from its stored ticks (SI units)."""
+"""The whole-record results and the loop-timing figures of a finished run, from its stored ticks (SI units)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from controller import step_metrics
-
+from ..analysis import record_figures
 from ..loop import COL
 
 
@@ -27,48 +26,7 @@ def timing_figures(rows: NDArray[np.float64], period_s: float) -> dict[str, Any]
     }
 
 
-def _clean(value: Any) -> Any:
-    if isinstance(value, float) and not np.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _clean(v) for k, v in value.items()}
-    if isinstance(value, (np.floating,)):
-        return _clean(float(value))
-    return value
-
-
-def run_results(kind: str, protocol: dict[str, Any], rows: NDArray[np.float64]) -> dict[str, Any]:
-    """Key results of a run by kind: step metrics for steps, raw figures for the others."""
-    if rows.shape[0] == 0:
-        return {}
-    t = rows[:, COL["t_s"]]
-    f = rows[:, COL["f_n"]]
-    r = rows[:, COL["f_cmd_n"]]
-    strain = rows[:, COL["strain"]]
-    out: dict[str, Any] = {
-        "max_force_n": float(np.max(f)),
-        "max_strain": float(np.max(strain)),
-        "final_force_n": float(np.mean(f[-max(1, len(f) // 100):])),
-        "final_strain": float(np.mean(strain[-max(1, len(f) // 100):])),
-        "force_error_rms_n": float(np.sqrt(np.mean((r - f) ** 2))),
-    }
-    if kind == "step":
-        step_at = float(protocol["step_at_s"])
-        if t[-1] > step_at and np.count_nonzero(t >= step_at) >= 10 and np.any(t < step_at):
-            # The call `app.analysis.step` makes too (its default windows; the program's command is the
-            # stored one): results["step"] and results["analysis"]["metrics"] are one set of figures.
-            m = step_metrics(t, f, r, step_at)
-            out["step"] = m.as_dict()
-            pre = t < step_at
-            out["step"]["strain_init"] = float(np.mean(strain[pre][-200:]))
-            out["step"]["strain_final"] = float(np.mean(strain[-max(1, len(t) // 10):]))
-    elif kind == "creep":
-        hold_start = float(protocol["preload_s"]) + float(protocol["ramp_s"])
-        hold = (t >= hold_start) & (t < hold_start + float(protocol["hold_s"]))
-        if hold.any():
-            out["creep"] = {
-                "hold_force_mean_n": float(np.mean(f[hold])),
-                "strain_hold_start": float(strain[hold][0]),
-                "strain_hold_end": float(strain[hold][-1]),
-            }
-    return _clean(out)
+def run_results(rows: NDArray[np.float64]) -> dict[str, Any]:
+    """The whole-record figures of a run's ticks, as the start of its stored results (`app.analysis.RunResults`)."""
+    figures = record_figures(rows[:, COL["f_n"]], rows[:, COL["strain"]], rows[:, COL["f_cmd_n"]])
+    return figures.model_dump(exclude_none=True)
