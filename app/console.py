@@ -114,7 +114,7 @@ class Console:
                                 retract_m_per_s=st.retract_um_per_s * 1e-6, stuck_ticks=st.stuck_ticks,
                                 modulus_range_pa=(st.admission_modulus_mpa[0] * 1e6, st.admission_modulus_mpa[1] * 1e6),
                                 overshoot_limit_pct=st.admission_overshoot_pct)
-        self.manager = RunManager(self.sessions, self.rig, self.loop, self.ring, self.hub.publish,
+        self.manager = RunManager(self.sessions, self.rig, self.loop, self.ring, self.hub,
                                   st.writer_interval_s, safety, st.rig_name)
         self.manager.process_priority = self.process_priority
         self.interrupted_runs = self.manager.recover()

@@ -78,9 +78,11 @@ class Hub:
     # -- producers (any thread) ------------------------------------------------------------
     def publish(self, msg: dict[str, Any]) -> None:
         """Queue an event for every client (thread-safe)."""
-        if msg.get("type") == "run" and msg.get("event") == "started":
-            self._marks.append(RunMark(int(msg["run_id"]), int(msg["ring_start"])))
         self._events.append(msg)
+
+    def run_started(self, run_id: int, ring_start: int) -> None:
+        """Ticks from `ring_start` on belong to run `run_id` (the manager says so before it publishes the start)."""
+        self._marks.append(RunMark(run_id, ring_start))
 
     # -- consumers -------------------------------------------------------------------------
     def add_client(self) -> Client:

@@ -14,7 +14,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -69,6 +69,16 @@ class _Active:
     written: int = 0
 
 
+
+class LiveFeed(Protocol):
+    """Where the manager tells the live clients what happens (the console's live hub)."""
+
+    def publish(self, msg: dict[str, Any]) -> None:
+        """Queue an event for every live client (any thread)."""
+
+    def run_started(self, run_id: int, ring_start: int) -> None:
+        """A run's ticks start at ring position `ring_start`: frames from there on belong to it."""
+
 class RunManager:
     """Starts runs on the loop and records them."""
 
@@ -78,7 +88,7 @@ class RunManager:
         rig: RigInfo,
         loop: Loop,
         ring: Ring,
-        publish: Callable[[dict[str, Any]], None],
+        feed: LiveFeed,
         writer_interval_s: float = 0.1,
         safety: SafetyDefaults | None = None,
         rig_name: str = "twin",
@@ -93,7 +103,8 @@ class RunManager:
         self.rig = rig
         self.loop = loop
         self.ring = ring
-        self.publish = publish
+        self.feed = feed
+        self.publish = feed.publish
         self.writer_interval_s = writer_interval_s
         self._lock = threading.Lock()
         self._active: _Active | None = None
@@ -273,6 +284,7 @@ class RunManager:
             active.ring_start = ev.ring_head
             self.last_start_position_m = ev.data.get("x_p0_m")
             self._set_status(ev.run_id, RunStatus.RUNNING, event=("started", 0, "", ev.data), started=True)
+            self.feed.run_started(ev.run_id, ev.ring_head)
             self.publish({"type": "run", "event": "started", "run_id": ev.run_id, "kind": active.kind,
                           "expected_ticks": active.expected, "ring_start": ev.ring_head})
         elif ev.kind is EventKind.ENDED and active is not None and active.run_id == ev.run_id:
