@@ -4,6 +4,7 @@
 // GET /api/ticks/columns); the store adds strain_pct (strain × 100) for the charts.
 
 const DERIVED = ["strain_pct"];
+const EMPTY = new Float64Array(0);
 
 const FINE_US = 2000; // 1 µs bins below
 const COARSE_US = 100;
@@ -106,8 +107,8 @@ export class TickSeries {
   }
 
   trim() {
-    if (!this.windowS || this.end === this.start) return;
     const t = this.cols.t_s;
+    if (!this.windowS || this.end === this.start || !t) return;
     const tmin = t[this.end - 1] - this.windowS;
     let s = this.start;
     if (t[s] >= tmin) return;
@@ -123,7 +124,8 @@ export class TickSeries {
   }
 
   view(col) {
-    return this.cols[col].subarray(this.start, this.end);
+    const c = this.cols[col];
+    return c ? c.subarray(this.start, this.end) : EMPTY; // before the console's column table arrives: nothing
   }
 
   /** Lateness percentile [µs] over the run so far (1 µs resolution below 2 ms, 100 µs above; capped at 200 ms). */
