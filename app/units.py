@@ -3,10 +3,11 @@
 Inside the console everything is SI (N, m, s, Pa); display units appear only at the edges (the
 API, the CLI, the page, the 3D view) and are named in field names (`force_uN`, `diameter_nm`).
 A factor is named `<TO>_PER_<FROM>` and multiplies: `force_n * UN_PER_N` is in µN,
-`diameter_nm * M_PER_NM` is in m. Both directions exist so a conversion is always a
-multiplication by one named constant (`x * 1e-6` and `x / 1e6` can differ in the last bit, so
-the code keeps whichever operation it had); each inverse is computed from the exact power of ten
-(e.g. `N_PER_UN = 1 / UN_PER_N`), which gives the same float as the literal (1e-6).
+`diameter_nm * M_PER_NM` is in m. Both directions exist because `x * 1e-6` and `x / 1e6` can
+differ in the last bit: a conversion keeps its operation (a product by the factor of its
+direction, or a division by the other one, `e_pa / PA_PER_MPA`), so its result stays the same
+float. Each inverse is computed from the exact power of ten (`N_PER_UN = 1 / UN_PER_N`), which
+gives the same float as the literal (1e-6).
 
 This module imports nothing from the console: it sits below every other layer.
 """
