@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from ..units import UM_PER_M, UN_PER_N, US_PER_S
+
 COLUMNS: tuple[str, ...] = (
     "seq", "t_s", "f_cmd_n", "f_n", "x_p_cmd_m", "x_p_m", "strain", "x_ff_m", "x_fb_m", "f_cmp_n", "late_s",
 )
@@ -16,15 +18,15 @@ COL = {name: i for i, name in enumerate(COLUMNS)}
 DISPLAY_COLUMNS: tuple[tuple[str, str, float], ...] = (
     ("seq", "seq", 1.0),
     ("t_s", "t_s", 1.0),
-    ("f_cmd_uN", "f_cmd_n", 1e6),
-    ("f_uN", "f_n", 1e6),
-    ("x_p_cmd_um", "x_p_cmd_m", 1e6),
-    ("x_p_um", "x_p_m", 1e6),
+    ("f_cmd_uN", "f_cmd_n", UN_PER_N),
+    ("f_uN", "f_n", UN_PER_N),
+    ("x_p_cmd_um", "x_p_cmd_m", UM_PER_M),
+    ("x_p_um", "x_p_m", UM_PER_M),
     ("strain", "strain", 1.0),
-    ("x_ff_um", "x_ff_m", 1e6),
-    ("x_fb_um", "x_fb_m", 1e6),
-    ("f_cmp_uN", "f_cmp_n", 1e6),
-    ("late_us", "late_s", 1e6),
+    ("x_ff_um", "x_ff_m", UM_PER_M),
+    ("x_fb_um", "x_fb_m", UM_PER_M),
+    ("f_cmp_uN", "f_cmp_n", UN_PER_N),
+    ("late_us", "late_s", US_PER_S),
 )
 """(display name, tick column, scale from SI) of every column where ticks leave the console (exports, live frames)."""
 
