@@ -8,6 +8,7 @@ from pathlib import Path
 from controller import ControllerKind
 
 from .simulation import CONTROLLER_LABELS, SimulationResult
+from .units import UM_PER_M, UN_PER_N
 
 # The paper's colours: FB only blue, 2-DOF w/o MEC green, 2-DOF w/ MEC black, command red; auto orange.
 _COLOURS = {ControllerKind.FB: "tab:blue", ControllerKind.TWO_DOF: "tab:green", ControllerKind.TWO_DOF_MEC: "black",
@@ -30,10 +31,10 @@ def plot_step_pair(results: Sequence[SimulationResult], path: str | Path, title:
             t = res.column("t_s")
             colour = _COLOURS[kind]
             label = CONTROLLER_LABELS[kind]
-            ax_x.plot(t, res.column("x_p_m") * 1e6, color=colour, lw=1.0, label=label)
-            ax_f.plot(t, res.column("f_n") * 1e6, color=colour, lw=0.8, label=label)
+            ax_x.plot(t, res.column("x_p_m") * UM_PER_M, color=colour, lw=1.0, label=label)
+            ax_f.plot(t, res.column("f_n") * UN_PER_N, color=colour, lw=0.8, label=label)
         first = results[0]
-        ax_f.plot(first.column("t_s"), first.column("f_cmd_n") * 1e6, color="red", lw=1.2, label="command")
+        ax_f.plot(first.column("t_s"), first.column("f_cmd_n") * UN_PER_N, color="red", lw=1.2, label="command")
         ax_x.set_ylabel("piezo position x_p [µm]")
         ax_x.set_title("(a) Position response", fontsize=10)
         ax_f.set_ylabel("force f_c [µN]")

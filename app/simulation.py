@@ -8,7 +8,6 @@ is the one place that converts to display units (µN, µN², µN·s) for JSON ed
 from __future__ import annotations
 
 import csv
-import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +35,7 @@ from hardware.sim.twin import SensorParams
 from .control_plan import MODULUS_RANGE_PA, identified_nominal, prior_settings, with_probe
 from .fastsim import Engine, run
 from .loop import COL, DISPLAY_COLUMNS, ClosedLoop, Ring, StrainReference
+from .units import MPA_PER_PA, MS_PER_S, NM_PER_M, NN_PER_N, UM_PER_M, UN2_PER_N2, UN_PER_N, figure
 
 DEFAULT_FIBRIL_LENGTH_M = 50e-6
 """Initial fibril length L0 used for the strain column of simulated runs [m] (typical gauge length)."""
@@ -267,14 +267,6 @@ def paper_cases(base: StepExperiment) -> list[tuple[str, list[SimulationResult]]
 
 # -- display edge ------------------------------------------------------------------------------
 
-def _scaled(value: float | None, scale: float) -> float | None:
-    """value × scale as a plain float; None for a figure that does not exist (None or NaN)."""
-    if value is None:
-        return None
-    v = float(value)
-    return None if math.isnan(v) else v * scale
-
-
 def metrics_document(m: StepMetrics) -> dict[str, Any]:
     """Step metrics in display units (µN, nN, µN², µN·s, s, ms, %); missing figures are None.
 
@@ -283,29 +275,29 @@ def metrics_document(m: StepMetrics) -> dict[str, Any]:
     """
     sm = m.smoothed
     return {
-        "overshoot_uN": _scaled(m.overshoot_n, 1e6),
-        "overshoot_pct": _scaled(m.overshoot_pct, 1.0),
-        "rise_time_s": _scaled(m.rise_time_s, 1.0),
-        "settling_time_s": _scaled(m.settling_time_s, 1.0),
-        "settling_band_uN": _scaled(m.settling_band_n, 1e6),
-        "noise_std_nN": _scaled(m.noise_std_n, 1e9),
-        "steady_state_error_uN": _scaled(m.steady_state_error_n, 1e6),
+        "overshoot_uN": figure(m.overshoot_n, UN_PER_N),
+        "overshoot_pct": figure(m.overshoot_pct),
+        "rise_time_s": figure(m.rise_time_s),
+        "settling_time_s": figure(m.settling_time_s),
+        "settling_band_uN": figure(m.settling_band_n, UN_PER_N),
+        "noise_std_nN": figure(m.noise_std_n, NN_PER_N),
+        "steady_state_error_uN": figure(m.steady_state_error_n, UN_PER_N),
         "smoothed": {
-            "window_ms": _scaled(sm.window_s, 1e3),
-            "overshoot_uN": _scaled(sm.overshoot_n, 1e6),
-            "overshoot_pct": _scaled(sm.overshoot_pct, 1.0),
-            "settling_time_2pct_s": _scaled(sm.settling_time_2pct_s, 1.0),
-            "settling_time_5pct_s": _scaled(sm.settling_time_5pct_s, 1.0),
+            "window_ms": figure(sm.window_s, MS_PER_S),
+            "overshoot_uN": figure(sm.overshoot_n, UN_PER_N),
+            "overshoot_pct": figure(sm.overshoot_pct),
+            "settling_time_2pct_s": figure(sm.settling_time_2pct_s),
+            "settling_time_5pct_s": figure(sm.settling_time_5pct_s),
         },
         "transient": {
-            "mean_abs_error_uN": _scaled(m.transient.mean_abs_error_n, 1e6),
-            "variance_uN2": _scaled(m.transient.variance_n2, 1e12),
+            "mean_abs_error_uN": figure(m.transient.mean_abs_error_n, UN_PER_N),
+            "variance_uN2": figure(m.transient.variance_n2, UN2_PER_N2),
         },
         "steady": {
-            "mean_abs_error_uN": _scaled(m.steady.mean_abs_error_n, 1e6),
-            "variance_uN2": _scaled(m.steady.variance_n2, 1e12),
+            "mean_abs_error_uN": figure(m.steady.mean_abs_error_n, UN_PER_N),
+            "variance_uN2": figure(m.steady.variance_n2, UN2_PER_N2),
         },
-        "iae_uN_s": _scaled(m.iae_n_s, 1e6),
+        "iae_uN_s": figure(m.iae_n_s, UN_PER_N),
     }
 
 
@@ -317,9 +309,9 @@ def run_document(result: SimulationResult) -> dict[str, Any]:
     twin = exp.twin_params()
     if twin.fibril_model == "realistic":
         fib = twin.realistic
-        doc["fibril"] = {"diameter_nm": fib.diameter_m * 1e9, "length_um": fib.length_m * 1e6,
-                         "modulus_MPa": fib.modulus_lin_pa * 1e-6, "kc_N_per_m": twin.kc_n_per_m,
-                         "preload_uN": exp.preload_n * 1e6, "step_uN": exp.step_n * 1e6}
+        doc["fibril"] = {"diameter_nm": fib.diameter_m * NM_PER_M, "length_um": fib.length_m * UM_PER_M,
+                         "modulus_MPa": fib.modulus_lin_pa * MPA_PER_PA, "kc_N_per_m": twin.kc_n_per_m,
+                         "preload_uN": exp.preload_n * UN_PER_N, "step_uN": exp.step_n * UN_PER_N}
     if result.controller_report is not None:
         doc["identification"] = identification_document(result.controller_report)
     return doc
@@ -342,8 +334,8 @@ def identification_document(report: dict[str, Any]) -> dict[str, Any]:
             "fibril_damping_sd_N_s_per_m": ident["fibril_damping_sd_ns_per_m"],
             "piezo_bandwidth_Hz": ident["piezo_bandwidth_hz"], "piezo_bandwidth_sd_Hz": ident["piezo_bandwidth_sd_hz"],
             "piezo_damping": ident["piezo_damping"], "piezo_trusted": ident["piezo_trusted"],
-            "probe_ticks": ident["probe_ticks"], "probe_force_peak_nN": _scaled(ident["probe_force_peak_n"], 1e9),
-            "force_at_probe_nN": _scaled(ident["force_at_probe_n"], 1e9),
+            "probe_ticks": ident["probe_ticks"], "probe_force_peak_nN": figure(ident["probe_force_peak_n"], NN_PER_N),
+            "force_at_probe_nN": figure(ident["force_at_probe_n"], NN_PER_N),
         })
     return out
 

@@ -25,6 +25,20 @@ from ..simulation import (
     simulate,
     write_csv,
 )
+from ..units import (
+    M_PER_NM,
+    M_PER_UM,
+    MPA_PER_PA,
+    MS_PER_S,
+    N_PER_NN,
+    N_PER_UN,
+    NM_PER_M,
+    NN_PER_N,
+    PA_PER_MPA,
+    UM_PER_M,
+    UN2_PER_N2,
+    UN_PER_N,
+)
 
 _CHOICES = [k.value for k in ControllerKind] + ["all"]
 
@@ -56,7 +70,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                    help="nominal fibril of the paper's controllers on the realistic twin: Table 1, the geometry at 300 MPa, "
                         "or what auto's probe identifies (default sample); auto always identifies its own")
     p.add_argument("--noise-nN", type=float, default=None, metavar="N",
-                   help=f"force sensor noise std [nN] (default: the twin's, {SensorParams().force_noise_n * 1e9:g})")
+                   help=f"force sensor noise std [nN] (default: the twin's, {SensorParams().force_noise_n * NN_PER_N:g})")
     p.add_argument("--no-noise", action="store_true",
                    help="realistic twin: no sensor noise and no ADC steps at all (the benchmark's noise-free grid)")
     p.add_argument("--seed", type=int, default=0, metavar="N", help="noise seed (default 0)")
@@ -71,26 +85,26 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 def _experiment(args: argparse.Namespace, model_error: float, kind: ControllerKind = ControllerKind.TWO_DOF_MEC) -> StepExperiment:
     if args.twin == "realistic":
-        twin = fibril_twin(args.diameter_nm * 1e-9, args.length_um * 1e-6, args.modulus_mpa * 1e6, args.kc_n_per_m,
+        twin = fibril_twin(args.diameter_nm * M_PER_NM, args.length_um * M_PER_UM, args.modulus_mpa * PA_PER_MPA, args.kc_n_per_m,
                            noise=not args.no_noise)
         if args.noise_nN is not None:
-            twin = twin.model_copy(update={"sensors": twin.sensors.model_copy(update={"force_noise_n": args.noise_nN * 1e-9})})
+            twin = twin.model_copy(update={"sensors": twin.sensors.model_copy(update={"force_noise_n": args.noise_nN * N_PER_NN})})
         twin = twin.model_copy(update={"seed": args.seed})
         return fibril_experiment(
             kind, twin, nominal=args.nominal or "sample", step_at_s=args.step_at, duration_s=args.duration, seed=args.seed,
-            preload_n=None if args.preload_uN is None else args.preload_uN * 1e-6,
-            step_n=None if args.step_uN is None else args.step_uN * 1e-6, engine=args.engine,
+            preload_n=None if args.preload_uN is None else args.preload_uN * N_PER_UN,
+            step_n=None if args.step_uN is None else args.step_uN * N_PER_UN, engine=args.engine,
         ).model_copy(update={"model_error": model_error})
     return StepExperiment(
         controller=kind,
         model_error=model_error,
         duration_s=args.duration,
         step_at_s=args.step_at,
-        step_n=(0.5 if args.step_uN is None else args.step_uN) * 1e-6,
-        preload_n=(0.0 if args.preload_uN is None else args.preload_uN) * 1e-6,
+        step_n=(0.5 if args.step_uN is None else args.step_uN) * N_PER_UN,
+        preload_n=(0.0 if args.preload_uN is None else args.preload_uN) * N_PER_UN,
         twin=TwinParams(kc_n_per_m=args.kc_n_per_m),
         settings=ControllerSettings(nominal=NominalModel(kc_n_per_m=args.kc_n_per_m)),
-        force_noise_n=None if args.noise_nN is None else args.noise_nN * 1e-9,
+        force_noise_n=None if args.noise_nN is None else args.noise_nN * N_PER_NN,
         seed=args.seed,
         engine=args.engine,
     )
@@ -118,21 +132,21 @@ def _print_tables(title: str, results: Sequence[SimulationResult]) -> None:
     for r in results:
         m = r.metrics
         print(
-            f"  {CONTROLLER_LABELS[r.experiment.controller]:<15}{_fmt(m.overshoot_n, 1e6):>11}{_fmt(m.overshoot_pct, 1, '.1f'):>8}"
+            f"  {CONTROLLER_LABELS[r.experiment.controller]:<15}{_fmt(m.overshoot_n, UN_PER_N):>11}{_fmt(m.overshoot_pct, 1, '.1f'):>8}"
             f"{_fmt(m.time_to_90pct_s, 1, '.3f'):>10}{_fmt(m.rise_time_s, 1, '.3f'):>9}{_fmt(m.settling_time_s, 1, '.3f'):>9}"
-            f"{_fmt(m.settling_band_n, 1e6):>9}{_fmt(m.steady_state_error_n, 1e6):>11}{_fmt(m.iae_n_s, 1e6):>11}"
+            f"{_fmt(m.settling_band_n, UN_PER_N):>9}{_fmt(m.steady_state_error_n, UN_PER_N):>11}{_fmt(m.iae_n_s, UN_PER_N):>11}"
         )
     # An n-tick centred average spans (n − 1) periods: 11 ticks of 1 ms are the 10 ms average.
     period = results[0].experiment.twin_params().period_s if results else 1e-3
     n_ticks = round(results[0].metrics.smoothed.window_s / period) if results else 11
-    span = f"{(n_ticks - 1) * period * 1e3:g}"
+    span = f"{(n_ticks - 1) * period * MS_PER_S:g}"
     print(f"  the paper's figures: the force's centred average over {n_ticks} ticks ({span} ms), against its own final value")
     print(f"  {'controller':<15}{f'overshoot ({span} ms avg)':>23}{'settle 2%':>11}{'settle 5%':>11}")
     print(f"  {'':<15}{'[µN]':>15}{'[%]':>8}{'[s]':>11}{'[s]':>11}")
     for r in results:
         sm = r.metrics.smoothed
         print(
-            f"  {CONTROLLER_LABELS[r.experiment.controller]:<15}{_fmt(sm.overshoot_n, 1e6):>15}{_fmt(sm.overshoot_pct, 1, '.1f'):>8}"
+            f"  {CONTROLLER_LABELS[r.experiment.controller]:<15}{_fmt(sm.overshoot_n, UN_PER_N):>15}{_fmt(sm.overshoot_pct, 1, '.1f'):>8}"
             f"{_fmt(sm.settling_time_2pct_s, 1, '.3f'):>11}{_fmt(sm.settling_time_5pct_s, 1, '.3f'):>11}"
         )
     print(f"  {'force error':<15}{'transient |e|':>15}{'variance':>12}{'steady |e|':>14}{'variance':>12}")
@@ -140,8 +154,8 @@ def _print_tables(title: str, results: Sequence[SimulationResult]) -> None:
     for r in results:
         m = r.metrics
         print(
-            f"  {CONTROLLER_LABELS[r.experiment.controller]:<15}{_fmt(m.transient.mean_abs_error_n, 1e6):>15}"
-            f"{_fmt(m.transient.variance_n2, 1e12):>12}{_fmt(m.steady.mean_abs_error_n, 1e6):>14}{_fmt(m.steady.variance_n2, 1e12):>12}"
+            f"  {CONTROLLER_LABELS[r.experiment.controller]:<15}{_fmt(m.transient.mean_abs_error_n, UN_PER_N):>15}"
+            f"{_fmt(m.transient.variance_n2, UN2_PER_N2):>12}{_fmt(m.steady.mean_abs_error_n, UN_PER_N):>14}{_fmt(m.steady.variance_n2, UN2_PER_N2):>12}"
         )
 
 
@@ -151,11 +165,11 @@ def _describe(exp: StepExperiment) -> str:
     fibril = ""
     if twin.fibril_model == "realistic":
         fib = twin.realistic
-        fibril = (f"realistic fibril {fib.diameter_m * 1e9:g} nm × {fib.length_m * 1e6:g} µm at "
-                  f"{fib.modulus_lin_pa * 1e-6:g} MPa on K_c {twin.kc_n_per_m:g} N/m; ")
+        fibril = (f"realistic fibril {fib.diameter_m * NM_PER_M:g} nm × {fib.length_m * UM_PER_M:g} µm at "
+                  f"{fib.modulus_lin_pa * MPA_PER_PA:g} MPa on K_c {twin.kc_n_per_m:g} N/m; ")
     return (
-        f"{fibril}step {exp.step_n * 1e6:.4g} µN at {exp.step_at_s:g} s from {exp.preload_n * 1e6:.4g} µN, "
-        f"{exp.duration_s:g} s, force noise {noise * 1e9:g} nN, seed {exp.seed}"
+        f"{fibril}step {exp.step_n * UN_PER_N:.4g} µN at {exp.step_at_s:g} s from {exp.preload_n * UN_PER_N:.4g} µN, "
+        f"{exp.duration_s:g} s, force noise {noise * NN_PER_N:g} nN, seed {exp.seed}"
     )
 
 
@@ -176,8 +190,8 @@ def _print_identification(results: Sequence[SimulationResult]) -> None:
         bw = ident["piezo_bandwidth_hz"]
         print(f"  auto: identified k_s {ks:.4g} ± {sd:.2g} N/m, K_f {kf_txt}, piezo {bw:.4g} Hz" if ks and bw else
               f"  auto: identification {ident['reason']}")
-        print(f"        probe {ident['probe_ticks']} ticks, force change ≤ {ident['probe_force_peak_n'] * 1e9:.3g} nN at "
-              f"{ident['force_at_probe_n'] * 1e9:.4g} nN; {'trusted' if ident['trusted'] else 'NOT trusted: ' + ident['reason']}")
+        print(f"        probe {ident['probe_ticks']} ticks, force change ≤ {ident['probe_force_peak_n'] * NN_PER_N:.3g} nN at "
+              f"{ident['force_at_probe_n'] * NN_PER_N:.4g} nN; {'trusted' if ident['trusted'] else 'NOT trusted: ' + ident['reason']}")
 
 
 def _paper_plot_paths(prefix: str) -> tuple[str, str]:
