@@ -15,6 +15,8 @@ from pydantic import ValidationError
 from hardware import LinkChecking, Rig, RigError
 from hardware.calibration import Calibration
 
+from ..units import MS_PER_S, UM_PER_M, UN_PER_N
+
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("rig", help="rig utilities", description="Rig utilities.")
@@ -109,7 +111,7 @@ def check(rig: Rig, ticks: int, period_s: float | None) -> dict[str, Any]:
             for _ in range(5):
                 f, x = rig.read()
                 rig.command(x)
-                readings.append({"force_uN": f * 1e6, "position_um": x * 1e6})
+                readings.append({"force_uN": f * UN_PER_N, "position_um": x * UM_PER_M})
             report["readings"] = readings
             try:
                 if isinstance(rig, LinkChecking):
@@ -141,7 +143,7 @@ def _print(report: dict[str, Any]) -> None:
         print(f"paced by the DAQ sample clock: {d.get('paced_by_hardware')}, late ticks: {d.get('late_ticks')}")
     if "limits" in d:
         lim = d["limits"]
-        print(f"travel: {lim['x_min_m'] * 1e6:.3f} .. {lim['x_max_m'] * 1e6:.3f} um")
+        print(f"travel: {lim['x_min_m'] * UM_PER_M:.3f} .. {lim['x_max_m'] * UM_PER_M:.3f} um")
     if "calibration" in d:
         print(f"calibration: {Calibration.model_validate(d['calibration']).summary()}")
     elif report["backend"] == "sim":
@@ -151,8 +153,8 @@ def _print(report: dict[str, Any]) -> None:
     link = report.get("link")
     if link:
         print(
-            f"link per tick: {link['median_s'] * 1e3:.3f} ms median, {link['p99_s'] * 1e3:.3f} ms p99, "
-            f"{link['max_s'] * 1e3:.3f} ms max over {link['ticks']} ticks (period {report['period_s'] * 1e3:.3f} ms)"
+            f"link per tick: {link['median_s'] * MS_PER_S:.3f} ms median, {link['p99_s'] * MS_PER_S:.3f} ms p99, "
+            f"{link['max_s'] * MS_PER_S:.3f} ms max over {link['ticks']} ticks (period {report['period_s'] * MS_PER_S:.3f} ms)"
         )
     if report["ok"]:
         print(f"ready for a {1.0 / report['period_s']:.0f} Hz loop")
