@@ -23,6 +23,7 @@ from .runs.manager import RunManager, SafetyDefaults
 from .runs.queue import QueueRunner
 from .settings import Settings
 from .storage.db import make_engine, make_session_factory, upgrade
+from .units import M_PER_UM, PA_PER_MPA, PCT_PER_FRACTION, UM_PER_M, UN_PER_N
 from .view3d import RigView
 
 log = logging.getLogger(__name__)
@@ -110,9 +111,9 @@ class Console:
         st = self.settings
         assert self._rig is not None
         self.loop = self._start_loop(self._rig)
-        safety = SafetyDefaults(strain_max=st.strain_limit_pct / 100, slew_max_m_per_s=st.slew_max_um_per_s * 1e-6,
-                                retract_m_per_s=st.retract_um_per_s * 1e-6, stuck_ticks=st.stuck_ticks,
-                                modulus_range_pa=(st.admission_modulus_mpa[0] * 1e6, st.admission_modulus_mpa[1] * 1e6),
+        safety = SafetyDefaults(strain_max=st.strain_limit_pct / PCT_PER_FRACTION, slew_max_m_per_s=st.slew_max_um_per_s * M_PER_UM,
+                                retract_m_per_s=st.retract_um_per_s * M_PER_UM, stuck_ticks=st.stuck_ticks,
+                                modulus_range_pa=(st.admission_modulus_mpa[0] * PA_PER_MPA, st.admission_modulus_mpa[1] * PA_PER_MPA),
                                 overshoot_limit_pct=st.admission_overshoot_pct)
         self.manager = RunManager(self.sessions, self.rig, self.loop, self.ring, self.hub.publish,
                                   st.writer_interval_s, safety, st.rig_name)
@@ -182,7 +183,7 @@ class Console:
         rig: dict[str, Any] = {"backend": backend, "state": loop.state.value if loop else "offline"}
         if loop is not None:
             f, x = loop.latest
-            rig.update({"force_uN": _finite(f * 1e6), "x_p_um": _finite(x * 1e6), "ticks": loop.ticks,
+            rig.update({"force_uN": _finite(f * UN_PER_N), "x_p_um": _finite(x * UM_PER_M), "ticks": loop.ticks,
                         "realtime_priority": loop.priority.get("granted", False),
                         # tick k is due at epoch + k·period on the host's CLOCK_MONOTONIC (to line up other clocks)
                         "loop_epoch_monotonic_ns": loop.epoch_ns or None})

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 
 from .settings import is_loopback
 from .loop import COL, Ring
+from .units import NM_PER_UM, PCT_PER_FRACTION, UM_PER_M, UN_PER_N
 
 if TYPE_CHECKING:
     import viser
@@ -170,7 +171,7 @@ class RigView:
         h["label"] = scene.add_label("/rig/note", text="", position=(-CANTILEVER_UM, 0.0, -12.0), font_screen_scale=0.8)
         server.gui.add_markdown(
             f"**Scene in µm.** Cantilever deflection drawn **×{self.deflection_gain:g}** (exaggerated); "
-            f"fibril radius not to scale. Fibril colour = strain: blue 0 % → green → yellow → red ≥ {STRAIN_FULL_SCALE * 100:g} %."
+            f"fibril radius not to scale. Fibril colour = strain: blue 0 % → green → yellow → red ≥ {STRAIN_FULL_SCALE * PCT_PER_FRACTION:g} %."
         )
         h["readout"] = server.gui.add_markdown("waiting for ticks")
 
@@ -186,9 +187,9 @@ class RigView:
         f = float(r[COL["f_n"]])
         length = self.length_m()
         if length:
-            self._length_um = length * 1e6  # kept after the run ends: its last ticks are drawn at its own scale
-        return Pose(seq=int(r[COL["seq"]]), force_uN=f * 1e6, x_p_um=float(r[COL["x_p_m"]]) * 1e6,
-                    strain=float(r[COL["strain"]]), deflection_um=f / self.kc_n_per_m * 1e6,
+            self._length_um = length * UM_PER_M  # kept after the run ends: its last ticks are drawn at its own scale
+        return Pose(seq=int(r[COL["seq"]]), force_uN=f * UN_PER_N, x_p_um=float(r[COL["x_p_m"]]) * UM_PER_M,
+                    strain=float(r[COL["strain"]]), deflection_um=f / self.kc_n_per_m * UM_PER_M,
                     length_um=self._length_um)
 
     def update_once(self) -> bool:
@@ -226,8 +227,8 @@ class RigView:
             h["piezo"].dimensions = (PIEZO_SIDE_UM, PIEZO_SIDE_UM, piezo_h)
             h["piezo"].position = (-CANTILEVER_UM - PIEZO_SIDE_UM / 2 + 4.0, 0.0, clamp_z - piezo_h / 2 - 1.0)
             if self.frames % 6 == 0:  # text at 5 Hz is plenty to read
-                text = (f"F = {p.force_uN:.4f} µN · strain = {strain * 100:.3f} % · x_p = {p.x_p_um:.3f} µm · "
-                        f"deflection = {p.deflection_um * 1e3:.1f} nm (drawn ×{self.deflection_gain:g})")
+                text = (f"F = {p.force_uN:.4f} µN · strain = {strain * PCT_PER_FRACTION:.3f} % · x_p = {p.x_p_um:.3f} µm · "
+                        f"deflection = {p.deflection_um * NM_PER_UM:.1f} nm (drawn ×{self.deflection_gain:g})")
                 h["label"].text = text
                 h["readout"].content = f"tick {p.seq}  \n{text}"
 
