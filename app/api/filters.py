@@ -13,6 +13,7 @@ from sqlalchemy import func
 
 from ..storage.models import Sample
 from ..text import single_line
+from ..units import M_PER_NM
 
 
 class RunKind(str, Enum):
@@ -43,9 +44,9 @@ class SampleFilter:
         if self.tissue:
             q = q.where(func.lower(Sample.tissue) == self.tissue.lower())
         if self.diameter_min_nm is not None:
-            q = q.where(Sample.diameter_m >= self.diameter_min_nm * 1e-9)
+            q = q.where(Sample.diameter_m >= self.diameter_min_nm * M_PER_NM)
         if self.diameter_max_nm is not None:
-            q = q.where(Sample.diameter_m <= self.diameter_max_nm * 1e-9)
+            q = q.where(Sample.diameter_m <= self.diameter_max_nm * M_PER_NM)
         return q
 
 

@@ -6,6 +6,8 @@ from typing import Any
 
 from fastapi import APIRouter
 
+from ..units import UM_PER_M, UN_PER_N
+
 from .deps import ConsoleDep, ManagerDep
 from .problems import responses
 from .schemas import ConsoleStateRead, HealthRead, RigCommandRead
@@ -34,8 +36,8 @@ def rig_state(console: ConsoleDep) -> dict[str, Any]:
     """Rig state, the latest reading (µN, µm), the active run and its progress."""
     info = console.state()
     info["rig"]["limits"] = {
-        "x_min_um": console.rig.limits.x_min_m * 1e6, "x_max_um": console.rig.limits.x_max_m * 1e6,
-        "force_max_uN": console.rig.limits.force_max_n * 1e6,
+        "x_min_um": console.rig.limits.x_min_m * UM_PER_M, "x_max_um": console.rig.limits.x_max_m * UM_PER_M,
+        "force_max_uN": console.rig.limits.force_max_n * UN_PER_N,
     }
     info["rig"]["period_s"] = console.rig.period_s
     return info

@@ -16,6 +16,7 @@ from .. import calibrations
 from ..control_plan import identified_nominal
 from ..errors import Conflict, NotFound, Unprocessable
 from ..storage.models import Run, Sample
+from ..units import M_PER_NM, M_PER_UM, PA_PER_MPA, UN_PER_N
 from .deps import ConsoleDep, SessionDep
 from .filters import RunKind, SampleFilter, sample_filter
 from .problems import DB_ID_MAX, responses
@@ -32,10 +33,10 @@ def _to_columns(data: dict[str, object]) -> dict[str, object]:
     out = dict(data)
     if "diameter_nm" in out:
         v = out.pop("diameter_nm")
-        out["diameter_m"] = None if v is None else float(v) * 1e-9  # type: ignore[arg-type]
+        out["diameter_m"] = None if v is None else float(v) * M_PER_NM  # type: ignore[arg-type]
     if "length_um" in out:
         v = out.pop("length_um")
-        out["length_m"] = None if v is None else float(v) * 1e-6  # type: ignore[arg-type]
+        out["length_m"] = None if v is None else float(v) * M_PER_UM  # type: ignore[arg-type]
     return out
 
 
@@ -152,7 +153,7 @@ def sample_nominal_model(
         kc, source = NominalModel().kc_n_per_m, "no calibration selected: the paper's K_c"
     assert s.diameter_m is not None and s.length_m is not None
     try:
-        nominal = sample_nominal(s.diameter_m, s.length_m, modulus_MPa * 1e6, kc_n_per_m=kc)
+        nominal = sample_nominal(s.diameter_m, s.length_m, modulus_MPa * PA_PER_MPA, kc_n_per_m=kc)
     except ValidationError as exc:
         first = exc.errors()[0]
         why = f"{'.'.join(str(p) for p in first['loc'])}: {first['msg']}"
@@ -191,7 +192,7 @@ def sample_identified(sample_id: SampleId, session: SessionDep) -> SampleIdentif
             series_stiffness_sd_N_per_m=ident["series_stiffness_sd_n_per_m"],
             fibril_stiffness_N_per_m=ident.get("fibril_stiffness_n_per_m"),
             fibril_stiffness_sd_N_per_m=ident.get("fibril_stiffness_sd_n_per_m"),
-            piezo_bandwidth_Hz=ident.get("piezo_bandwidth_hz"), force_at_probe_uN=ident["force_at_probe_n"] * 1e6,
+            piezo_bandwidth_Hz=ident.get("piezo_bandwidth_hz"), force_at_probe_uN=ident["force_at_probe_n"] * UN_PER_N,
             nominal=identified_nominal(kc, float(kf)) if kf else NominalModel(kc_n_per_m=kc),
         )
     raise NotFound(f"no run of sample {s.label!r} has a trusted identification yet: "
