@@ -45,6 +45,7 @@ from ..loop import (
 from ..protocols import AnyProtocol
 from ..storage import chunks
 from ..storage.models import Run, RunChunk, RunEvent, utcnow
+from ..units import N_PER_UN, PCT_PER_FRACTION
 from .analysis import analyze_run
 from .planner import RunPlanner, SafetyDefaults, controller_for_rig, sample_snapshot
 
@@ -218,10 +219,10 @@ class RunManager:
 
     def _limits(self, protocol: AnyProtocol) -> SafetyLimits:
         lim = self.rig.limits
-        force = lim.force_max_n if protocol.force_limit_uN is None else min(lim.force_max_n, protocol.force_limit_uN * 1e-6)
+        force = lim.force_max_n if protocol.force_limit_uN is None else min(lim.force_max_n, protocol.force_limit_uN * N_PER_UN)
         strain = self.safety.strain_max
         if protocol.strain_limit_pct is not None:
-            strain = min(strain, protocol.strain_limit_pct / 100)
+            strain = min(strain, protocol.strain_limit_pct / PCT_PER_FRACTION)
         return SafetyLimits(force_max_n=force, x_min_m=lim.x_min_m, x_max_m=lim.x_max_m, strain_max=strain,
                             sensor_range_n=lim.force_max_n * 1.5, slew_max_m_per_s=self.safety.slew_max_m_per_s,
                             stuck_ticks=self.safety.stuck_ticks)

@@ -35,6 +35,7 @@ from ..errors import NotFound, Unprocessable
 from ..loop import RigInfo
 from ..protocols import AnyProtocol, ProtocolError, check_for_rig, protocol_adapter
 from ..storage.models import Sample, SavedProtocol
+from ..units import PA_PER_MPA
 
 Loc = tuple[str | int, ...]
 
@@ -180,7 +181,7 @@ class RunPlanner:
                                 f"({exc}); choose a nominal model closer to the fibril") from exc
         if not report.admitted:
             where = ("on the paper's twin" if paper is not None else
-                     f"(E = {e_lo / 1e6:.0f}–{e_hi / 1e6:.0f} MPa over this sample's geometry)")
+                     f"(E = {e_lo / PA_PER_MPA:.0f}–{e_hi / PA_PER_MPA:.0f} MPa over this sample's geometry)")
             raise Unprocessable(loc, f"refused: {report.message} {where}. Choose the controller auto, or a nominal "
                                 "model closer to this fibril")
         return {"message": report.message, "worst_overshoot_pct": report.worst_overshoot_pct,
