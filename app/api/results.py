@@ -13,6 +13,7 @@ from sqlalchemy import select
 from controller import ControllerKind
 
 from ..storage.models import Run, Sample
+from ..units import MPA_PER_PA, NM_PER_M, PA_PER_MPA, PCT_PER_FRACTION, UM_PER_M, UN_PER_N, scaled
 from .deps import SessionDep
 from .filters import SampleFilter, sample_filter
 from .problems import DB_ID_MAX
@@ -20,34 +21,27 @@ from .schemas import step_key_results
 
 router = APIRouter(prefix="/api/results", tags=["results"])
 
-MPA = 1e-6
-
-
 def _sample_fields(run: Run, sample: Sample) -> dict[str, Any]:
     return {
         "run_id": run.id, "sample_id": sample.id, "label": sample.label, "species": sample.species,
         "tissue": sample.tissue, "donor_age": sample.donor_age,
-        "diameter_nm": None if sample.diameter_m is None else round(sample.diameter_m * 1e9, 6),
-        "length_um": None if sample.length_m is None else round(sample.length_m * 1e6, 6),
+        "diameter_nm": None if sample.diameter_m is None else round(sample.diameter_m * NM_PER_M, 6),
+        "length_um": None if sample.length_m is None else round(sample.length_m * UM_PER_M, 6),
         "controller": run.controller_kind, "status": run.status, "outcome": run.outcome,
         "ended_at": run.ended_at.isoformat() if run.ended_at else None,
     }
 
 
-def _scaled(v: Any, k: float) -> float | None:
-    return None if v is None else float(v) * k
-
-
 def _dma_rows(a: dict[str, Any]) -> list[dict[str, Any]]:
     return [{
         "frequency_hz": p["frequency_hz"],
-        "storage_modulus_MPa": _scaled(p["storage_modulus_pa"], MPA),
-        "loss_modulus_MPa": _scaled(p["loss_modulus_pa"], MPA),
+        "storage_modulus_MPa": scaled(p["storage_modulus_pa"], MPA_PER_PA),
+        "loss_modulus_MPa": scaled(p["loss_modulus_pa"], MPA_PER_PA),
         "tan_delta": p["tan_delta"],
-        "modulus_abs_MPa": _scaled(p["modulus_abs_pa"], MPA),
-        "stress_mean_MPa": _scaled(p["stress_mean_pa"], MPA),
-        "stress_amplitude_MPa": _scaled(p["stress_amplitude_pa"], MPA),
-        "strain_amplitude_pct": _scaled(p["strain_amplitude"], 100),
+        "modulus_abs_MPa": scaled(p["modulus_abs_pa"], MPA_PER_PA),
+        "stress_mean_MPa": scaled(p["stress_mean_pa"], MPA_PER_PA),
+        "stress_amplitude_MPa": scaled(p["stress_amplitude_pa"], MPA_PER_PA),
+        "strain_amplitude_pct": scaled(p["strain_amplitude"], PCT_PER_FRACTION),
         "force_harmonic2_ratio": p["force_harmonic2_ratio"],
         "cycles_analysed": p["cycles_analysed"],
     } for p in a.get("points", [])]
@@ -55,21 +49,21 @@ def _dma_rows(a: dict[str, Any]) -> list[dict[str, Any]]:
 
 def _creep_row(a: dict[str, Any]) -> dict[str, Any]:
     row: dict[str, Any] = {
-        "hold_force_mean_uN": _scaled(a.get("hold_force_mean_n"), 1e6),
-        "stress_MPa": _scaled(a.get("stress_pa"), MPA),
+        "hold_force_mean_uN": scaled(a.get("hold_force_mean_n"), UN_PER_N),
+        "stress_MPa": scaled(a.get("stress_pa"), MPA_PER_PA),
         "hold_s": a.get("hold_s"),
-        "instantaneous_compliance_per_MPa": _scaled(a.get("instantaneous_compliance_per_pa"), 1e6),
+        "instantaneous_compliance_per_MPa": scaled(a.get("instantaneous_compliance_per_pa"), PA_PER_MPA),
     }
     for t, j in (a.get("compliance_at") or {}).items():
-        row[f"compliance_{t}s_per_MPa"] = _scaled(j, 1e6)
-    row["creep_rate_pct_per_min"] = _scaled(a.get("creep_rate_per_s"), 100 * 60)
-    row["strain_at_hold_end_pct"] = _scaled(a.get("strain_at_hold_end"), 100)
+        row[f"compliance_{t}s_per_MPa"] = scaled(j, PA_PER_MPA)
+    row["creep_rate_pct_per_min"] = scaled(a.get("creep_rate_per_s"), PCT_PER_FRACTION * 60)
+    row["strain_at_hold_end_pct"] = scaled(a.get("strain_at_hold_end"), PCT_PER_FRACTION)
     for name in ("sls", "burgers", "prony"):
         fit = a.get(name) or {}
         row[f"{name}_r2"] = fit.get("r2")
     rec = a.get("recovery") or {}
     row["recovered_fraction"] = rec.get("recovered_fraction")
-    row["permanent_strain_pct"] = _scaled(rec.get("permanent_strain"), 100)
+    row["permanent_strain_pct"] = scaled(rec.get("permanent_strain"), PCT_PER_FRACTION)
     return row
 
 
@@ -77,10 +71,10 @@ def _step_row(a: dict[str, Any]) -> dict[str, Any]:
     """The step figures under the names of a run's key results: raw against the command, then smoothed_*."""
     m = a.get("metrics") or {}
     return {
-        "step_uN": _scaled(m.get("step_n"), 1e6),
+        "step_uN": scaled(m.get("step_n"), UN_PER_N),
         **step_key_results(m),
-        "strain_step_pct": _scaled(a.get("strain_step"), 100),
-        "secant_modulus_MPa": _scaled(a.get("secant_modulus_pa"), MPA),
+        "strain_step_pct": scaled(a.get("strain_step"), PCT_PER_FRACTION),
+        "secant_modulus_MPa": scaled(a.get("secant_modulus_pa"), MPA_PER_PA),
     }
 
 

@@ -10,10 +10,10 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 from controller import ControllerSettings
 
 from ..analysis import RunResults
-
 from ..protocols import Protocol
 from ..storage.models import Run, Sample, SavedProtocol
 from ..text import FreeText, Line
+from ..units import MS_PER_S, NM_PER_M, PCT_PER_FRACTION, UM_PER_M, UN_PER_N, display, scaled
 from .problems import DB_ID_MAX
 
 
@@ -26,11 +26,6 @@ UtcDatetime = Annotated[datetime, AfterValidator(_utc)]
 DbId = Annotated[int, Field(ge=1, le=DB_ID_MAX)]
 
 _Label = Field(min_length=1, max_length=200, description="unique label of the fibril sample")
-
-
-def _display(v: float | None, scale: float) -> float | None:
-    """SI value in display units, rounded to 12 significant digits (no float noise like 200.00000000000003)."""
-    return None if v is None else float(f"{v * scale:.12g}")
 
 
 class SampleBase(BaseModel):
@@ -83,7 +78,7 @@ class SampleRead(BaseModel):
     def of(cls, s: Sample, run_count: int = 0) -> SampleRead:
         return cls(
             id=s.id, label=s.label, species=s.species, tissue=s.tissue, donor_age=s.donor_age,
-            diameter_nm=_display(s.diameter_m, 1e9), length_um=_display(s.length_m, 1e6),
+            diameter_nm=display(s.diameter_m, NM_PER_M), length_um=display(s.length_m, UM_PER_M),
             notes=s.notes, created_at=s.created_at, updated_at=s.updated_at, run_count=run_count,
         )
 
@@ -155,10 +150,6 @@ class RunRead(BaseModel):
     events: list[RunEventRead] = []
 
 
-def _scaled(v: float | None, scale: float) -> float | None:
-    return None if v is None else v * scale
-
-
 def step_key_results(step: dict[str, Any]) -> dict[str, Any]:
     """Headline step figures in display units: the raw force against the command, then the smoothed ones.
 
@@ -174,13 +165,13 @@ def step_key_results(step: dict[str, Any]) -> dict[str, Any]:
               "settling_time_2pct_s": step.get("settling_time_2pct_s")}
         step = {k: v for k, v in step.items() if k not in ("overshoot_n", "overshoot_pct")}
     return {
-        "overshoot_uN": _scaled(step.get("overshoot_n"), 1e6), "overshoot_pct": step.get("overshoot_pct"),
+        "overshoot_uN": scaled(step.get("overshoot_n"), UN_PER_N), "overshoot_pct": step.get("overshoot_pct"),
         "rise_time_s": step.get("rise_time_s"), "settling_time_s": step.get("settling_time_s"),
-        "settling_band_uN": _scaled(step.get("settling_band_n"), 1e6),
-        "steady_state_error_uN": _scaled(step.get("steady_state_error_n"), 1e6),
-        "smoothed_overshoot_uN": _scaled(sm.get("overshoot_n"), 1e6), "smoothed_overshoot_pct": sm.get("overshoot_pct"),
+        "settling_band_uN": scaled(step.get("settling_band_n"), UN_PER_N),
+        "steady_state_error_uN": scaled(step.get("steady_state_error_n"), UN_PER_N),
+        "smoothed_overshoot_uN": scaled(sm.get("overshoot_n"), UN_PER_N), "smoothed_overshoot_pct": sm.get("overshoot_pct"),
         "smoothed_settling_time_2pct_s": sm.get("settling_time_2pct_s"),
-        "smoothed_window_ms": _scaled(sm.get("window_s"), 1e3),
+        "smoothed_window_ms": scaled(sm.get("window_s"), MS_PER_S),
     }
 
 
@@ -189,15 +180,15 @@ def key_results(run: Run) -> dict[str, Any]:
     r = RunResults.model_validate(run.results or {})
     out: dict[str, Any] = {}
     if r.max_force_n is not None:
-        out["max_force_uN"] = r.max_force_n * 1e6
+        out["max_force_uN"] = r.max_force_n * UN_PER_N
     if r.max_strain is not None:
-        out["max_strain_pct"] = r.max_strain * 100
+        out["max_strain_pct"] = r.max_strain * PCT_PER_FRACTION
     step = r.step_metrics()
     if step:
         out.update(step_key_results(step))
     hold = r.creep_hold()
     if hold is not None:
-        out["hold_force_mean_uN"], out["creep_strain_end_pct"] = hold[0] * 1e6, hold[1] * 100
+        out["hold_force_mean_uN"], out["creep_strain_end_pct"] = hold[0] * UN_PER_N, hold[1] * PCT_PER_FRACTION
     return out
 
 
