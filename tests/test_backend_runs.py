@@ -26,7 +26,6 @@ EXPORT_HEADER = ["seq", "t_s", "f_cmd_uN", "f_uN", "x_p_cmd_um", "x_p_um", "stra
                  "f_cmp_uN", "late_us"]
 STORED_COLUMNS = 11  # seq, t_s, f_cmd, f, x_p_cmd, x_p, strain, x_ff, x_fb, f_cmp, late (SI)
 FINISHED = {"completed", "aborted", "failed", "interrupted"}
-FRAME_HZ_MIN = 20.0
 
 
 @pytest.fixture(scope="module")
@@ -122,7 +121,9 @@ def check_run(srv: ServerProcess, c: httpx.Client, sample: dict[str, Any], live:
     n = round(duration_s / period)
     assert run["expected_ticks"] == n and run["stored_ticks"] == n
 
-    # Live: every tick 0..n−1 exactly once, in order, no gap markers, at least 20 frames per second.
+    # Live: every tick 0..n−1 exactly once, in order, no gap markers, streamed while the run runs (frames
+    # from its start to its end, each second of run time in several frames). The frame rate itself
+    # (25/s by default) is a machine figure: benchmarks/console_load.py measures it under load.
     assert not live.gaps
     seq_live = np.concatenate([np.asarray([f["seq0"] + i for i in range(f["n"])]) for _, f in live.ticks])
     for _, f in live.ticks:
@@ -130,7 +131,7 @@ def check_run(srv: ServerProcess, c: httpx.Client, sample: dict[str, Any], live:
     np.testing.assert_array_equal(seq_live, np.arange(n))
     t_recv = np.array([t for t, _ in live.ticks])
     span = t_recv[-1] - t_recv[0]
-    assert len(live.ticks) - 1 >= 0.8 * FRAME_HZ_MIN * span and span > 0.8 * duration_s
+    assert span > 0.8 * duration_s and len(live.ticks) >= 2 * duration_s
 
     js, cs = get_data(c, run_id)
     np.testing.assert_array_equal(js["seq"], np.arange(n))

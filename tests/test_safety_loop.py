@@ -295,12 +295,12 @@ def test_rupture_is_detected_within_five_ticks_and_the_piezo_holds(make_console,
 
 def test_a_failing_analysis_does_not_keep_the_run_active(make_console, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """If working out a run's figures raises, the run still ends with every tick and the rig takes the next run."""
-    import app.runs.manager as manager_module
+    import app.runs.recorder as recorder_module
 
     def broken(*args: object) -> dict[str, object]:
         raise IndexError("index -1 is out of bounds for axis 0 with size 0")
 
-    monkeypatch.setattr(manager_module, "analyze_run", broken)
+    monkeypatch.setattr(recorder_module, "analyze_run", broken)
     c = make_console()
     protocol = StepProtocol(preload_uN=0.2, step_uN=0.3, step_at_s=0.1, duration_s=0.3)
     first = _wait_end(c, _start(c, protocol))
