@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-from datetime import date
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import APIRouter, Path, Query, status
-from pydantic import AfterValidator, BaseModel
+from pydantic import AfterValidator
 from sqlalchemy import select
 
 from hardware import Calibration
@@ -17,26 +16,11 @@ from ..storage.models import CalibrationRecord
 from ..text import single_line
 from .deps import SessionDep
 from .problems import DB_ID_MAX, responses
-from .schemas import UtcDatetime
+from .schemas import CalibrationRead
 
 router = APIRouter(prefix="/api/calibrations", tags=["calibrations"])
 
 CalibrationId = Annotated[int, Path(ge=1, le=DB_ID_MAX, description="calibration record id")]
-
-
-class CalibrationRead(BaseModel):
-    id: int
-    rig_name: str
-    calibrated_on: date
-    kc_n_per_m: float
-    selected: bool
-    created_at: UtcDatetime
-    record: dict[str, Any]
-
-    @classmethod
-    def of(cls, r: CalibrationRecord) -> CalibrationRead:
-        return cls(id=r.id, rig_name=r.rig_name, calibrated_on=r.calibrated_on, kc_n_per_m=r.kc_n_per_m,
-                   selected=r.selected, created_at=r.created_at, record=r.document)
 
 
 @router.get("", response_model=list[CalibrationRead])

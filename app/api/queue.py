@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import APIRouter, Path, Query, status
-from pydantic import BaseModel
 from sqlalchemy import select
 
 from ..errors import NotFound
@@ -14,42 +13,11 @@ from ..sequences import QueueCreate
 from ..storage.models import RunQueue
 from .deps import ConsoleDep, SessionDep
 from .problems import DB_ID_MAX, responses
-from .schemas import UtcDatetime
+from .schemas import QueueRead
 
 router = APIRouter(prefix="/api/queue", tags=["queue"])
 
 QueueId = Annotated[int, Path(ge=1, le=DB_ID_MAX, description="queue id")]
-
-
-class QueueItemRead(BaseModel):
-    position: int
-    sample_id: int
-    protocol: dict[str, Any]
-    controller: dict[str, Any]
-    status: str
-    run_id: int | None
-    error: str | None
-
-
-class QueueRead(BaseModel):
-    id: int
-    name: str | None
-    status: str
-    rest_s: float
-    stop_on_failure: bool
-    reason: str | None
-    created_at: UtcDatetime
-    started_at: UtcDatetime | None
-    ended_at: UtcDatetime | None
-    items: list[QueueItemRead]
-
-    @classmethod
-    def of(cls, q: RunQueue) -> QueueRead:
-        return cls(id=q.id, name=q.name, status=q.status, rest_s=q.rest_s, stop_on_failure=q.stop_on_failure,
-                   reason=q.reason, created_at=q.created_at, started_at=q.started_at, ended_at=q.ended_at,
-                   items=[QueueItemRead(position=i.position, sample_id=i.sample_id, protocol=i.protocol,
-                                        controller=i.controller, status=i.status, run_id=i.run_id, error=i.error)
-                          for i in q.items])
 
 
 def _read(session: SessionDep, queue_id: int) -> QueueRead:

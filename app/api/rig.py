@@ -7,7 +7,6 @@ from typing import Any
 from fastapi import APIRouter
 
 from ..units import UM_PER_M, UN_PER_N
-
 from .deps import ConsoleDep, ManagerDep
 from .problems import responses
 from .schemas import ConsoleStateRead, HealthRead, RigCommandRead

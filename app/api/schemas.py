@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from datetime import datetime, timezone
+from datetime import date, datetime, timezone
 from typing import Annotated, Any
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field
@@ -11,7 +11,7 @@ from controller import ControllerSettings
 
 from ..analysis import RunResults
 from ..protocols import Protocol
-from ..storage.models import Run, Sample, SavedProtocol
+from ..storage.models import CalibrationRecord, Run, RunQueue, Sample, SavedProtocol
 from ..text import FreeText, Line
 from ..units import MS_PER_S, NM_PER_M, PCT_PER_FRACTION, UM_PER_M, UN_PER_N, display, scaled
 from .problems import DB_ID_MAX
@@ -275,3 +275,50 @@ class HealthRead(BaseModel):
     rig: str = Field(description="the rig's backend")
     rig_state: str | None
     reason: str | None
+
+
+# -- queues and calibrations ---------------------------------------------------------------------
+class QueueItemRead(BaseModel):
+    position: int
+    sample_id: int
+    protocol: dict[str, Any]
+    controller: dict[str, Any]
+    status: str
+    run_id: int | None
+    error: str | None
+
+
+class QueueRead(BaseModel):
+    id: int
+    name: str | None
+    status: str
+    rest_s: float
+    stop_on_failure: bool
+    reason: str | None
+    created_at: UtcDatetime
+    started_at: UtcDatetime | None
+    ended_at: UtcDatetime | None
+    items: list[QueueItemRead]
+
+    @classmethod
+    def of(cls, q: RunQueue) -> QueueRead:
+        return cls(id=q.id, name=q.name, status=q.status, rest_s=q.rest_s, stop_on_failure=q.stop_on_failure,
+                   reason=q.reason, created_at=q.created_at, started_at=q.started_at, ended_at=q.ended_at,
+                   items=[QueueItemRead(position=i.position, sample_id=i.sample_id, protocol=i.protocol,
+                                        controller=i.controller, status=i.status, run_id=i.run_id, error=i.error)
+                          for i in q.items])
+
+
+class CalibrationRead(BaseModel):
+    id: int
+    rig_name: str
+    calibrated_on: date
+    kc_n_per_m: float
+    selected: bool
+    created_at: UtcDatetime
+    record: dict[str, Any]
+
+    @classmethod
+    def of(cls, r: CalibrationRecord) -> CalibrationRead:
+        return cls(id=r.id, rig_name=r.rig_name, calibrated_on=r.calibrated_on, kc_n_per_m=r.kc_n_per_m,
+                   selected=r.selected, created_at=r.created_at, record=r.document)
