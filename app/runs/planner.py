@@ -121,6 +121,8 @@ class RunPlanner:
              controller: ControllerSettings, loc: Loc = ("body",)) -> RunPlan:
         """Validate a request in session `s`; NotFound or Unprocessable (located under `loc`) if it cannot run."""
         where = "" if loc == ("body",) else f"{'.'.join(str(p) for p in loc[1:])}: "
+        if protocol is not None and protocol_id is not None:
+            raise Unprocessable(loc + ("protocol_id",), "give a protocol or a protocol_id, not both")
         sample = s.get(Sample, sample_id)
         if sample is None:
             raise NotFound(f"{where}sample {sample_id} does not exist")
