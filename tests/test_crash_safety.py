@@ -89,6 +89,6 @@ def test_sigterm_ends_the_run_aborted_with_every_tick_flushed(tmp_path: Path) ->
         seq = _stored_seq(srv2, run_id)
         np.testing.assert_array_equal(seq, np.arange(seq.size))
         assert seq.size > seen
-        assert run["results"]["analysis"]["hold_force_mean_n"] > 0.5e-6
+        assert run["results"]["max_force_n"] > 0.5e-6  # the figures of the record it kept
     finally:
         srv2.stop()

@@ -97,7 +97,7 @@ class LoopThread(StatusReadings, threading.Thread):
 
     @property
     def pending_commands(self) -> int:
-        """Commands submitted that the loop has not taken yet."""
+        """Commands submitted that the loop has not handled yet."""
         return len(self.commands)
 
     # -- control from other threads --------------------------------------------------------
@@ -198,25 +198,28 @@ class LoopThread(StatusReadings, threading.Thread):
         commands = self.commands
         st = self.status.fields
         while commands:
-            cmd = commands.popleft()
-            st.commands_taken += 1
-            if isinstance(cmd, StartRun):
-                self._start_run(cmd, now)
-            elif isinstance(cmd, AbortRun):
-                if self.active_run_id == cmd.run_id:
-                    self._end_run("aborted", cmd.reason, now)
-            elif isinstance(cmd, EStop):
-                self._estop(cmd, now)
-            elif isinstance(cmd, Fault):
-                self._fault_reason = cmd.reason
-            elif isinstance(cmd, Retract):
-                if self.state is RigState.IDLE and self._active is None:
-                    self._retract_target = cmd.target_m
-                    self._retract_step = cmd.rate_m_per_s * self.period_s
-                    self.state = RigState.RETRACTING
-            elif isinstance(cmd, Rearm):
-                if self.state in (RigState.ESTOPPED, RigState.FAULT):
-                    self._rearm(now)
+            cmd = commands[0]  # taken off the queue once handled: `pending_commands` counts it until then
+            try:
+                if isinstance(cmd, StartRun):
+                    self._start_run(cmd, now)
+                elif isinstance(cmd, AbortRun):
+                    if self.active_run_id == cmd.run_id:
+                        self._end_run("aborted", cmd.reason, now)
+                elif isinstance(cmd, EStop):
+                    self._estop(cmd, now)
+                elif isinstance(cmd, Fault):
+                    self._fault_reason = cmd.reason
+                elif isinstance(cmd, Retract):
+                    if self.state is RigState.IDLE and self._active is None:
+                        self._retract_target = cmd.target_m
+                        self._retract_step = cmd.rate_m_per_s * self.period_s
+                        self.state = RigState.RETRACTING
+                elif isinstance(cmd, Rearm):
+                    if self.state in (RigState.ESTOPPED, RigState.FAULT):
+                        self._rearm(now)
+            finally:
+                commands.popleft()
+                st.commands_taken += 1
 
     def _rearm(self, now: int) -> None:
         """Leave ESTOPPED or FAULT; after a rig fault, resynchronise the rig and read it once, or stay in FAULT and say why."""

@@ -216,10 +216,20 @@ class RunManager:
         self.loop.submit(AbortRun(run_id, reason))
 
     def estop(self, reason: str = "e-stop") -> None:
-        """Hold the piezo where it is within a tick; any run ends aborted."""
+        """Hold the piezo where it is within a tick; any run ends aborted. Returns once the loop has taken it."""
         self.loop.submit(EStop(reason, time.monotonic_ns()))
+        self._until_taken()
 
     def rearm(self) -> None:
+        """Leave the e-stopped or fault state; returns once the loop has tried (it may stay in FAULT, saying why)."""
         if self.loop.state not in (RigState.ESTOPPED, RigState.FAULT):
             raise Conflict(f"the rig is {self.loop.state.value}; only an e-stopped or faulted rig is re-armed")
         self.loop.submit(Rearm())
+        self._until_taken()
+
+    def _until_taken(self, timeout_s: float = 0.5) -> None:
+        """Wait (on this API thread, never the loop's) until the loop has taken every command sent, so an answer
+        shows the state the command left; a loop that does not take it in time is the watchdog's to report."""
+        deadline = time.monotonic() + timeout_s
+        while self.loop.pending_commands and time.monotonic() < deadline:
+            time.sleep(0.0005)
