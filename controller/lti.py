@@ -15,7 +15,7 @@ from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
+from scipy.linalg import expm
 
 
 @dataclass(frozen=True)
@@ -42,19 +42,53 @@ class DiscreteSS:
         return float(self.c @ np.linalg.solve(np.eye(n) - self.a, self.b) + self.d)
 
 
+def tf2ss(num: Sequence[float] | NDArray[np.float64], den: Sequence[float] | NDArray[np.float64]
+          ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Controllable canonical realisation (A, B, C, D) of the proper num(s)/den(s), highest power first.
+
+    With den normalised to a monic d(s) = sⁿ + a₁sⁿ⁻¹ + … + aₙ and num padded to n + 1 coefficients
+    (b₀ … bₙ): A has first row −a₁ … −aₙ over a shifted identity, B = e₁, D = b₀ and C = (bᵢ − b₀aᵢ).
+    """
+    den_a = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=np.float64)), "f")
+    if den_a.size == 0:
+        raise ValueError("the denominator is zero")
+    num_a = np.trim_zeros(np.atleast_1d(np.asarray(num, dtype=np.float64)), "f")
+    if num_a.size == 0:
+        num_a = np.zeros(1)
+    if num_a.size > den_a.size:
+        raise ValueError("the transfer function is improper (numerator of higher order than the denominator)")
+    num_a, den_a = num_a / den_a[0], den_a / den_a[0]
+    n = den_a.size - 1
+    num_a = np.concatenate([np.zeros(den_a.size - num_a.size), num_a])
+    d = np.array([[num_a[0]]])
+    if n == 0:  # a static gain: one state that nothing drives or reads (as scipy.signal.tf2ss gives it)
+        return np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), d
+    a = np.zeros((n, n))
+    a[0, :] = -den_a[1:]
+    a[1:, :-1] = np.eye(n - 1)
+    b = np.zeros((n, 1))
+    b[0, 0] = 1.0
+    c = (num_a[1:] - num_a[0] * den_a[1:]).reshape(1, n)
+    return a, b, c, d
+
+
 def zoh(num: Sequence[float], den: Sequence[float], period_s: float) -> DiscreteSS:
-    """ZOH-discretise the proper transfer function num(s)/den(s) (highest power first)."""
+    """ZOH-discretise the proper transfer function num(s)/den(s) (highest power first).
+
+    The input is held over each period: exp(T·[[A, B], [0, 0]]) = [[A_d, B_d], [0, I]]; C and D stay.
+    """
     if period_s <= 0:
         raise ValueError("period_s must be positive")
-    a, b, c, d = signal.tf2ss(np.asarray(num, float), np.asarray(den, float))
+    a, b, c, d = tf2ss(num, den)
     n = a.shape[0]
     if n == 0:
         return DiscreteSS(np.zeros((0, 0)), np.zeros(0), np.zeros(0), float(np.squeeze(d)), period_s)
-    ad, bd, cd, dd, _ = signal.cont2discrete((a, b, c, d), period_s, method="zoh")
-    return DiscreteSS(
-        np.asarray(ad, float), np.asarray(bd, float).ravel(), np.asarray(cd, float).ravel(),
-        float(np.squeeze(dd)), period_s,
-    )
+    block = np.zeros((n + 1, n + 1))
+    block[:n, :n] = a
+    block[:n, n:] = b
+    held = expm(period_s * block)
+    return DiscreteSS(np.asarray(held[:n, :n], float), np.asarray(held[:n, n], float).ravel(),
+                      np.asarray(c, float).ravel(), float(np.squeeze(d)), period_s)
 
 
 def inverse(ss: DiscreteSS) -> DiscreteSS:

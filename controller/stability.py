@@ -36,11 +36,10 @@ from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 from scipy.linalg import expm
 
 from .laws import discretise_estimator, discretise_feedforward, estimator_tf
-from .lti import DiscreteSS, zoh
+from .lti import DiscreteSS, tf2ss, zoh
 from .params import ControllerKind, ControllerSettings, NominalModel
 
 _PAPER = NominalModel()
@@ -118,7 +117,7 @@ def force_plant(
     if f_den.size <= 1 and f_num.size <= 1:
         af, bf, cf, df = np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), f_num[0] / f_den[0]
     else:
-        af, bf, cf, df = signal.tf2ss(f_num, f_den)
+        af, bf, cf, df = tf2ss(f_num, f_den)
     nf = af.shape[0]
     a = np.zeros((2 + nf, 2 + nf))
     a[:2, :2] = ap

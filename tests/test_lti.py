@@ -122,3 +122,25 @@ def test_filter_rejects_order_above_two_and_bad_period() -> None:
         Filter2(zoh([1.0], [1.0, 3.0, 3.0, 1.0], TS))
     with pytest.raises(ValueError):
         zoh([1.0], [1.0, 1.0], 0.0)
+
+
+def test_the_realisation_and_its_zoh_agree_with_scipy_signal_bit_for_bit() -> None:
+    """`tf2ss`/`zoh` are the console's own (so it need not import scipy.signal); scipy's are the reference."""
+    import numpy as np
+    from scipy import signal
+
+    from controller.lti import tf2ss, zoh
+
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        n = int(rng.integers(0, 4))
+        den = np.concatenate([[rng.uniform(0.1, 5)], rng.uniform(0.01, 1e4, n)]) * 10 ** rng.uniform(-8, 2)
+        num = rng.normal(size=int(rng.integers(0, n + 1)) + 1) * 10 ** rng.uniform(-8, 2)
+        for ours, ref in zip(tf2ss(num, den), signal.tf2ss(num, den)):
+            np.testing.assert_array_equal(ours, ref)
+        ad, bd, cd, dd, _ = signal.cont2discrete(signal.tf2ss(num, den), 1e-3, method="zoh")
+        z = zoh(num, den, 1e-3)
+        np.testing.assert_array_equal(z.a, ad)
+        np.testing.assert_array_equal(z.b, bd.ravel())
+        np.testing.assert_array_equal(z.c, cd.ravel())
+        assert z.d == float(np.squeeze(dd))
