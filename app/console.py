@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
@@ -24,7 +24,9 @@ from .runs.queue import QueueRunner
 from .settings import Settings
 from .storage.db import make_engine, make_session_factory, upgrade
 from .units import M_PER_UM, PA_PER_MPA, PCT_PER_FRACTION, UM_PER_M, UN_PER_N
-from .view3d import RigView
+
+if TYPE_CHECKING:
+    from .view3d import RigView
 
 log = logging.getLogger(__name__)
 
@@ -149,6 +151,7 @@ class Console:
 
     def start_view(self) -> RigView:
         """Start the 3D view of the rig (settings.viser_host:viser_port) on the ring."""
+        from .view3d import RigView  # viser is imported only by a console that shows the view
         kc = float(self.rig.describe().get("kc_n_per_m", 5.0))
 
         def length_m() -> float | None:

@@ -99,7 +99,9 @@ def start_server(data_dir: Path, extra_env: dict[str, str] | None = None, port: 
            # suite must not fail runs for stalls that only the test load causes.
            # The suite's servers run the paper's twin, for which their figures were written, unless a test
            # asks for the console's default, the realistic one.
-           "FIBRIL_WATCHDOG_S": "0.25", "FIBRIL_TWIN_MODEL": "paper", **(extra_env or {})}
+           "FIBRIL_WATCHDOG_S": "0.25", "FIBRIL_TWIN_MODEL": "paper",
+           # The 3D view (viser) starts only where a test looks at it (test_view3d, the dashboard's tests).
+           "FIBRIL_VISER_ENABLED": "false", **(extra_env or {})}
     if "DATABASE_URL" not in (extra_env or {}):
         env.pop("DATABASE_URL", None)  # a developer's own DATABASE_URL must not reach test servers
     data_dir.mkdir(parents=True, exist_ok=True)

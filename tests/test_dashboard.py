@@ -20,7 +20,7 @@ pytestmark = pytest.mark.browser
 ARTIFACTS = ROOT / "artifacts"
 # A long watchdog: on a loaded test machine a scheduling stall must not fail the runs these tests
 # watch (the watchdog has its own tests); everything else is the console as shipped.
-SERVER_ENV = {"FIBRIL_WATCHDOG_S": "5"}
+SERVER_ENV = {"FIBRIL_WATCHDOG_S": "5", "FIBRIL_VISER_ENABLED": "true"}  # the page embeds the 3D view
 
 
 @pytest.fixture(scope="module")

@@ -132,7 +132,7 @@ def test_view_draws_only_while_watched_and_from_the_newest_tick() -> None:
 @pytest.fixture
 def view_server(tmp_path: Path) -> Iterator[ServerProcess]:
     # A long watchdog: on a loaded test machine a stall must not end the run this test watches.
-    srv = start_server(tmp_path / "data", {"FIBRIL_WATCHDOG_S": "5"})
+    srv = start_server(tmp_path / "data", {"FIBRIL_WATCHDOG_S": "5", "FIBRIL_VISER_ENABLED": "true"})
     try:
         yield srv
     finally:
