@@ -210,3 +210,22 @@ def app_client(tmp_path: Path) -> Iterator[Any]:
 
     with TestClient(create_app(in_process_settings(tmp_path / "data"))) as client:
         yield client
+
+
+@pytest.fixture(autouse=True)
+def _ordinary_scheduling() -> Iterator[None]:
+    """After each test, every thread of the test process back on ordinary scheduling.
+
+    A console started inside the test process puts its threads at SCHED_FIFO (`console_priority`);
+    every process the later tests start (servers, Chromium) would inherit that, and a renderer
+    spinning at SCHED_FIFO never yields its core: the machine starves."""
+    yield
+    tasks = Path("/proc/self/task")
+    if not tasks.is_dir():
+        return
+    for task in tasks.iterdir():
+        try:
+            if os.sched_getscheduler(int(task.name)) != os.SCHED_OTHER:
+                os.sched_setscheduler(int(task.name), os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass  # the thread ended meanwhile
