@@ -210,3 +210,14 @@ def app_client(tmp_path: Path) -> Iterator[Any]:
 
     with TestClient(create_app(in_process_settings(tmp_path / "data"))) as client:
         yield client
+
+
+@pytest.fixture
+def db_app_client(tmp_path: Path, database_url: str) -> Iterator[Any]:
+    """`app_client` on each database backend: SQLite, and PostgreSQL too when FIBRIL_TEST_POSTGRES_URL is set."""
+    from fastapi.testclient import TestClient
+
+    from app.api import create_app
+
+    with TestClient(create_app(in_process_settings(tmp_path / "data", database_url=database_url))) as client:
+        yield client
