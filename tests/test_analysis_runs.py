@@ -1,4 +1,8 @@
-"""Analysis of runs on the realistic twin over a real server: stored with the run, redone on request, queried across samples."""
+"""Analysis of runs on the realistic twin over a real server: stored with the run, redone on request, queried across samples.
+
+The rules of POST /api/runs/{id}/analyze (409 while a run runs, 404) and admission on the realistic twin are
+tested in process in tests/test_api_runs.py.
+"""
 
 from __future__ import annotations
 
@@ -71,36 +75,3 @@ def test_dma_and_creep_results_are_stored_redone_and_queried(realistic: ServerPr
         text = c.get("/api/results", params={"kind": "dma", "format": "csv"}).text
         rows = list(csv.DictReader(io.StringIO(text)))
         assert len(rows) == 2 and float(rows[1]["frequency_hz"]) == 5.0 and rows[1]["species"] == "mouse"
-
-
-def test_analyze_waits_for_the_end_of_a_run(realistic: ServerProcess) -> None:
-    with realistic.client() as c:
-        sid = _sample(c, "W-1", "mouse", 200)
-        run = c.post("/api/runs", json={"sample_id": sid, "protocol": {"kind": "step", "duration_s": 5.0, "step_at_s": 1.0}}).json()
-        wait_status(c, run["id"], {"running"})
-        r = c.post(f"/api/runs/{run['id']}/analyze")
-        assert r.status_code == 409 and "running" in r.json()["detail"]
-        assert c.post("/api/runs/9999/analyze").status_code == 404
-
-
-def test_a_controller_known_to_go_unstable_on_the_sample_is_refused(realistic: ServerProcess) -> None:
-    with realistic.client() as c:
-        sid = _sample(c, "U-1", "mouse", 200)
-        step = {"kind": "step", "duration_s": 1.0, "step_at_s": 0.5}
-        # The MEC goes unstable once the fibril is a few times stiffer than its nominal (controller/stability.py):
-        # a 0.002 N/m nominal against 0.019–0.57 N/m for this fibril. (Its filters on their own are
-        # stable, |z| ≤ 0.89: it is the loop around this fibril that is not.)
-        soft = {"kind": "2dof-mec", "nominal": {"kf_n_per_m": 0.002, "df_ns_per_m": 0.005, "mf_kg": 1e-5}}
-        r = c.post("/api/runs", json={"sample_id": sid, "protocol": step, "controller": soft})
-        assert r.status_code == 422
-        detail = r.json()["detail"][0]
-        assert detail["loc"] == ["body", "controller"] and "unstable" in detail["msg"]
-        assert c.get("/api/runs").json() == []
-        # The MEC with the paper's nominal is stable here but predicted to overshoot a step by far more than 10 %.
-        r = c.post("/api/runs", json={"sample_id": sid, "protocol": step, "controller": {"kind": "2dof-mec"}})
-        assert r.status_code == 422 and "overshoot" in r.json()["detail"][0]["msg"] and "auto" in r.json()["detail"][0]["msg"]
-        # FB only (which uses no nominal) is fine with it, and so is the robust default.
-        for ok in ({**soft, "kind": "fb"}, {"kind": "auto"}):
-            r = c.post("/api/runs", json={"sample_id": sid, "protocol": step, "controller": ok})
-            assert r.status_code == 201, r.text
-            wait_status(c, r.json()["id"], {"completed"})

@@ -1,14 +1,15 @@
-"""Bad input everywhere gets a 4xx that names the problem; a websocket client that never reads disturbs no one.
+"""On a real server socket: bodies over the limit get 413 while they stream in; a websocket client that never reads
+disturbs neither the loop nor other clients.
 
-Runs on SQLite, and on PostgreSQL too when FIBRIL_TEST_POSTGRES_URL is set (PostgreSQL refuses NUL characters
-and 64-bit ids that SQLite would take, so both backends must give the same answers).
+Runs on SQLite, and on PostgreSQL too when FIBRIL_TEST_POSTGRES_URL is set. The router rules on bad input
+(4xx naming the field, nothing stored) are tested in process: tests/test_api_bad_input.py, test_api_runs.py,
+test_api_samples.py.
 """
 
 from __future__ import annotations
 
 import asyncio
 import base64
-import json
 import os
 import socket
 import time
@@ -50,85 +51,8 @@ def _step(**kw: object) -> dict[str, object]:
     return {"kind": "step", "preload_uN": 0.1, "step_uN": 0.3, "step_at_s": 0.2, "duration_s": 0.5, **kw}
 
 
-# (name, method, path, raw body or None, content type, expected status, text the answer must contain)
-CASES: list[tuple[str, str, str, bytes | None, str, int, str]] = [
-    ("malformed JSON", "POST", "/api/samples", b'{"label": ', "application/json", 422, "JSON decode error"),
-    ("not an object", "POST", "/api/samples", b'[1, 2]', "application/json", 422, "valid dictionary"),
-    ("wrong type", "POST", "/api/samples", b'{"label": 123}', "application/json", 422, '"label"'),
-    ("unknown field", "POST", "/api/samples", b'{"label": "x", "colour": "red"}', "application/json", 422, "colour"),
-    ("NaN length", "POST", "/api/samples", b'{"label": "x", "length_um": NaN}', "application/json", 422, "finite number"),
-    ("infinite length", "POST", "/api/samples", b'{"label": "x", "length_um": 1e999}', "application/json", 422, "finite number"),
-    ("-Infinity diameter", "POST", "/api/samples", b'{"label": "x", "diameter_nm": -Infinity}', "application/json", 422, "finite number"),
-    ("zero length", "POST", "/api/samples", b'{"label": "x", "length_um": 0}', "application/json", 422, "greater than or equal to 1"),
-    ("underflowing diameter", "POST", "/api/samples", b'{"label": "x", "diameter_nm": 5e-324}', "application/json", 422, "diameter_nm"),
-    ("lone surrogate", "POST", "/api/samples", b'{"label": "\\ud800"}', "application/json", 422, "unicode"),
-    ("NUL in label", "POST", "/api/samples", b'{"label": "a\\u0000b"}', "application/json", 422, "control characters"),
-    ("escape in notes", "POST", "/api/samples", b'{"label": "x", "notes": "\\u001b[2J"}', "application/json", 422, "U+001B"),
-    ("blank label", "POST", "/api/samples", b'{"label": "   "}', "application/json", 422, "blank"),
-    ("label too long", "POST", "/api/samples", orjson.dumps({"label": "x" * 201}), "application/json", 422, "200 characters"),
-    ("5000-digit number", "POST", "/api/samples", b'{"label": "x", "length_um": ' + b"9" * 5000 + b"}", "application/json", 400, "could not be parsed"),
-    ("JSON sent as text/plain", "POST", "/api/samples", b'{"label": "x"}', "text/plain", 422, "valid dictionary"),
-    ("id beyond 32 bits", "GET", "/api/samples/2147483648", None, "", 422, "less than or equal to 2147483647"),
-    ("id beyond 64 bits", "GET", "/api/runs/99999999999999999999999", None, "", 422, "less than or equal"),
-    ("negative id", "DELETE", "/api/protocols/-1", None, "", 422, "greater than or equal to 1"),
-    ("id that is not a number", "GET", "/api/runs/abc/data", None, "", 422, "valid integer"),
-    ("missing sample", "GET", "/api/samples/2147483647", None, "", 404, "does not exist"),
-    ("missing run", "POST", "/api/runs/2147483647/abort", None, "", 404, "does not exist"),
-    ("NaN query", "GET", "/api/samples?diameter_min_nm=nan", None, "", 422, "finite number"),
-    ("NUL in query", "GET", "/api/samples?label=%00", None, "", 422, "control characters"),
-    ("bad export format", "GET", "/api/runs/1/data?format=xlsx", None, "", 422, "'csv' or 'json'"),
-    ("negative duration", "POST", "/api/protocols", orjson.dumps({"name": "neg", "protocol": _step(duration_s=-1)}),
-     "application/json", 422, "duration_s"),
-    ("step after the end", "POST", "/api/protocols", orjson.dumps({"name": "late", "protocol": _step(step_at_s=9)}),
-     "application/json", 422, "step_at_s must be before duration_s"),
-    ("unknown protocol kind", "POST", "/api/protocols", orjson.dumps({"name": "k", "protocol": {"kind": "twist"}}),
-     "application/json", 422, "step"),
-]
-
-
 def _counts(c: httpx.Client) -> tuple[int, int, int]:
     return (len(c.get("/api/samples").json()), len(c.get("/api/protocols").json()), len(c.get("/api/runs").json()))
-
-
-def test_bad_input_answers_4xx_naming_the_problem(srv: ServerProcess, sample: dict[str, Any]) -> None:
-    with srv.client() as c:
-        before = _counts(c)
-        for name, method, path, body, ctype, status, text in CASES:
-            r = c.request(method, path, content=body, headers={"content-type": ctype} if ctype else {})
-            assert r.status_code == status, (name, r.status_code, r.text[:300])
-            assert r.headers["content-type"] == "application/json", name
-            assert text in r.text, (name, r.text[:300])
-        assert _counts(c) == before, "nothing was stored"
-        assert c.get("/api/health").json()["loop_alive"] is True
-
-
-def test_bad_runs_name_the_field(srv: ServerProcess, sample: dict[str, Any]) -> None:
-    sid = sample["id"]
-    cases: list[tuple[dict[str, Any], int, list[object], str]] = [
-        ({"sample_id": sid, "protocol": _step(), "controller": {"gains": {"kp_m_per_n": float("nan")}}}, 422,
-         ["body", "controller", "gains", "kp_m_per_n"], "finite number"),
-        ({"sample_id": sid, "protocol": _step(), "controller": {"nominal": {"kc_n_per_m": float("inf")}}}, 422,
-         ["body", "controller", "nominal", "kc_n_per_m"], "finite number"),
-        ({"sample_id": sid, "protocol": {"kind": "dma", "mean_uN": 1, "amplitude_uN": 0.2, "frequencies_hz": [2, 100],
-                                          "cycles": 4, "preload_s": 0}}, 422,
-         ["body", "protocol", "frequencies_hz", 1], "fewer than 20 ticks per cycle"),
-        ({"sample_id": sid, "protocol": _step(step_uN=5000)}, 422, ["body", "protocol", "step", "step_uN"], "less than or equal"),
-        ({"sample_id": sid, "protocol": _step(preload_uN=-0.1)}, 422, ["body", "protocol", "step", "preload_uN"], "greater than"),
-        ({"sample_id": 2**40, "protocol": _step()}, 422, ["body", "sample_id"], "2147483647"),
-        ({"sample_id": sid}, 422, ["body", "protocol"], "protocol_id"),
-    ]
-    with srv.client() as c:
-        for body, status, loc, text in cases:
-            r = c.post("/api/runs", content=_json_with_nonfinite(body), headers={"content-type": "application/json"})
-            assert r.status_code == status, (body, r.text)
-            errors = r.json()["detail"]
-            assert any(e["loc"] == loc and text in e["msg"] for e in errors), (loc, errors)
-        assert c.get("/api/runs").json() == [], "no run was created"
-
-
-def _json_with_nonfinite(doc: Any) -> bytes:
-    """JSON with NaN/Infinity tokens where the document holds non-finite floats (what a careless client sends)."""
-    return json.dumps(doc, allow_nan=True).encode()
 
 
 def test_huge_bodies_get_413_before_they_are_stored(srv: ServerProcess) -> None:
@@ -149,22 +73,6 @@ def test_huge_bodies_get_413_before_they_are_stored(srv: ServerProcess) -> None:
         assert _counts(c) == before
         ok = c.post("/api/samples", json={"label": "just-under", "notes": "z" * 19_000})
         assert ok.status_code == 201
-
-
-def test_unicode_labels_round_trip_and_are_searchable(srv: ServerProcess) -> None:
-    labels = ["Kollagen-Fibrille µ-01", "试样 №2 (小鼠尾腱)", "фибрилла 🧬 3", "e\u0301 composed", "RTL \u05e2\u05d1\u05e8\u05d9\u05ea"]
-    with srv.client() as c:
-        ids = []
-        for label in labels:
-            r = c.post("/api/samples", json={"label": label, "species": "mäuse", "length_um": 42.0, "notes": "a\tb\nc"})
-            assert r.status_code == 201, r.text
-            ids.append(r.json()["id"])
-        for sid, label in zip(ids, labels):
-            got = c.get(f"/api/samples/{sid}").json()
-            assert got["label"] == label and got["notes"] == "a\tb\nc" and got["species"] == "mäuse"
-        assert [s["label"] for s in c.get("/api/samples", params={"label": "KOLLAGEN"}).json()] == [labels[0]]
-        assert [s["label"] for s in c.get("/api/samples", params={"label": "小鼠"}).json()] == [labels[1]]
-        assert c.post("/api/samples", json={"label": labels[2]}).status_code == 409
 
 
 def _ws_handshake_and_never_read(port: int) -> socket.socket:

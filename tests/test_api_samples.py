@@ -9,7 +9,6 @@ import math
 from typing import Any
 
 import pytest
-
 from api_util import FINISHED, locs, sample, step, stored
 from conftest import wait_status
 
@@ -168,7 +167,7 @@ def test_sample_queries_and_their_runs(app_client: Any) -> None:
     assert [r["id"] for r in detail["runs"]] == [run["id"]]
     summary = detail["runs"][0]
     assert summary["kind"] == "step" and summary["status"] == "completed" and summary["stored_ticks"] == 1000
-    step_results = run["results"]["step"]
+    step_results = run["results"]["analysis"]["metrics"]
     assert summary["key_results"]["rise_time_s"] == step_results["rise_time_s"]
     assert summary["key_results"]["overshoot_uN"] == step_results["overshoot_n"] * 1e6  # raw, against the command
     assert summary["key_results"]["settling_time_s"] == step_results["settling_time_s"]
@@ -176,7 +175,7 @@ def test_sample_queries_and_their_runs(app_client: Any) -> None:
     assert summary["key_results"]["smoothed_overshoot_uN"] == step_results["smoothed"]["overshoot_n"] * 1e6
     assert summary["key_results"]["max_force_uN"] == run["results"]["max_force_n"] * 1e6
     detail_b = c.get(f"/api/samples/{b['id']}").json()
-    assert detail_b["runs"][0]["key_results"]["hold_force_mean_uN"] == run2["results"]["creep"]["hold_force_mean_n"] * 1e6
+    assert detail_b["runs"][0]["key_results"]["hold_force_mean_uN"] == run2["results"]["analysis"]["hold_force_mean_n"] * 1e6
     assert c.get(f"/api/samples/{d['id']}").json()["runs"] == []
     # Runs filter by sample and kind too.
     assert [r["id"] for r in c.get("/api/runs", params={"sample_id": b["id"]}).json()] == [run2["id"]]
