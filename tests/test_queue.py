@@ -1,4 +1,8 @@
-"""The run queue over a real server: order, rests, pause, cancel, restart mid-queue."""
+"""The run queue over a real server: order, rests, pause, cancel, restart mid-queue.
+
+What a queue is stored as, the refusals of bad queues and the 409s of pause / resume / cancel are tested in
+process in tests/test_api_queue.py.
+"""
 
 from __future__ import annotations
 
@@ -144,22 +148,3 @@ def test_a_restart_mid_queue_pauses_it_interrupts_the_running_run_and_keeps_pend
             assert _ticks_complete(c, first) == kept
     finally:
         srv2.stop()
-
-
-def test_bad_queue_items_are_rejected_before_anything_starts(server: ServerProcess) -> None:
-    with server.client() as c:
-        sid = _sample(c)
-        no_len = int(c.post("/api/samples", json={"label": "nolen"}).json()["id"])
-        r = c.post("/api/queue", json={"items": [{"sample_id": sid, "protocol": STEP},
-                                                  {"sample_id": sid, "protocol": {**STEP, "step_uN": 900}}]})
-        assert r.status_code == 422
-        assert r.json()["detail"][0]["loc"][:3] == ["body", "items", 1]
-        r = c.post("/api/queue", json={"items": [{"sample_id": no_len, "protocol": STEP}]})
-        assert r.status_code == 422 and "length" in str(r.json())
-        assert c.post("/api/queue", json={"items": [{"sample_id": 999, "protocol": STEP}]}).status_code == 404
-        unstable_mec = {"kind": "2dof-mec", "nominal": {"kc_n_per_m": 1000.0}}  # its estimator's poles leave the unit circle
-        r = c.post("/api/queue", json={"items": [{"sample_id": sid, "protocol": STEP},
-                                                  {"sample_id": sid, "protocol": STEP, "controller": unstable_mec}]})
-        assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "items", 1, "controller", "nominal"], r.text
-        assert c.get("/api/queue").json() == []
-        assert c.get("/api/runs").json() == []
