@@ -1,0 +1,117 @@
+"""/api/results in process (`app_client`): analysed runs of one kind across samples, their filters, JSON and CSV.
+
+The analysed values themselves (DMA moduli, creep compliance on the realistic twin) are tested over a real
+server in tests/test_analysis_runs.py; here the rules a script relies on: which runs are rows, which filter
+keeps which, the sample's fields on each row, CSV holding the JSON's values, and 422 for bad queries.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from typing import Any
+
+import pytest
+from api_util import FINISHED, locs, sample, step
+from conftest import wait_status
+
+
+def _run(c: Any, sample_id: int, protocol: dict[str, Any], controller: str = "auto") -> dict[str, Any]:
+    r = c.post("/api/runs", json={"sample_id": sample_id, "protocol": protocol, "controller": {"kind": controller}})
+    assert r.status_code == 201, r.text
+    run = wait_status(c, r.json()["id"], FINISHED)
+    assert run["status"] == "completed", run["failure_reason"]
+    return run
+
+
+@pytest.fixture
+def analysed(app_client: Any) -> dict[str, Any]:
+    """Two samples; a step on each (controllers auto and 2dof) and a creep on the second."""
+    mouse = sample(app_client, "MTT-1", species="mouse", tissue="tail tendon", diameter_nm=150, length_um=40,
+                   donor_age="14 months")
+    rat = sample(app_client, "RAT-1", species="rat", tissue="Achilles tendon", diameter_nm=300, length_um=55)
+    step_mouse = _run(app_client, mouse["id"], step(step_uN=0.4))
+    step_rat = _run(app_client, rat["id"], step(step_uN=0.3), controller="2dof")
+    creep_rat = _run(app_client, rat["id"], {"kind": "creep", "preload_uN": 0.1, "preload_s": 0.2, "hold_uN": 0.8,
+                                             "ramp_s": 0.05, "hold_s": 0.5})
+    return {"mouse": mouse, "rat": rat, "step_mouse": step_mouse, "step_rat": step_rat, "creep_rat": creep_rat}
+
+
+def _ids(c: Any, **params: Any) -> list[int]:
+    r = c.get("/api/results", params=params)
+    assert r.status_code == 200, r.text
+    doc = r.json()
+    assert doc["n"] == len(doc["rows"]) and doc["kind"] == params["kind"]
+    return [row["run_id"] for row in doc["rows"]]
+
+
+def test_each_analysed_run_of_the_kind_is_a_row_with_its_samples_fields(app_client: Any, analysed: dict[str, Any]) -> None:
+    rows = app_client.get("/api/results", params={"kind": "step"}).json()["rows"]
+    assert [r["run_id"] for r in rows] == [analysed["step_mouse"]["id"], analysed["step_rat"]["id"]], "oldest first"
+    mouse, run = analysed["mouse"], analysed["step_mouse"]
+    first = rows[0]
+    assert {k: first[k] for k in ("sample_id", "label", "species", "tissue", "donor_age", "diameter_nm", "length_um")} == {
+        "sample_id": mouse["id"], "label": "MTT-1", "species": "mouse", "tissue": "tail tendon",
+        "donor_age": "14 months", "diameter_nm": 150, "length_um": 40}
+    # The controller that ran (on the paper's twin auto gives way to the paper's 2dof-mec, and the run says so).
+    assert (first["controller"], first["status"]) == (run["controller_kind"], "completed")
+    assert rows[1]["controller"] == "2dof"
+    assert first["step_uN"] == pytest.approx(0.4), "the analysed step is the commanded one"
+    # The row's step figures are the run's key results under the same names.
+    for key, value in run["key_results"].items():
+        if key in first:
+            assert first[key] == value, key
+    assert _ids(app_client, kind="creep") == [analysed["creep_rat"]["id"]]
+    assert _ids(app_client, kind="dma") == []
+
+
+def test_filters_keep_the_rows_of_matching_samples_and_runs(app_client: Any, analysed: dict[str, Any]) -> None:
+    c = app_client
+    sm, sr = analysed["step_mouse"]["id"], analysed["step_rat"]["id"]
+    assert _ids(c, kind="step", species="MOUSE") == [sm]
+    assert _ids(c, kind="step", tissue="achilles tendon") == [sr]
+    assert _ids(c, kind="step", label="rat") == [sr]
+    assert _ids(c, kind="step", label="%") == []
+    assert _ids(c, kind="step", sample_id=analysed["rat"]["id"]) == [sr]
+    assert _ids(c, kind="step", diameter_min_nm=200) == [sr]
+    assert _ids(c, kind="step", diameter_max_nm=200) == [sm]
+    assert _ids(c, kind="step", diameter_min_nm=151) == [sr]
+    assert _ids(c, kind="step", controller="2dof") == [sr]
+    assert _ids(c, kind="step", controller="fb") == []
+    assert _ids(c, kind="step", species="mouse", controller="2dof") == []
+
+
+def test_csv_holds_the_json_rows(app_client: Any, analysed: dict[str, Any]) -> None:
+    rows = app_client.get("/api/results", params={"kind": "step"}).json()["rows"]
+    r = app_client.get("/api/results", params={"kind": "step", "format": "csv"})
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
+    assert 'filename="step-results.csv"' in r.headers["content-disposition"]
+    table = list(csv.DictReader(io.StringIO(r.text)))
+    assert len(table) == len(rows) == 2
+    for got, want in zip(table, rows):
+        assert set(got) == set(want)
+        for key, value in want.items():
+            if value is None:
+                assert got[key] == "", key
+            elif isinstance(value, (int, float)) and not isinstance(value, bool):
+                assert float(got[key]) == pytest.approx(value, rel=1e-12), key
+            else:
+                assert got[key] == str(value), key
+
+
+def test_no_analysed_run_gives_no_rows(app_client: Any) -> None:
+    sample(app_client, "unrun", length_um=40)
+    assert app_client.get("/api/results", params={"kind": "creep"}).json() == {"kind": "creep", "n": 0, "rows": []}
+    r = app_client.get("/api/results", params={"kind": "creep", "format": "csv"})
+    assert r.status_code == 200 and list(csv.reader(io.StringIO(r.text))) == [["run_id"]]
+
+
+@pytest.mark.parametrize("params, name", [
+    ({}, "kind"), ({"kind": "ramp"}, "kind"), ({"kind": "step", "format": "xlsx"}, "format"),
+    ({"kind": "step", "controller": "pid"}, "controller"), ({"kind": "step", "sample_id": 0}, "sample_id"),
+    ({"kind": "step", "diameter_min_nm": -1}, "diameter_min_nm"), ({"kind": "step", "diameter_max_nm": "nan"}, "diameter_max_nm"),
+    ({"kind": "step", "species": "m\u0000"}, "species"), ({"kind": "step", "label": "l" * 201}, "label"),
+])
+def test_a_bad_query_is_422_naming_the_parameter(app_client: Any, params: dict[str, Any], name: str) -> None:
+    r = app_client.get("/api/results", params=params)
+    assert r.status_code == 422 and locs(r) == [["query", name]], r.text
