@@ -284,3 +284,14 @@ def test_a_controller_known_to_go_unstable_on_the_sample_is_refused(realistic_cl
         r = c.post("/api/runs", json={"sample_id": sid, "protocol": proto, "controller": ok})
         assert r.status_code == 201, r.text
         wait_status(c, r.json()["id"], {"completed"})
+
+
+def test_a_run_naming_both_a_protocol_and_a_protocol_id_is_refused(app_client: Any) -> None:
+    s = sample(app_client, "ambiguous", length_um=50.0)
+    # Even with a protocol_id that exists: the request is ambiguous, so nothing starts.
+    saved = app_client.post("/api/protocols", json={"name": "saved", "protocol": step()}).json()
+    before = stored(app_client)
+    for protocol_id in (777, saved["id"]):
+        r = app_client.post("/api/runs", json={"sample_id": s["id"], "protocol": step(), "protocol_id": protocol_id})
+        assert r.status_code == 422 and ["body", "protocol_id"] in locs(r), r.text
+    assert stored(app_client) == before
