@@ -274,11 +274,15 @@ class Console:
         return self._get(f"/api/runs/{int(run_id)}")
 
     def start_run(self, sample: SampleRef, protocol: AnyProtocol | Mapping[str, Any],
-                  controller: ControllerSettings | Mapping[str, Any] | None = None) -> dict[str, Any]:
-        """Start a run now (ConflictError if the rig is busy or a queue holds it); returns it, pending or running."""
+                  controller: ControllerSettings | Mapping[str, Any] | None = None,
+                  allow_ruptured: bool = False) -> dict[str, Any]:
+        """Start a run now (ConflictError if the rig is busy, a queue holds it or the sample is marked ruptured
+        without `allow_ruptured`); returns it, pending or running."""
         body: dict[str, Any] = {"sample_id": self.sample_id(sample), "protocol": _dump(protocol)}
         if controller is not None:
             body["controller"] = _dump(controller)
+        if allow_ruptured:
+            body["allow_ruptured"] = True
         return self._post("/api/runs", body)
 
     def abort_run(self, run_id: int) -> dict[str, Any]:
@@ -336,7 +340,8 @@ class Console:
                 sid = default
             else:
                 raise ValueError(f"runs[{i}] names no sample and no default sample was given")
-            items.append(QueueItemCreate(sample_id=sid, protocol=item.protocol, controller=item.controller))
+            items.append(QueueItemCreate(sample_id=sid, protocol=item.protocol, controller=item.controller,
+                                         allow_ruptured=item.allow_ruptured))
         return QueueCreate(items=items, rest_s=sequence.rest_s, stop_on_failure=sequence.stop_on_failure, name=name)
 
     def start_queue(self, runs: SequenceFile | QueueCreate | Iterable[AnyProtocol], sample: SampleRef | None = None,

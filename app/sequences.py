@@ -6,7 +6,7 @@ The same models validate a sequence file on the operator's disk (`fibril run`), 
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StrictBool
 
 from controller import ControllerSettings
 
@@ -26,6 +26,7 @@ class SequenceItem(BaseModel):
     sample: Line | None = Field(None, min_length=1, max_length=200,
                                description="label of the sample for this run (default: the sequence's sample)")
     note: FreeText | None = Field(None, max_length=2000, description="free text kept with the run")
+    allow_ruptured: StrictBool = Field(False, description="run even if the sample is marked ruptured by then")
 
 
 class SequenceFile(BaseModel):
@@ -47,6 +48,8 @@ class QueueItemCreate(BaseModel):
     protocol: Protocol | None = None
     protocol_id: int | None = Field(None, ge=1, le=_ID_MAX)
     controller: ControllerSettings = ControllerSettings()
+    allow_ruptured: StrictBool = Field(False, description="start it even if its sample is marked ruptured (when the queue "
+                                 "is created or by the time the item starts)")
 
 
 class QueueCreate(BaseModel):

@@ -34,7 +34,8 @@ EXPORT_COLUMNS = DISPLAY_COLUMNS
 @router.post("", response_model=RunRead, status_code=status.HTTP_201_CREATED, responses=responses(404, 409))
 def start_run(body: RunCreate, manager: ManagerDep, session: SessionDep) -> RunRead:
     """Start a run at once if the rig is idle (409 otherwise)."""
-    run_id = manager.start(body.sample_id, body.protocol, body.protocol_id, body.controller)
+    run_id = manager.start(body.sample_id, body.protocol, body.protocol_id, body.controller,
+                           allow_ruptured=body.allow_ruptured)
     run = session.get(Run, run_id)
     assert run is not None
     return run_read(run)

@@ -15,7 +15,7 @@ from controller.stability import sample_nominal
 from .. import calibrations
 from ..control_plan import identified_nominal
 from ..errors import Conflict, NotFound, Unprocessable
-from ..storage.models import Run, Sample
+from ..storage.models import Run, Sample, utcnow
 from ..units import M_PER_NM, M_PER_UM, PA_PER_MPA, UN_PER_N
 from .deps import ConsoleDep, SessionDep
 from .filters import RunKind, SampleFilter, sample_filter
@@ -85,11 +85,18 @@ def get_sample(sample_id: SampleId, session: SessionDep) -> SampleDetail:
 
 @router.patch("/{sample_id}", response_model=SampleRead, responses=responses(404, 409))
 def update_sample(sample_id: SampleId, body: SampleUpdate, session: SessionDep) -> SampleRead:
-    """Change a sample's fields (those given)."""
+    """Change a sample's fields (those given); `ruptured: false` clears the rupture mark, `true` sets one by hand."""
     s = session.get(Sample, sample_id)
     if s is None:
         raise NotFound(_NOT_FOUND.format(sample_id))
     changes = _to_columns(body.model_dump(exclude_unset=True))
+    ruptured = changes.pop("ruptured", None)
+    if ruptured is False:  # the operator judged the fibril intact
+        changes["ruptured_at"] = None
+        changes["ruptured_run_id"] = None
+    elif ruptured is True and s.ruptured_at is None:  # seen broken by the operator (outside a run's detector)
+        changes["ruptured_at"] = utcnow()
+        changes["ruptured_run_id"] = None
     if "label" in changes and changes["label"] is None:
         raise Unprocessable(("body", "label"), "label cannot be removed; give a new label or leave it out")
     if changes.get("label") not in (None, s.label) and session.scalar(select(Sample.id).where(Sample.label == changes["label"])):

@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import date, datetime, timezone
 from typing import Annotated, Any
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictBool
 
 from controller import ControllerSettings
 
@@ -45,6 +45,8 @@ class SampleCreate(SampleBase):
 
 class SampleUpdate(SampleBase):
     label: Line | None = Field(None, min_length=1, max_length=200, description="new unique label")
+    ruptured: StrictBool | None = Field(None, description="false: clear the rupture mark (the operator judged the fibril "
+                                  "intact); true: mark it ruptured by hand")
 
 
 class RunSummary(BaseModel):
@@ -70,6 +72,10 @@ class SampleRead(BaseModel):
     diameter_nm: float | None = Field(None, description="fibril diameter [nm]")
     length_um: float | None = Field(None, description="initial length measured under the microscope [µm]")
     notes: str | None = Field(None, description="free notes")
+    ruptured: bool = Field(False, description="the fibril is marked ruptured: runs on it are refused unless they say "
+                           "allow_ruptured")
+    ruptured_at: UtcDatetime | None = Field(None, description="when it was marked ruptured")
+    ruptured_run_id: int | None = Field(None, description="the run that ended ruptured on it (null: marked by hand)")
     created_at: UtcDatetime
     updated_at: UtcDatetime
     run_count: int = 0
@@ -79,7 +85,8 @@ class SampleRead(BaseModel):
         return cls(
             id=s.id, label=s.label, species=s.species, tissue=s.tissue, donor_age=s.donor_age,
             diameter_nm=display(s.diameter_m, NM_PER_M), length_um=display(s.length_m, UM_PER_M),
-            notes=s.notes, created_at=s.created_at, updated_at=s.updated_at, run_count=run_count,
+            notes=s.notes, ruptured=s.ruptured_at is not None, ruptured_at=s.ruptured_at,
+            ruptured_run_id=s.ruptured_run_id, created_at=s.created_at, updated_at=s.updated_at, run_count=run_count,
         )
 
 
@@ -115,6 +122,7 @@ class RunCreate(BaseModel):
     protocol: Protocol | None = None
     protocol_id: DbId | None = None
     controller: ControllerSettings = ControllerSettings()
+    allow_ruptured: StrictBool = Field(False, description="start even if the sample is marked ruptured (stored with the run)")
 
 
 class RunEventRead(BaseModel):
@@ -283,6 +291,7 @@ class QueueItemRead(BaseModel):
     sample_id: int
     protocol: dict[str, Any]
     controller: dict[str, Any]
+    allow_ruptured: bool
     status: str
     run_id: int | None
     error: str | None
@@ -305,7 +314,7 @@ class QueueRead(BaseModel):
         return cls(id=q.id, name=q.name, status=q.status, rest_s=q.rest_s, stop_on_failure=q.stop_on_failure,
                    reason=q.reason, created_at=q.created_at, started_at=q.started_at, ended_at=q.ended_at,
                    items=[QueueItemRead(position=i.position, sample_id=i.sample_id, protocol=i.protocol,
-                                        controller=i.controller, status=i.status, run_id=i.run_id, error=i.error)
+                                        controller=i.controller, allow_ruptured=i.allow_ruptured, status=i.status, run_id=i.run_id, error=i.error)
                           for i in q.items])
 
 

@@ -152,6 +152,7 @@ class RunManager:
         protocol_id: int | None,
         controller: ControllerSettings,
         queue_id: int | None = None,
+        allow_ruptured: bool = False,
     ) -> int:
         """Create a run and start it on the rig; returns its id."""
         with self._lock:
@@ -162,7 +163,7 @@ class RunManager:
             if self.loop.state is not RigState.IDLE:
                 raise Conflict(f"the rig is {self.loop.state.value}; re-arm it before starting a run")
             with self.sessions() as s:
-                planned = self.planner.plan(s, sample_id, protocol, protocol_id, controller)
+                planned = self.planner.plan(s, sample_id, protocol, protocol_id, controller, allow_ruptured=allow_ruptured)
                 sample, protocol, program = planned.sample, planned.protocol, planned.program
                 controller, ctrl, kc = planned.controller, planned.built, planned.kc_n_per_m
                 if isinstance(self.rig, FibrilMount) and sample.diameter_m and sample.length_m:
@@ -186,6 +187,11 @@ class RunManager:
                     columns=list(COLUMNS), period_s=self.rig.period_s, expected_ticks=n_ticks, stored_ticks=0,
                 )
                 s.add(run)
+                if planned.override is not None:
+                    by = planned.override["ruptured_run_id"]
+                    s.add(RunEvent(run=run, seq=0, kind="override", data=planned.override,
+                                   message=f"started with allow_ruptured on sample {sample.label!r}, marked ruptured "
+                                   f"{f'in run {by}' if by is not None else 'by the operator'}"))
                 s.commit()
                 run_id = run.id
             self.slot.active = ActiveRun(run_id, protocol.kind, proto_doc, n_ticks, sample_snapshot(sample), kc,

@@ -31,7 +31,7 @@ from controller.stability import Compliance, fibril_stiffness_n_per_m, kelvin_vo
 
 from .. import calibrations
 from ..control_plan import MODULUS_RANGE_PA, plan_controller, probe_note
-from ..errors import NotFound, Unprocessable
+from ..errors import Conflict, NotFound, Unprocessable
 from ..loop import RigInfo
 from ..protocols import AnyProtocol, ProtocolError, check_for_rig, protocol_adapter
 from ..storage.models import Sample, SavedProtocol
@@ -69,6 +69,8 @@ class RunPlan:
     admission: dict[str, Any] | None
     note: str | None
     """what the operator should know about the controller (a probe that cannot run, auto given way on the paper twin)."""
+    override: dict[str, Any] | None = None
+    """set when the sample is marked ruptured and the request said allow_ruptured: what was overridden (stored as an event)."""
 
 
 def sample_snapshot(s: Sample) -> dict[str, Any]:
@@ -76,7 +78,17 @@ def sample_snapshot(s: Sample) -> dict[str, Any]:
     return {
         "id": s.id, "label": s.label, "species": s.species, "tissue": s.tissue, "donor_age": s.donor_age,
         "diameter_m": s.diameter_m, "length_m": s.length_m, "notes": s.notes,
+        "ruptured_at": s.ruptured_at.isoformat() if s.ruptured_at else None, "ruptured_run_id": s.ruptured_run_id,
     }
+
+
+def ruptured_message(s: Sample) -> str:
+    """Why a run on a sample marked ruptured is refused, and the two ways past it."""
+    by = f"in run {s.ruptured_run_id}" if s.ruptured_run_id is not None else "by the operator"
+    when = s.ruptured_at.strftime("%Y-%m-%d %H:%M:%S UTC") if s.ruptured_at else "earlier"
+    return (f"sample {s.label!r} is marked ruptured ({by}, {when}): a broken fibril is not tested again. If it is "
+            f"intact, clear the mark (PATCH /api/samples/{s.id} with {{\"ruptured\": false}}), or start this run with "
+            "allow_ruptured: true")
 
 
 def controller_for_rig(controller: ControllerSettings, rig: RigInfo, loc: Loc) -> TwoDofController | AutoController:
@@ -118,8 +130,11 @@ class RunPlanner:
         self.rig_name = rig_name
 
     def plan(self, s: Session, sample_id: int, protocol: AnyProtocol | None, protocol_id: int | None,
-             controller: ControllerSettings, loc: Loc = ("body",)) -> RunPlan:
-        """Validate a request in session `s`; NotFound or Unprocessable (located under `loc`) if it cannot run."""
+             controller: ControllerSettings, loc: Loc = ("body",), allow_ruptured: bool = False) -> RunPlan:
+        """Validate a request in session `s`; NotFound, Conflict or Unprocessable (located under `loc`) if it cannot run.
+
+        A sample marked ruptured is refused (409) unless `allow_ruptured`; the plan then carries the override.
+        """
         where = "" if loc == ("body",) else f"{'.'.join(str(p) for p in loc[1:])}: "
         if protocol is not None and protocol_id is not None:
             raise Unprocessable(loc + ("protocol_id",), "give a protocol or a protocol_id, not both")
@@ -129,6 +144,12 @@ class RunPlanner:
         if not sample.length_m:
             raise Unprocessable(loc + ("sample_id",),
                                 f"sample {sample.label!r} has no measured length; set length_um before running a test")
+        override = None
+        if sample.ruptured_at is not None:
+            if not allow_ruptured:
+                raise Conflict(where + ruptured_message(sample))
+            override = {"allow_ruptured": True, "ruptured_at": sample.ruptured_at.isoformat(),
+                        "ruptured_run_id": sample.ruptured_run_id}
         if protocol is None:
             if protocol_id is None:
                 raise Unprocessable(loc + ("protocol",), "give a protocol or a protocol_id")
@@ -153,7 +174,7 @@ class RunPlanner:
         built = controller_for_rig(controller, self.rig, loc + ("controller",))
         admission = self._admit(sample, controller, kc, paper, loc + ("controller",))
         return RunPlan(sample, protocol, program, controller, built, kc, calibration, admission,
-                       note or probe_note(controller, program))
+                       note or probe_note(controller, program), override)
 
     def _admit(self, sample: Sample, controller: ControllerSettings, kc_n_per_m: float, paper: Compliance | None,
                loc: Loc) -> dict[str, Any] | None:

@@ -99,10 +99,12 @@ class QueueRunner:
             for i, it in enumerate(body.items):
                 loc: tuple[str | int, ...] = ("body", "items", i)
                 # The manager's own planner: an item is refused here for whatever would refuse it at its start.
-                planned = self.manager.planner.plan(s, it.sample_id, it.protocol, it.protocol_id, it.controller, loc)
+                planned = self.manager.planner.plan(s, it.sample_id, it.protocol, it.protocol_id, it.controller, loc,
+                                                    allow_ruptured=it.allow_ruptured)
                 items.append(QueueItem(position=i, sample_id=planned.sample.id,
                                        protocol=planned.protocol.model_dump(mode="json"),
-                                       controller=it.controller.model_dump(mode="json"), status="pending"))
+                                       controller=it.controller.model_dump(mode="json"),
+                                       allow_ruptured=it.allow_ruptured, status="pending"))
             q = RunQueue(name=body.name, status=QueueStatus.PENDING.value, rest_s=body.rest_s,
                          stop_on_failure=body.stop_on_failure, items=items)
             s.add(q)
@@ -276,7 +278,8 @@ class QueueRunner:
                 return
             try:
                 run_id = self.manager.start(nxt.sample_id, protocol_adapter.validate_python(nxt.protocol), None,
-                                            ControllerSettings.model_validate(nxt.controller), queue_id=q.id)
+                                            ControllerSettings.model_validate(nxt.controller), queue_id=q.id,
+                                            allow_ruptured=nxt.allow_ruptured)
             except Exception as exc:  # noqa: BLE001 — whatever refuses the item fails it; the queue must not retry it forever
                 if isinstance(exc, Conflict) and self.manager.active_run_id is not None:
                     return  # the rig is still busy; try again next cycle

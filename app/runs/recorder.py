@@ -26,7 +26,7 @@ from controller import Program
 
 from ..loop import COL, NCOL, AbortRun, EventKind, Loop, LoopEvent, Ring
 from ..storage import chunks
-from ..storage.models import Run, RunChunk, RunEvent, utcnow
+from ..storage.models import Run, RunChunk, RunEvent, Sample, utcnow
 from .analysis import analyze_run
 from .results import run_results, timing_figures
 from .state import RunStatus, check_transition
@@ -230,6 +230,12 @@ class Recorder(threading.Thread):
                 run.failure_reason = reason
             if outcome:
                 s.add(RunEvent(run_id=run.id, seq=data.get("seq"), kind=outcome, message=reason or "", data=data or None))
+            if outcome == "ruptured":
+                # The fibril broke: the sample takes no further run unless the operator says so.
+                sample = s.get(Sample, run.sample_id)
+                if sample is not None:
+                    sample.ruptured_at = run.ended_at
+                    sample.ruptured_run_id = run.id
             s.add(RunEvent(run_id=run.id, seq=int(rows.shape[0]), kind=status.value, message=reason or ""))
             s.commit()
         return rows

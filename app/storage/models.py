@@ -43,6 +43,10 @@ class Sample(Base):
     diameter_m: Mapped[float | None] = mapped_column(Float)
     length_m: Mapped[float | None] = mapped_column(Float)
     notes: Mapped[str | None] = mapped_column(Text)
+    ruptured_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    """when the fibril was found ruptured (a run's outcome, or the operator); None: intact as far as the console knows."""
+    ruptured_run_id: Mapped[int | None] = mapped_column(Integer)
+    """the run that ended `ruptured` on it (no foreign key: runs are never deleted); None when the operator marked it."""
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow, onupdate=utcnow)
 
@@ -160,6 +164,8 @@ class QueueItem(Base):
     sample_id: Mapped[int] = mapped_column(ForeignKey("samples.id", ondelete="RESTRICT"))
     protocol: Mapped[dict[str, Any]] = mapped_column(JSON)
     controller: Mapped[dict[str, Any]] = mapped_column(JSON)
+    allow_ruptured: Mapped[bool] = mapped_column(Boolean, default=False)
+    """start it even if its sample is marked ruptured by then (the operator's override)."""
     status: Mapped[str] = mapped_column(String(20))
     run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id", ondelete="SET NULL"))
     error: Mapped[str | None] = mapped_column(Text)

@@ -126,7 +126,7 @@ export function sampleView(id) {
     head.textContent = `Sample ${s.label}`;
     meta.textContent = `id ${s.id} · registered ${fmtTime(s.created_at)} · updated ${fmtTime(s.updated_at)} · ${s.run_count} runs`;
     if (!form) {
-      form = new SchemaForm(doc, doc.components.schemas.SampleUpdate, { prefix: "edit-sample", keepEmpty: true, nullPlaceholder: "not recorded" });
+      form = new SchemaForm(doc, doc.components.schemas.SampleUpdate, { prefix: "edit-sample", omit: ["ruptured"], keepEmpty: true, nullPlaceholder: "not recorded" });
       const label = form.field("label");
       formBox.append(form.formError, label.root, ...form.fields.filter((f) => f !== label).map((f) => f.root));
     }
