@@ -3,6 +3,7 @@
 - A fibril that ruptures in a run is marked ruptured, and no further run on it starts (by hand,
   as a queue item, from a sequence file) unless the request says `allow_ruptured`; the run keeps
   that override. The operator can clear the mark.
+- An e-stop pauses the running queue with the reason; re-arming starts nothing; resuming goes on.
 
 The ruptures come from the realistic twin's own fibril (a 100 nm fibril breaks at σ_f = 100 MPa,
 0.785 µN), pulled by a ramp, as in tests/test_safety_loop.py.
@@ -133,3 +134,63 @@ def test_marking_a_sample_ruptured_by_hand_refuses_its_runs(app_client: TestClie
     r = c.post("/api/runs", json={"sample_id": sid, "protocol": PAPER_STEP})
     assert r.status_code == 409 and "by the operator" in r.json()["detail"]
     assert c.get("/api/runs").json() == []
+
+
+def _estopped_queue(c: TestClient, stop_on_failure: bool) -> tuple[int, int]:
+    sid = c.post("/api/samples", json={"label": f"E-{stop_on_failure}", "length_um": 50}).json()["id"]
+    qid = c.post("/api/queue", json={"items": [{"sample_id": sid, "protocol": {**PAPER_STEP, "duration_s": 3.0}},
+                                                {"sample_id": sid, "protocol": PAPER_STEP},
+                                                {"sample_id": sid, "protocol": PAPER_STEP}],
+                                      "rest_s": 0.3, "stop_on_failure": stop_on_failure}).json()["id"]
+    q = _item(c, qid, 0, {"running"})
+    time.sleep(0.6)
+    assert c.post("/api/rig/estop").status_code == 200
+    return qid, q["items"][0]["run_id"]
+
+
+@pytest.mark.parametrize("stop_on_failure", [True, False])
+def test_an_estop_pauses_the_queue_and_rearming_starts_nothing(app_client: TestClient, stop_on_failure: bool) -> None:
+    c = app_client
+    qid, first = _estopped_queue(c, stop_on_failure)
+    q = c.get(f"/api/queue/{qid}").json()
+    # Paused as soon as the e-stop is answered, with the reason stored on the queue.
+    assert q["status"] == "paused" and q["reason"].startswith("e-stop"), q
+    assert _run(c, first)["outcome"] == "estop"
+    q = _item(c, qid, 0, {"aborted"})
+    assert q["status"] == "paused" and [i["status"] for i in q["items"][1:]] == ["pending", "pending"]
+    # The queue let go of the rig; resuming while the rig is e-stopped is refused.
+    r = c.post(f"/api/queue/{qid}/resume")
+    assert r.status_code == 409 and "re-arm" in r.json()["detail"]
+
+    assert c.post("/api/rig/rearm").status_code == 200
+    _wait(lambda: c.get("/api/rig").json(), lambda s: s["rig"]["state"] == "idle", 5.0, "rig")
+    deadline = time.monotonic() + 1.5
+    while time.monotonic() < deadline:  # nothing starts by itself after the re-arm
+        assert [r["id"] for r in c.get("/api/runs").json()] == [first]
+        assert c.get("/api/rig").json()["rig"]["state"] == "idle"
+        time.sleep(0.1)
+    q = c.get(f"/api/queue/{qid}").json()
+    assert q["status"] == "paused" and q["items"][1]["status"] == "pending"
+
+    resumed_at = time.time()
+    q = c.post(f"/api/queue/{qid}/resume").json()
+    assert q["status"] == "running" and q["reason"] is None
+    q = _queue(c, qid, {"completed", "failed", "cancelled"})
+    assert q["status"] == "completed" and [i["status"] for i in q["items"]] == ["aborted", "completed", "completed"]
+    second = c.get(f"/api/runs/{q['items'][1]['run_id']}").json()
+    # A normal resume: the piezo goes back to the start position, then the queue rests before the next start.
+    assert _t(second["started_at"]) - resumed_at >= 0.3
+
+
+def test_an_estop_during_the_rest_pauses_the_queue_too(app_client: TestClient) -> None:
+    c = app_client
+    sid = c.post("/api/samples", json={"label": "rest", "length_um": 50}).json()["id"]
+    qid = c.post("/api/queue", json={"items": [{"sample_id": sid, "protocol": PAPER_STEP}] * 2, "rest_s": 2.0}).json()["id"]
+    _item(c, qid, 0, {"completed"}, timeout=20)
+    assert c.post("/api/rig/estop").status_code == 200
+    q = c.get(f"/api/queue/{qid}").json()
+    assert q["status"] == "paused" and q["reason"].startswith("e-stop")
+    _wait(lambda: c.get("/api/rig").json(), lambda s: s["rig"]["state"] == "estopped", 5.0, "rig")
+    assert c.post("/api/rig/rearm").status_code == 200
+    time.sleep(2.5)  # past the rest the queue had left
+    assert len(c.get("/api/runs").json()) == 1 and c.get(f"/api/queue/{qid}").json()["items"][1]["status"] == "pending"

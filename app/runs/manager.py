@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import Any
+from typing import Any, Callable
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
@@ -72,6 +72,10 @@ class RunManager:
         self.recorder = Recorder(sessions, loop, ring, feed, self.slot, rig.period_s, writer_interval_s)
         self.held_by: int | None = None
         """Id of the queue that holds the rig; starts from elsewhere get 409 while it is set."""
+        self._estop_sent = False
+        """An e-stop was sent and no re-arm since: nothing starts, even before the loop has taken it."""
+        self.estop_listeners: list[Callable[[str], None]] = []
+        """Called (with the reason) on each e-stop, after the loop has been told: the queue pauses here."""
 
     # -- lifecycle -------------------------------------------------------------------------
     def recover(self) -> list[int]:
@@ -156,6 +160,8 @@ class RunManager:
     ) -> int:
         """Create a run and start it on the rig; returns its id."""
         with self._lock:
+            if self._estop_sent:
+                raise Conflict("the rig is e-stopped; re-arm it before starting a run")
             if self.held_by is not None and queue_id != self.held_by:
                 raise Conflict(f"the rig is held by queue {self.held_by}; pause or cancel it to start a run by hand")
             if self.slot.active is not None:
@@ -222,10 +228,17 @@ class RunManager:
         self.loop.submit(AbortRun(run_id, reason))
 
     def estop(self, reason: str = "e-stop") -> None:
-        """Hold the piezo where it is within a tick; any run ends aborted."""
+        """Hold the piezo where it is within a tick; any run ends aborted; open queues pause."""
+        self._estop_sent = True
         self.loop.submit(EStop(reason, time.monotonic_ns()))
+        for listener in self.estop_listeners:
+            try:
+                listener(reason)
+            except Exception:  # noqa: BLE001 — the e-stop itself has gone out; a listener's failure must not hide that
+                log.exception("e-stop listener failed")
 
     def rearm(self) -> None:
         if self.loop.state not in (RigState.ESTOPPED, RigState.FAULT):
             raise Conflict(f"the rig is {self.loop.state.value}; only an e-stopped or faulted rig is re-armed")
+        self._estop_sent = False
         self.loop.submit(Rearm())

@@ -45,6 +45,15 @@ class QueueStatus(str, Enum):
 
 _OPEN = (QueueStatus.PENDING.value, QueueStatus.RUNNING.value, QueueStatus.PAUSED.value)
 
+ESTOP_REASON = "e-stop: the queue paused; re-arm the rig, then resume the queue to go on with its next item"
+"""Reason stored on a queue an e-stop paused (re-arming alone never starts a queued run)."""
+FAULT_REASON = "rig fault: the queue paused; re-arm the rig, then resume the queue to go on with its next item"
+
+
+def _halted(q: RunQueue) -> bool:
+    """The queue was paused by an e-stop or a fault: its aborted run is no failure of the queue's."""
+    return q.status == QueueStatus.PAUSED.value and q.reason in (ESTOP_REASON, FAULT_REASON)
+
 
 class QueueRunner:
     """Owns the queues: creation, pause/resume/cancel, and the thread that starts their runs."""
@@ -69,6 +78,7 @@ class QueueRunner:
         self._retract_sent = False
         self._summary: dict[str, Any] | None = None
         self._thread = threading.Thread(target=self._run, name="fibril-queue", daemon=True)
+        manager.estop_listeners.append(self.on_estop)
 
     # -- lifecycle -------------------------------------------------------------------------
     def recover(self) -> None:
@@ -138,6 +148,9 @@ class QueueRunner:
             q = self._get(s, queue_id)
             if q.status != QueueStatus.PAUSED.value:
                 raise Conflict(f"queue {queue_id} is {q.status}, not paused")
+            state = self.manager.loop.state
+            if state in (RigState.ESTOPPED, RigState.FAULT):
+                raise Conflict(f"the rig is {state.value}; re-arm it before resuming queue {queue_id}")
             other = s.scalar(select(RunQueue.id).where(RunQueue.status == QueueStatus.RUNNING.value))
             if other is not None:
                 raise Conflict(f"queue {other} is running; pause or cancel it first")
@@ -146,6 +159,32 @@ class QueueRunner:
             s.commit()
         self.publish({"type": "queue", "event": "resumed", "queue_id": queue_id})
         self.wake()
+
+    def on_estop(self, reason: str = "e-stop") -> None:
+        """An e-stop: every pending or running queue pauses with the reason and lets go of the rig.
+
+        Called by the manager right after the e-stop went to the loop, so no queued run can start
+        between the e-stop and the re-arm, nor because of the re-arm.
+        """
+        with self._lock:
+            self._halt(ESTOP_REASON)
+
+    def _halt(self, reason: str) -> None:
+        with self.sessions() as s:
+            halted = s.scalars(select(RunQueue).where(RunQueue.status.in_(
+                (QueueStatus.PENDING.value, QueueStatus.RUNNING.value)))).all()
+            for q in halted:
+                q.status = QueueStatus.PAUSED.value
+                q.reason = reason
+            s.commit()
+            ids = [q.id for q in halted]
+        if ids:
+            self.manager.held_by = None
+            # After the resume: back to the start position and the rest, as after any run.
+            self._rest_until = float("inf")
+            self._retract_sent = False
+        for qid in ids:
+            self.publish({"type": "queue", "event": "paused", "queue_id": qid, "reason": reason})
 
     def cancel(self, queue_id: int) -> None:
         """Cancel a queue: its running run is aborted, its pending items are cancelled."""
@@ -239,7 +278,7 @@ class QueueRunner:
                 failed = run.status != RunStatus.COMPLETED.value
                 if q.status != QueueStatus.PAUSED.value:
                     continue
-                if failed and q.stop_on_failure:
+                if failed and q.stop_on_failure and not _halted(q):
                     for other in q.items:
                         if other.status == "pending":
                             other.status = "cancelled"
@@ -249,6 +288,10 @@ class QueueRunner:
                     self._retract_sent = False
 
     def _step(self) -> None:
+        state = self.manager.loop.state
+        if state in (RigState.ESTOPPED, RigState.FAULT):
+            # However the rig got there (an e-stop, the watchdog, a dead loop process): no queue goes on by itself.
+            self._halt(ESTOP_REASON if state is RigState.ESTOPPED else FAULT_REASON)
         with self.sessions() as s:
             self._sync_items(s)
             q = s.scalars(select(RunQueue).where(RunQueue.status == QueueStatus.RUNNING.value).order_by(RunQueue.id)).first()
