@@ -112,16 +112,30 @@ class RuptureDetector:
     starts above its preload, is the loop at work, not a break). Where the MEC runs, its residual
     f_cmp = f_hat − f (the model's expected force minus the measured one) must have jumped by
     at least half the drop as well: the piezo did not move, the force vanished.
+
+    The detector is armed only once the force has reached the command and held it: no more than
+    max(`arm_band_fraction`·|command|, `arm_band_n`) above it for `arm_ticks` ticks in a row (at
+    the first setpoint, the preload). Before that a falling force is the loop bringing a fibril
+    left loaded by an earlier run down to the preload, however fast it falls or undershoots, not a
+    break. A force below the command counts as reached (a slack fibril loaded from zero arms the
+    detector after `arm_ticks`, however slowly a controller brings it up to the preload, so a
+    fibril that breaks on the way is still caught). Since `arm_ticks` ≥ `window`, the window
+    holds only such ticks when it arms.
     """
 
-    __slots__ = ("window", "drop_fraction", "min_drop_n", "min_peak_n", "_f", "_r", "_c", "_i", "_n")
+    __slots__ = ("window", "drop_fraction", "min_drop_n", "min_peak_n", "arm_ticks", "arm_band_fraction",
+                 "arm_band_n", "_f", "_r", "_c", "_i", "_n", "_settled", "armed")
 
     def __init__(self, window: int = 5, drop_fraction: float = 0.5, min_drop_n: float = 50e-9,
-                 min_peak_n: float = 100e-9) -> None:
+                 min_peak_n: float = 100e-9, arm_ticks: int = 20, arm_band_fraction: float = 0.1,
+                 arm_band_n: float = 20e-9) -> None:
         self.window = window
         self.drop_fraction = drop_fraction
         self.min_drop_n = min_drop_n
         self.min_peak_n = min_peak_n
+        self.arm_ticks = max(arm_ticks, window)
+        self.arm_band_fraction = arm_band_fraction
+        self.arm_band_n = arm_band_n
         self.reset()
 
     def reset(self) -> None:
@@ -130,12 +144,19 @@ class RuptureDetector:
         self._c = [0.0] * self.window
         self._i = 0
         self._n = 0
+        self._settled = 0
+        self.armed = False
+        """the force has reached and held the command: drops count as ruptures from now on."""
 
     def update(self, f: float, f_cmd: float, residual: float | None) -> bool:
         """Feed this tick's force, command and MEC residual (None without MEC); True on rupture."""
         fs, rs, cs = self._f, self._r, self._c
         ruptured = False
-        if self._n >= self.window:
+        if not self.armed:
+            band = self.arm_band_fraction * abs(f_cmd)
+            self._settled = self._settled + 1 if f - f_cmd <= (band if band > self.arm_band_n else self.arm_band_n) else 0
+            self.armed = self._settled >= self.arm_ticks
+        elif self._n >= self.window:
             peak = max(fs)
             j = fs.index(peak)
             drop = peak - f

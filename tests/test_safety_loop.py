@@ -312,3 +312,36 @@ def test_a_failing_analysis_does_not_keep_the_run_active(make_console, monkeypat
     assert c.manager is not None and c.manager.active_run_id is None
     second = _wait_end(c, _start(c, protocol))
     assert second.status == "completed" and second.stored_ticks == 300
+
+
+def test_a_creep_started_on_a_loaded_fibril_is_not_a_rupture(make_console) -> None:  # type: ignore[no-untyped-def]
+    """A fibril left at 2.4 µN by one creep, then a creep with a 0.3 µN preload: the force falls fast to the
+    preload (the MEC undershoots it), which is the loop at work; the rupture detector arms only once the force
+    has reached and held that first setpoint, so the run completes and the sample stays intact."""
+    from app.protocols import CreepProtocol
+    from hardware.sim import sample_twin_params
+
+    rig = SimulatedRig(sample_twin_params(200e-9, 50e-6))  # breaks at 3.14 µN: 2.4 µN is safe
+    c = make_console(rig)
+    assert c.manager is not None and c.sessions is not None
+    sid = _sample(c)  # 200 nm × 50 µm, the twin's fibril
+    mec = ControllerSettings(kind=ControllerKind.TWO_DOF_MEC)
+    # Loaded by auto (no overshoot: the paper's MEC would overshoot 2.4 µN past the breaking force).
+    loading = _wait_end(c, c.manager.start(sid, CreepProtocol(preload_uN=0.3, preload_s=0.3, hold_uN=2.4, hold_s=1.0),
+                                           None, ControllerSettings()))
+    assert loading.status == "completed" and loading.outcome is None
+    f_rest, _ = rig.read()
+    assert f_rest > 2.2e-6  # a run by hand ends where it is: the fibril stays loaded
+    run = _wait_end(c, c.manager.start(sid, CreepProtocol(preload_uN=0.3, preload_s=1.0, hold_uN=1.0, hold_s=1.0),
+                                       None, mec))
+    rows = _assert_ticks_complete(c, run)
+    f = rows[:, COL["f_n"]]
+    assert f[0] > 2.2e-6 and f[:300].min() < 0.15e-6  # it did fall from 2.4 µN to below half the preload
+    assert run.status == "completed" and run.outcome is None, (run.outcome, run.failure_reason)
+    assert rows.shape[0] == run.expected_ticks
+    assert not [e for e in _events(c, run.id) if e.kind == "ruptured"]
+    with c.sessions() as s:
+        sample = s.get(Sample, sid)
+        assert sample is not None and sample.ruptured_at is None
+    # The hold was reached and held: the fibril carried the creep force to the end.
+    assert f[-100:].mean() == pytest.approx(1.0e-6, rel=0.05)

@@ -70,9 +70,32 @@ def test_a_force_falling_toward_a_lower_command_is_not_a_rupture() -> None:
     d = RuptureDetector()
     flags = [d.update(f, 0.1e-6, None) for f in [1.2e-6] * 10 + [0.9e-6, 0.6e-6, 0.4e-6, 0.25e-6, 0.15e-6, 0.1e-6] * 1]
     assert not any(flags)
-    d = RuptureDetector()  # the same fall, but through and far below the command: the fibril let go
-    flags = [d.update(f, 0.6e-6, None) for f in [1.2e-6] * 10 + [0.9e-6, 0.6e-6, 0.05e-6]]
-    assert flags[-1] is True
+    # Not even when the loop undershoots far below the preload on the way (the MEC does): until the force has
+    # reached the first setpoint and held it, the detector is not armed.
+    d = RuptureDetector()
+    flags = [d.update(f, 0.6e-6, None) for f in [1.2e-6] * 10 + [0.9e-6, 0.6e-6, 0.05e-6, 0.02e-6]]
+    assert not any(flags) and not d.armed
+    # Once it has held the command for arm_ticks, the same fall through and far below it is the fibril letting go.
+    flags = [d.update(f, 0.6e-6, None) for f in [0.6e-6] * d.arm_ticks + [1.2e-6] * 5 + [0.9e-6, 0.6e-6, 0.05e-6]]
+    assert d.armed and flags[-1] is True and not any(flags[:-1])
+
+
+def test_the_detector_arms_only_once_the_force_has_held_the_first_setpoint() -> None:
+    d = RuptureDetector(arm_ticks=20)
+    for _ in range(19):
+        d.update(0.3e-6, 0.3e-6, None)
+    assert not d.armed
+    d.update(0.5e-6, 0.3e-6, None)  # 0.2 µN above the command: the count starts again
+    for _ in range(19):
+        d.update(0.3e-6, 0.3e-6, None)
+    assert not d.armed
+    d.update(0.3e-6, 0.3e-6, None)
+    assert d.armed
+    # A slack fibril being loaded (the force below the command) arms it too, so a break on the way is caught.
+    d = RuptureDetector(arm_ticks=20)
+    for k in range(20):
+        d.update(k * 1e-9, 0.3e-6, None)
+    assert d.armed
 
 
 def test_slow_force_changes_and_noise_are_not_ruptures() -> None:
@@ -86,11 +109,11 @@ def test_slow_force_changes_and_noise_are_not_ruptures() -> None:
 
 def test_with_the_mec_the_residual_must_jump_too() -> None:
     d = RuptureDetector()
-    for _ in range(10):
+    for _ in range(30):
         d.update(1e-6, 1e-6, 0.0)
     # Force vanishes but the model's residual did not move: a sensor glitch, not a rupture.
     assert d.update(0.0, 1e-6, 0.0) is False
     d = RuptureDetector()
-    for _ in range(10):
+    for _ in range(30):
         d.update(1e-6, 1e-6, 0.0)
     assert d.update(0.0, 1e-6, 1e-6) is True
