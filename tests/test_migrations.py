@@ -124,3 +124,33 @@ def test_sqlite_connections_use_wal_and_foreign_keys(tmp_path: Path) -> None:
             engine.dispose()
     finally:
         engine.dispose()
+
+
+def test_0004_keeps_existing_samples_intact_and_queue_items_without_the_override(db_url: str) -> None:
+    """Rows written before revision 0004: their samples are not marked ruptured, their queue items have no override."""
+    upgrade(db_url, "0003")
+    engine = make_engine(db_url)
+    now = datetime.now(timezone.utc)
+    try:
+        with engine.begin() as conn:
+            sid = conn.execute(text("INSERT INTO samples (label, created_at, updated_at) VALUES ('old', :t, :t) "
+                                    "RETURNING id"), {"t": now}).scalar_one()
+            qid = conn.execute(text("INSERT INTO queues (status, rest_s, stop_on_failure, created_at) VALUES "
+                                    "('paused', 0, :yes, :t) RETURNING id"), {"t": now, "yes": True}).scalar_one()
+            conn.execute(text("INSERT INTO queue_items (queue_id, position, sample_id, protocol, controller, status) "
+                              "VALUES (:q, 0, :s, '{}', '{}', 'pending')"), {"q": qid, "s": sid})
+            conn.execute(text("INSERT INTO runs (sample_id, kind, status, controller_kind, protocol, controller, rig, "
+                              "sample_snapshot, columns, period_s, expected_ticks, stored_ticks, created_at) VALUES "
+                              "(:s, 'step', 'completed', 'fb', '{}', '{}', '{}', '{}', '[]', 0.001, 1, 0, :t)"),
+                         {"s": sid, "t": now})
+        upgrade(db_url)
+        with engine.connect() as conn:
+            assert conn.execute(text("SELECT ruptured_at, ruptured_run_id FROM samples")).one() == (None, None)
+            assert conn.execute(text("SELECT allow_ruptured FROM queue_items")).scalar_one() in (False, 0)
+        assert _schema_diff(engine) == []
+        downgrade(db_url, "0003")
+        with engine.connect() as conn:
+            assert conn.execute(text("SELECT count(*) FROM queue_items")).scalar_one() == 1
+            assert conn.execute(text("SELECT count(*) FROM runs")).scalar_one() == 1
+    finally:
+        engine.dispose()

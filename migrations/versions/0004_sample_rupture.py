@@ -17,10 +17,13 @@ branch_labels = None
 depends_on = None
 
 
+# `samples` is referenced by runs and queue items: it is altered in place (ALTER TABLE ADD/DROP COLUMN, SQLite
+# 3.35 and later), never through a batch copy, whose DROP TABLE the foreign keys refuse once a run names a sample.
+
+
 def upgrade() -> None:
-    with op.batch_alter_table('samples', schema=None) as batch_op:
-        batch_op.add_column(sa.Column('ruptured_at', sa.DateTime(timezone=True), nullable=True))
-        batch_op.add_column(sa.Column('ruptured_run_id', sa.Integer(), nullable=True))
+    op.add_column('samples', sa.Column('ruptured_at', sa.DateTime(timezone=True), nullable=True))
+    op.add_column('samples', sa.Column('ruptured_run_id', sa.Integer(), nullable=True))
     # Existing items were validated without an override: they keep none.
     with op.batch_alter_table('queue_items', schema=None) as batch_op:
         batch_op.add_column(sa.Column('allow_ruptured', sa.Boolean(), nullable=True))
@@ -31,8 +34,6 @@ def upgrade() -> None:
 
 
 def downgrade() -> None:
-    with op.batch_alter_table('queue_items', schema=None) as batch_op:
-        batch_op.drop_column('allow_ruptured')
-    with op.batch_alter_table('samples', schema=None) as batch_op:
-        batch_op.drop_column('ruptured_run_id')
-        batch_op.drop_column('ruptured_at')
+    op.drop_column('queue_items', 'allow_ruptured')
+    op.drop_column('samples', 'ruptured_run_id')
+    op.drop_column('samples', 'ruptured_at')
