@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import Any
+from typing import Any, Callable
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
@@ -72,6 +72,10 @@ class RunManager:
         self.recorder = Recorder(sessions, loop, ring, feed, self.slot, rig.period_s, writer_interval_s)
         self.held_by: int | None = None
         """Id of the queue that holds the rig; starts from elsewhere get 409 while it is set."""
+        self._estop_sent = False
+        """An e-stop was sent and no re-arm since: nothing starts, even before the loop has taken it."""
+        self.estop_listeners: list[Callable[[str], None]] = []
+        """Called (with the reason) on each e-stop, after the loop has been told: the queue pauses here."""
 
     # -- lifecycle -------------------------------------------------------------------------
     def recover(self) -> list[int]:
@@ -152,9 +156,12 @@ class RunManager:
         protocol_id: int | None,
         controller: ControllerSettings,
         queue_id: int | None = None,
+        allow_ruptured: bool = False,
     ) -> int:
         """Create a run and start it on the rig; returns its id."""
         with self._lock:
+            if self._estop_sent:
+                raise Conflict("the rig is e-stopped; re-arm it before starting a run")
             if self.held_by is not None and queue_id != self.held_by:
                 raise Conflict(f"the rig is held by queue {self.held_by}; pause or cancel it to start a run by hand")
             if self.slot.active is not None:
@@ -162,7 +169,7 @@ class RunManager:
             if self.loop.state is not RigState.IDLE:
                 raise Conflict(f"the rig is {self.loop.state.value}; re-arm it before starting a run")
             with self.sessions() as s:
-                planned = self.planner.plan(s, sample_id, protocol, protocol_id, controller)
+                planned = self.planner.plan(s, sample_id, protocol, protocol_id, controller, allow_ruptured=allow_ruptured)
                 sample, protocol, program = planned.sample, planned.protocol, planned.program
                 controller, ctrl, kc = planned.controller, planned.built, planned.kc_n_per_m
                 if isinstance(self.rig, FibrilMount) and sample.diameter_m and sample.length_m:
@@ -186,6 +193,11 @@ class RunManager:
                     columns=list(COLUMNS), period_s=self.rig.period_s, expected_ticks=n_ticks, stored_ticks=0,
                 )
                 s.add(run)
+                if planned.override is not None:
+                    by = planned.override["ruptured_run_id"]
+                    s.add(RunEvent(run=run, seq=0, kind="override", data=planned.override,
+                                   message=f"started with allow_ruptured on sample {sample.label!r}, marked ruptured "
+                                   f"{f'in run {by}' if by is not None else 'by the operator'}"))
                 s.commit()
                 run_id = run.id
             self.slot.active = ActiveRun(run_id, protocol.kind, proto_doc, n_ticks, sample_snapshot(sample), kc,
@@ -216,14 +228,22 @@ class RunManager:
         self.loop.submit(AbortRun(run_id, reason))
 
     def estop(self, reason: str = "e-stop") -> None:
-        """Hold the piezo where it is within a tick; any run ends aborted. Returns once the loop has taken it."""
+        """Hold the piezo where it is within a tick; any run ends aborted; open queues pause.
+        Returns once the loop has taken it."""
+        self._estop_sent = True
         self.loop.submit(EStop(reason, time.monotonic_ns()))
+        for listener in self.estop_listeners:
+            try:
+                listener(reason)
+            except Exception:  # noqa: BLE001 — the e-stop itself has gone out; a listener's failure must not hide that
+                log.exception("e-stop listener failed")
         self._until_taken()
 
     def rearm(self) -> None:
         """Leave the e-stopped or fault state; returns once the loop has tried (it may stay in FAULT, saying why)."""
         if self.loop.state not in (RigState.ESTOPPED, RigState.FAULT):
             raise Conflict(f"the rig is {self.loop.state.value}; only an e-stopped or faulted rig is re-armed")
+        self._estop_sent = False
         self.loop.submit(Rearm())
         self._until_taken()
 
