@@ -209,9 +209,6 @@ def test_abort_and_analyze_refuse_unknown_and_unfitting_runs(app_client: Any) ->
     assert [e["kind"] for e in c.get(f"/api/runs/{run['id']}").json()["events"]].count("analyzed") == 1
 
 
-@pytest.mark.xfail(strict=True, reason="POST /api/runs/{id}/analyze answers with the run's events as loaded before it "
-                   "recorded the 'analyzed' event (sessions keep objects on commit, and the re-read with selectinload "
-                   "does not refresh a collection already loaded): the answer lacks the event that GET then shows")
 def test_the_answer_to_analyze_carries_the_event_it_recorded(app_client: Any) -> None:
     s = sample(app_client, "reanalysed", length_um=50.0)
     run = app_client.post("/api/runs", json={"sample_id": s["id"], "protocol": step()}).json()

@@ -100,6 +100,7 @@ def analyze(run_id: RunId, console: ConsoleDep, session: SessionDep) -> RunRead:
     run.results = results
     session.add(RunEvent(run_id=run.id, seq=None, kind="analyzed", message=f"analysis version {results['analysis']['version']}"))
     session.commit()
+    session.expire(run)  # the answer carries the event just recorded
     return run_read(_get(session, run_id))
 
 
