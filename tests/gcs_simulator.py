@@ -29,6 +29,7 @@ time by hand. Test helper only.
 
 from __future__ import annotations
 
+import datetime
 import math
 import random
 import socket
@@ -37,6 +38,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
+
+from hardware.calibration import Calibration
 
 AXIS = "1"
 ANALOG_TARGET_PARAM = 0x06000500
@@ -565,3 +568,10 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+def calibration(rig_name: str) -> Calibration:
+    """A calibration record for a GCS rig under test: K_c 5 N/m, 2 µN/V at 0.05 V offset, 0–80 µm travel."""
+    return Calibration(rig_name=rig_name, calibrated_on=datetime.date(2026, 3, 1), kc_n_per_m=5.0,
+                       kc_method="thermal tune", force_sensitivity_n_per_v=2e-6, force_offset_v=0.05,
+                       travel_min_m=0.0, travel_max_m=80e-6)

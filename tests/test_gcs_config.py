@@ -7,7 +7,6 @@ where the layout is documented; describe() records the model, firmware and check
 
 from __future__ import annotations
 
-import datetime
 import math
 import statistics
 from collections.abc import Iterator
@@ -15,22 +14,13 @@ from collections.abc import Iterator
 import pytest
 from gcs_simulator import MODELS as SIM_MODELS
 from gcs_simulator import GcsSimulator, ServoDynamics
+from gcs_simulator import calibration as gcs_calibration
 
 from hardware import RigError
-from hardware.calibration import Calibration
 from hardware.gcs import GcsRig, GcsSettings
 from hardware.gcs.models import MODELS
 
-CAL = Calibration(
-    rig_name="gcs config rig",
-    calibrated_on=datetime.date(2026, 3, 1),
-    kc_n_per_m=5.0,
-    kc_method="thermal tune",
-    force_sensitivity_n_per_v=2e-6,
-    force_offset_v=0.05,
-    travel_min_m=0.0,
-    travel_max_m=80e-6,
-)
+CAL = gcs_calibration("gcs config rig")
 
 
 def spring(x_um: float) -> float:

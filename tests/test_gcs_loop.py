@@ -2,29 +2,18 @@
 
 from __future__ import annotations
 
-import datetime
 import time
 from collections.abc import Callable, Iterator
 
 import pytest
 from gcs_simulator import GcsSimulator
+from gcs_simulator import calibration as gcs_calibration
 
-from app.loop import Rearm
+from app.loop import Rearm, Ring
 from app.loop.thread import LoopThread
-from app.loop import Ring
-from hardware.calibration import Calibration
 from hardware.gcs import GcsRig, GcsSettings
 
-CAL = Calibration(
-    rig_name="gcs loop rig",
-    calibrated_on=datetime.date(2026, 3, 1),
-    kc_n_per_m=5.0,
-    kc_method="thermal tune",
-    force_sensitivity_n_per_v=2e-6,
-    force_offset_v=0.05,
-    travel_min_m=0.0,
-    travel_max_m=80e-6,
-)
+CAL = gcs_calibration("gcs loop rig")
 TIMEOUT_S = 0.6
 
 
