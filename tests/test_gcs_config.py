@@ -71,7 +71,7 @@ def test_force_on_an_e727_analog_input_reads_and_is_described(e727: GcsSimulator
     (4, r"input channel 4 \(the force sensor\) drives axis 1's target \(parameter 0x06000500 'ADC Channel for Target' = 4\)"),
     (2, r"'ADC Channel for Target' of axis 1 is 2, which is not an analog input of the controller \(analog inputs: 4–7\)"),
 ])
-def test_adc_channel_for_target_must_be_0_or_another_analog_input(e727: GcsSimulator, target: int, refusal: str) -> None:
+def test_adc_channel_for_target_must_be_0(e727: GcsSimulator, target: int, refusal: str) -> None:
     e727.analog_target_channel = target
     with pytest.raises(RigError, match=refusal) as refused:
         make(e727, force_channel=4).open()
@@ -79,12 +79,14 @@ def test_adc_channel_for_target_must_be_0_or_another_analog_input(e727: GcsSimul
     assert not e727.servo
 
 
-def test_adc_channel_for_target_on_another_analog_input_is_accepted_and_recorded(e727: GcsSimulator) -> None:
+def test_adc_channel_for_target_on_another_analog_input_is_refused_for_the_gcs_backend(e727: GcsSimulator) -> None:
+    """An analog control input would take over the target: the console's position commands would not move the piezo."""
     e727.analog_target_channel = 5
-    rig = make(e727, force_channel=4)
-    rig.open()
-    assert rig.describe()["analog_target"] == "0x06000500 = 5 (analog input 5 drives axis 1's target)"
-    rig.close()
+    with pytest.raises(RigError, match=r"analog input 5 drives the axis's target, so the controller would not follow "
+                                       r"the console's position commands; set it to 0") as refused:
+        make(e727, force_channel=4).open()
+    assert "p. 93" in str(refused.value)
+    assert not e727.servo
 
 
 @pytest.mark.parametrize("model", ["E-709", "E-754"])

@@ -21,8 +21,8 @@ Force: the cantilever sensor's voltage goes to an analog input of the controller
 the analog input line of its I/O socket, input signal channel 2; on an E-727 channels 4–7),
 read as `TSP?` with that channel's mechanics scaling set to read volts, or as `TNS?`
 (−100..100 over the input range). `open()` refuses a force channel that is a position sensor
-of the controller's model (`models.py`), and an "ADC Channel for Target" that names the force
-channel or anything but an analog input.
+of the controller's model (`models.py`), and an "ADC Channel for Target" other than 0 (an
+analog input driving the target would override the position commands sent here).
 """
 
 from __future__ import annotations
@@ -250,8 +250,15 @@ class GcsRig:
                 f"(analog inputs: {_channel_list(analog)}): 0 disables the analog control input, anything else must "
                 f"name an analog input ({source})"
             )
-        self.analog_target = f"{param} = {value}" + (" (analog control input disabled)" if value == 0 else
-                                                      f" (analog input {value} drives axis {s.axis}'s target)")
+        if value != 0:
+            # An enabled analog control input takes over the axis's target: the position commands this backend
+            # sends each tick would not move the piezo.
+            raise RigError(
+                f"parameter {param} {term} of axis {s.axis} is {value}: analog input {value} drives the axis's target, "
+                f"so the controller would not follow the console's position commands; set it to 0 to drive the piezo "
+                f"over GCS ({source})"
+            )
+        self.analog_target = f"{param} = 0 (analog control input disabled)"
 
     def _check_overflow_on_open(self) -> None:
         s = self.settings
