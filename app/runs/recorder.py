@@ -96,7 +96,6 @@ class Recorder(threading.Thread):
         self.loop = loop
         self.ring = ring
         self.feed = feed
-        self.publish = feed.publish
         self.slot = slot
         self.period_s = period_s
         self.writer_interval_s = writer_interval_s
@@ -139,7 +138,7 @@ class Recorder(threading.Thread):
             self.last_start_position_m = ev.data.get("x_p0_m")
             self._set_status(ev.run_id, RunStatus.RUNNING, event=("started", 0, "", ev.data), started=True)
             self.feed.run_started(ev.run_id, ev.ring_head)
-            self.publish({"type": "run", "event": "started", "run_id": ev.run_id, "kind": active.kind,
+            self.feed.publish({"type": "run", "event": "started", "run_id": ev.run_id, "kind": active.kind,
                           "expected_ticks": active.expected, "ring_start": ev.ring_head})
         elif ev.kind is EventKind.ENDED and active is not None and active.run_id == ev.run_id:
             self._flush(until=ev.ring_head)
@@ -147,13 +146,13 @@ class Recorder(threading.Thread):
         elif ev.kind is EventKind.REJECTED and active is not None and active.run_id == ev.run_id:
             self._set_status(ev.run_id, RunStatus.FAILED, reason=ev.reason, event=("rejected", 0, ev.reason or "", {}))
             self.slot.clear()
-            self.publish({"type": "run", "event": "failed", "run_id": ev.run_id, "reason": ev.reason})
+            self.feed.publish({"type": "run", "event": "failed", "run_id": ev.run_id, "reason": ev.reason})
         elif ev.kind in (EventKind.ESTOP, EventKind.REARMED, EventKind.FAULT, EventKind.REARM_FAILED):
             if ev.kind in (EventKind.FAULT, EventKind.REARM_FAILED):
                 self.last_fault = ev.reason
             elif ev.kind is EventKind.REARMED:
                 self.last_fault = None
-            self.publish({"type": "rig", "event": ev.kind.value, "reason": ev.reason, **ev.data})
+            self.feed.publish({"type": "rig", "event": ev.kind.value, "reason": ev.reason, **ev.data})
 
     def _flush(self, until: int | None = None) -> None:
         active = self.slot.active
@@ -195,7 +194,7 @@ class Recorder(threading.Thread):
                 log.exception("run %s: its status could not be stored either", active.run_id)
         finally:
             self.slot.clear()
-        self.publish({"type": "run", "event": status.value, "run_id": active.run_id, "reason": reason,
+        self.feed.publish({"type": "run", "event": status.value, "run_id": active.run_id, "reason": reason,
                       "outcome": (data or {}).get("outcome"),
                       "stored_ticks": int(rows.shape[0]) if rows is not None else active.written})
 
