@@ -4,18 +4,21 @@ from __future__ import annotations
 
 from contextlib import nullcontext
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 from unittest.mock import patch
 
 import numpy as np
 from numpy.typing import NDArray
 
-from app.loop.tick import ClosedLoop, StrainReference, column, run_offline
 from app.loop import Ring
-from controller import ControllerKind, ControllerSettings, PIGains, Program, build_controller
-from controller import laws
+from app.loop.tick import ClosedLoop, StrainReference, column, run_offline
+from controller import ControllerKind, ControllerSettings, PIGains, Program, build_controller, laws
 from controller.stability import sample_nominal
 from controller.stability import separate_zoh_estimator as _separate_estimator
 from hardware.sim import RealisticFibrilParams, SensorParams, SimulatedRig, sample_twin_params
+
+if TYPE_CHECKING:
+    from app.console import Console
 
 NO_NOISE = SensorParams(force_noise_n=0.0, force_lsb_n=0.0, position_noise_m=0.0, position_lsb_m=0.0)
 """Ideal sensors: no noise, no quantisation."""
@@ -81,3 +84,17 @@ def run_program(
         t_s=column(rows, "t_s"), f_n=column(rows, "f_n"), f_cmd_n=column(rows, "f_cmd_n"),
         x_p_m=column(rows, "x_p_m"), strain=column(rows, "strain"), rig=rig,
     )
+
+
+def add_sample(console: "Console", length_um: float = 50.0) -> int:
+    """A new 200 nm sample of this length in the console's database (a unique label); its id."""
+    import time
+
+    from app.storage.models import Sample
+
+    assert console.sessions is not None
+    with console.sessions() as s:
+        sample = Sample(label=f"S-{time.monotonic_ns()}", length_m=length_um * 1e-6, diameter_m=200e-9)
+        s.add(sample)
+        s.commit()
+        return sample.id

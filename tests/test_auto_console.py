@@ -6,13 +6,14 @@ import time
 from pathlib import Path
 
 import pytest
+from fibril_runs import add_sample as _sample
 
 from app.console import Console
 from app.errors import Unprocessable
 from app.protocols import StepProtocol
 from app.runs.state import RunStatus
 from app.settings import Settings
-from app.storage.models import Run, Sample
+from app.storage.models import Run
 from controller import ControllerKind, ControllerSettings
 from hardware.sim import SimulatedRig, TwinParams
 
@@ -22,14 +23,6 @@ def _console(tmp_path: Path, rig: SimulatedRig | None = None) -> Console:
     c.start()
     return c
 
-
-def _sample(c: Console) -> int:
-    assert c.sessions is not None
-    with c.sessions() as s:
-        sample = Sample(label=f"A-{time.monotonic_ns()}", length_m=50e-6, diameter_m=200e-9)
-        s.add(sample)
-        s.commit()
-        return sample.id
 
 
 def _wait_end(c: Console, run_id: int, timeout: float = 30.0) -> Run:

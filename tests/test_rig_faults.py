@@ -12,15 +12,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fibril_runs import add_sample as _sample
 
 from app.api.rig import health
 from app.console import Console
+from app.loop import COL
 from app.protocols import StepProtocol
 from app.runs.manager import read_rows
 from app.runs.state import RunStatus
 from app.settings import Settings
-from app.storage.models import Run, Sample
-from app.loop import COL
+from app.storage.models import Run
 from controller import ControllerKind, ControllerSettings
 from hardware import RigError
 from hardware.sim import SimulatedRig, TwinParams
@@ -77,14 +78,6 @@ def rig_console(tmp_path: Path):  # type: ignore[no-untyped-def]
         rig.heal()
         c.stop()
 
-
-def _sample(c: Console) -> int:
-    assert c.sessions is not None
-    with c.sessions() as s:
-        sample = Sample(label=f"F-{time.monotonic_ns()}", length_m=50e-6, diameter_m=200e-9)
-        s.add(sample)
-        s.commit()
-        return sample.id
 
 
 def _until(cond, timeout: float = 10.0) -> None:  # type: ignore[no-untyped-def]

@@ -9,14 +9,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fibril_runs import add_sample as _sample
 
 from app.console import Console
+from app.loop import COL
 from app.protocols import StepProtocol
 from app.runs.manager import read_rows
 from app.runs.state import RunStatus
 from app.settings import Settings
 from app.storage.models import Run, RunEvent, Sample
-from app.loop import COL
 from controller import ControllerKind, ControllerSettings, PIGains
 from hardware import RigLimits
 from hardware.sim import SimulatedRig, TwinParams
@@ -97,14 +98,6 @@ def make_console(tmp_path: Path) -> Iterator[object]:
     for c in made:
         c.stop()
 
-
-def _sample(c: Console, length_um: float = 50.0) -> int:
-    assert c.sessions is not None
-    with c.sessions() as s:
-        sample = Sample(label=f"F-{time.monotonic_ns()}", length_m=length_um * 1e-6, diameter_m=200e-9)
-        s.add(sample)
-        s.commit()
-        return sample.id
 
 
 def _wait_end(c: Console, run_id: int, timeout: float = 20.0) -> Run:
