@@ -57,7 +57,7 @@ def test_a_late_answer_faults_the_loop_and_rearm_returns_it_to_idle(looped: tupl
     loop.submit(Rearm())
     _until(lambda: loop.state.value == "idle")
     assert rig.recoveries == 1 and not rig.held and loop.last_fault is None
-    assert any(e.kind == "rearmed" for e in loop.events)
+    assert any(e.kind == "rearmed" for e in tuple(loop.events))
     _until(lambda: len(sim.moves_um) > moves + 5)  # holding again
     assert sim.moves_um[-1] == pytest.approx(20.0)
 
@@ -68,7 +68,7 @@ def test_rearm_while_the_controller_is_gone_stays_in_fault_and_says_why(looped: 
     sim.stop()
     _until(lambda: loop.state.value == "fault")
     loop.submit(Rearm())
-    _until(lambda: any(e.kind == "rearm_failed" for e in loop.events))
+    _until(lambda: any(e.kind == "rearm_failed" for e in tuple(loop.events)))
     assert loop.state.value == "fault" and loop.is_alive() and rig.held
     assert loop.last_fault is not None and "re-arm failed: RigError: cannot recover the GCS controller" in loop.last_fault
     back = GcsSimulator(tmx_um=90.0, position_um=20.0)

@@ -27,9 +27,10 @@ def test_a_runs_first_deadline_is_its_tick_0s() -> None:
         ctrl = build_controller(ControllerSettings(), rig.period_s, rig.limits.x_min_m, rig.limits.x_max_m)
         loop.submit(StartRun(1, LoopPlan(ctrl, Program([Hold(0.0, 0.1)]), StrainReference(50e-6, 5.0))))
         deadline = time.monotonic() + 5
-        while not any(e.kind == "ended" for e in loop.events) and time.monotonic() < deadline:
+        # tuple(loop.events) copies the deque in one step; iterating it directly races the loop thread's appends
+        while not any(e.kind == "ended" for e in tuple(loop.events)) and time.monotonic() < deadline:
             time.sleep(0.01)
-        started = next(e for e in loop.events if e.kind == "started")
+        started = next(e for e in tuple(loop.events) if e.kind == "started")
     finally:
         loop.shutdown()
         rig.close()
