@@ -5,7 +5,7 @@ Nothing here knows about HTTP, the database or the control law.
 
 from .calibration import Calibration, CalibrationError
 from .link_timing import LinkChecking, LinkStats
-from .rig import FibrilMount, Recovering, Rig, RigError, RigLimits
+from .rig import ClockPaced, FibrilMount, Recovering, Rig, RigError, RigLimits
 
-__all__ = ["Calibration", "CalibrationError", "FibrilMount", "LinkChecking", "LinkStats", "Recovering", "Rig",
+__all__ = ["Calibration", "CalibrationError", "ClockPaced", "FibrilMount", "LinkChecking", "LinkStats", "Recovering", "Rig",
            "RigError", "RigLimits"]

@@ -7,8 +7,8 @@ All values are SI (N, m, s).
 
 Some rigs can do more, each named by a small protocol of its own that the console checks with
 `isinstance`: `Recovering` (resynchronise a link after a fault), `FibrilMount` (the twin: mount
-a simulated fibril of a given geometry), and `LinkChecking` in `link_timing.py` (time the link
-at a loop rate).
+a simulated fibril of a given geometry), `ClockPaced` (a rig whose own sample clock paces the
+loop), and `LinkChecking` in `link_timing.py` (time the link at a loop rate).
 """
 
 from __future__ import annotations
@@ -84,3 +84,14 @@ class FibrilMount(Protocol):
     def mount(self, diameter_m: float, length_m: float) -> bool:
         """Mount a fibril of this geometry; True if mounted."""
 
+
+
+@runtime_checkable
+class ClockPaced(Protocol):
+    """A rig whose `read()` waits for its own sample clock while `paced_by_hardware` is True (a DAQ in
+    hardware-timed single point). That clock then paces the control loop: the loop does not sleep to
+    host deadlines, reads once per tick, and takes each tick's lateness from `late_s`."""
+
+    paced_by_hardware: bool
+    late_s: float
+    """Lateness of the last `read()` after the clock edge it waited for [s]."""

@@ -65,18 +65,19 @@ class FakeDaqIO:
         self._output(ao_v)
         return self.hardware_timed
 
-    def read(self) -> tuple[float, float, bool]:
+    def read(self) -> tuple[float, float, int, int]:
         k = self.reads
         self.reads += 1
         if self.read_delay_s:
             time.sleep(self.read_delay_s)
         if k == self.fail_read_at:
             raise RigError("NI-DAQmx read failed on Dev1: device not responding (-50405)")
-        return self._monitor_v(), self.force_volts(self.position_m), k in self.late_reads
+        return self._monitor_v(), self.force_volts(self.position_m), int(k in self.late_reads), time.monotonic_ns()
 
-    def write(self, ao_v: float) -> None:
+    def write(self, ao_v: float) -> bool:
         self.written.append(ao_v)
         self._output(ao_v)
+        return True
 
     def close(self) -> None:
         self.closes += 1

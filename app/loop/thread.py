@@ -5,6 +5,13 @@ wake-up). Each tick: read the rig, step the active test's command generator and 
 command the rig, append the tick to the ring. When no test runs it keeps reading the rig and
 holding the piezo, so the live view shows the force at rest.
 
+A rig with a sample clock of its own (`ClockPaced`, a DAQ in hardware-timed single point) paces
+the loop instead: no host sleep, the tick's one read waits for the clock edge, and the tick's
+lateness is the rig's. The host's clock and the device's differ by tens of ppm, so pacing by
+both would miss a sample every few tens of seconds or fall behind for good. Every tick reads
+the rig exactly once, run start and run end included. After a rig fault the loop reads
+nothing and falls back to host deadlines until a re-arm.
+
 The thread talks to the rest of the console only through two deques (append and popleft are
 atomic under the GIL, so nothing here takes a lock): `commands` in, `events` out, and a small
 `LoopStatus` block it overwrites every tick (heartbeat, tick count, rig state, the active run and
@@ -21,11 +28,12 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
 from controller.safety import OK, REASONS, RUPTURE, UNTRUSTED
-from hardware import Recovering, Rig
+from hardware import ClockPaced, Recovering, Rig
 
 from .columns import COL
 from .messages import AbortRun, Command, EStop, EventKind, Fault, LoopEvent, Rearm, Retract, StartRun
@@ -46,7 +54,9 @@ class LoopThread(StatusReadings, threading.Thread):
     def __init__(
         self, rig: Rig, ring: Ring, period_s: float, realtime_priority: bool = True, status: LoopStatus | None = None,
         fifo_priority: int = 80, spin_ns: int | None = None, events: deque[LoopEvent] | None = None,
+        clock: Callable[[], int] = time.monotonic_ns, sleep: Callable[[float], None] = time.sleep,
     ) -> None:
+        """`clock` [ns] and `sleep` [s] are the host's; a test may give a simulated pair (with spin_ns=0)."""
         super().__init__(name="fibril-loop", daemon=True)
         self.rig = rig
         self.ring = ring
@@ -73,6 +83,13 @@ class LoopThread(StatusReadings, threading.Thread):
         self.priority: dict[str, Any] = {"requested": realtime_priority, "granted": False, "detail": "not started"}
         self._quit = False
         self._hold_x = float("nan")
+        self._last_reading = (0.0, float("nan"))
+        """(force [N], position [m]) of the latest tick's read: a run starting in the next tick takes its zero from it."""
+        self._io_done = False
+        """The tick's one read and command were done already (by a re-arm)."""
+        self._clock = clock
+        self._sleep = sleep
+        self._clock_paced = isinstance(rig, ClockPaced)
         self.epoch_ns = 0  # deadline of tick 0 on CLOCK_MONOTONIC [ns]; tick k is due at epoch_ns + k·period
         self._ready = threading.Event()
 
@@ -142,24 +159,29 @@ class LoopThread(StatusReadings, threading.Thread):
         self.priority["spin_us"] = spin_ns / 1000
         rig = self.rig
         period_ns = self.period_ns
-        clock = time.monotonic_ns
-        sleep = time.sleep
-        _, x = rig.read()
+        clock = self._clock
+        sleep = self._sleep
+        f, x = rig.read()
         self._hold_x = x
+        self._last_reading = (f, x)
         t0 = self.epoch_ns = clock() + period_ns
         self._ready.set()
         k = 0
         commands = self.commands
         st = self.status.fields
+        clock_paced = self._clock_paced
         while not self._quit:
             deadline = t0 + k * period_ns
-            now = clock()
-            remaining = deadline - now
-            if remaining > spin_ns:
-                sleep((remaining - spin_ns) * 1e-9)
-            while clock() < deadline:
-                pass
-            now = clock()
+            if clock_paced and rig.paced_by_hardware and not self._rig_broken:  # type: ignore[attr-defined]
+                now = clock()  # the tick's read waits for the rig's sample clock
+            else:
+                now = clock()
+                remaining = deadline - now
+                if remaining > spin_ns:
+                    sleep((remaining - spin_ns) * 1e-9)
+                while clock() < deadline:
+                    pass
+                now = clock()
             st.heartbeat_ns = now
             try:
                 if commands:
@@ -174,11 +196,14 @@ class LoopThread(StatusReadings, threading.Thread):
                         self._stop_on_code(code, now)
                     elif active.done:
                         self._end_run("completed", None, now)
+                elif self._io_done:
+                    self._io_done = False
                 elif not self._rig_broken:
                     f, x = rig.read()
                     if self.state is RigState.RETRACTING:
                         self._retract_tick()
                     rig.command(self._hold_x)
+                    self._last_reading = (f, x)
                     st.idle_force_n = f
                     st.idle_x_p_m = x
             except Exception as exc:  # noqa: BLE001 — a rig fault must never end the loop
@@ -229,9 +254,11 @@ class LoopThread(StatusReadings, threading.Thread):
                 rig.recover()  # a driver's own resynchronisation (flush, identify) after a fault
             rig.rearm()
             if self._rig_broken:
-                _, x = rig.read()  # one whole tick's I/O: the rig must answer and take a command again
+                f, x = rig.read()  # this tick's one read and command: the rig must answer and take a command again
                 rig.command(x)
                 self._hold_x = x
+                self._last_reading = (f, x)
+                self._io_done = True
         except Exception as exc:  # noqa: BLE001 — a rig that cannot come back keeps the console in FAULT
             reason = f"re-arm failed: {type(exc).__name__}: {exc}"
             self.last_fault = reason
@@ -264,7 +291,7 @@ class LoopThread(StatusReadings, threading.Thread):
             self.events.append(LoopEvent(EventKind.REJECTED, cmd.run_id, self.ring.head, now, reason=f"rig is {self.state.value}"))
             return
         loop = cmd.plan.build(self.rig, self.ring)
-        loop.start()
+        loop.start(self._last_reading)
         gc.freeze()
         gc.disable()
         self._start = cmd
@@ -309,8 +336,9 @@ class LoopThread(StatusReadings, threading.Thread):
         self._start = None
         self.active_run_id = None
         if active is not None:
-            # Hold where the test left the piezo.
-            self._hold_x = self.rig.read()[1] if hold else active.last_command
+            # Hold where the test left the piezo: where it was last read, or its last command.
+            self._last_reading = (active.last_f, active.last_x)
+            self._hold_x = active.last_x if hold else active.last_command
         if self.state is RigState.RUNNING:
             self.state = RigState.IDLE
         gc.unfreeze()

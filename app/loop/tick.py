@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from controller import ForceController, Program
 from controller.safety import OK, RUPTURE, UNTRUSTED, LimitMonitor, RuptureDetector
-from hardware import Rig
+from hardware import ClockPaced, Rig
 
 from .columns import COL, NCOL
 from .ring import Ring, pack_row
@@ -80,13 +80,25 @@ class ClosedLoop:
         self.x_p0 = 0.0
         self.f0 = 0.0
         self.last_command = float("nan")
+        self.last_f = 0.0
+        self.last_x = float("nan")
+        """(force [N], position [m]) the latest tick read."""
+        self._paced = False
         self.stop_code = OK
         """Why the test stopped early (a `controller.safety` code), OK while it runs."""
 
-    def start(self) -> None:
-        """Take the zero reference from the rig at rest and reset the controller to it."""
-        f0, x0 = self.rig.read()
+    def start(self, reading: tuple[float, float] | None = None) -> None:
+        """Take the zero reference at rest and reset the controller to it.
+
+        `reading` is the (force [N], position [m]) the loop read in its latest tick; without it the rig
+        is read here (offline runs). The loop passes it so that every tick reads the rig once: on a
+        clock-paced rig a second read in one tick would wait a whole period for the next edge.
+        """
+        f0, x0 = self.rig.read() if reading is None else reading
         self.f0, self.x_p0 = f0, x0
+        self.last_f, self.last_x = f0, x0
+        rig = self.rig
+        self._paced = isinstance(rig, ClockPaced) and rig.paced_by_hardware
         self.controller.reset(x0, f0)
         self.last_command = x0
         self._inv_kc = 1.0 / self.strain.kc_n_per_m
@@ -117,6 +129,10 @@ class ClosedLoop:
         k = self.k
         t = k * self.period_s
         f, x = self._read()
+        if self._paced:
+            late_s = self.rig.late_s  # type: ignore[attr-defined]
+        self.last_f = f
+        self.last_x = x
         strain = (x - f * self._inv_kc - self._strain0) * self._inv_l0
         f_cmd = self._value(t)
         ctrl = self.controller

@@ -1,18 +1,21 @@
 """The thin seam around NI-DAQmx: volts in, volts out, sample clock. Everything SI lives in `DaqRig`.
 
-`NidaqmxIO` is the only code that calls `nidaqmx`. In hardware-timed single-point mode the AI
-task runs on its own sample clock at 1/period and the AO task is clocked by `/<dev>/ai/SampleClock`,
-so the output written in one tick goes out on the next clock edge, one period after the inputs
-were sampled (a zero-order hold, as the twin). Each `read()` first waits for the next sample
-clock with `DAQmxWaitForNextSampleClock`, which reports whether the tick was late; nidaqmx 1.x
-does not wrap that call (nor the RealTime properties), so it is reached through nidaqmx's own
-loaded library. Late errors are turned into warnings in the task, so a late tick is counted and
-the task keeps running.
+`NidaqmxIO` is the only code that calls `nidaqmx`, through its public API only (the version the
+`daq` extra pins is the one the fake in the tests copies, call for call). In hardware-timed single
+point (HWTSP) the AI task runs on its own sample clock at 1/period and the AO task is clocked by
+`/<dev>/ai/SampleClock`, so the output written in one tick goes out on the next clock edge, one
+period after the inputs were sampled (a zero-order hold, as the twin). In HWTSP a read of one
+sample waits for the next sample clock: that wait paces the control loop, and nothing else does.
+
+Lateness comes from the device: a read or write that missed its clock edge fails with NI-DAQmx's
+late codes (-209800 read, -209801 write, -209802/-209803 missed clocks), which are counted, not
+raised, and the task goes on; `total_samp_per_chan_acquired` after each read tells how many
+sample clocks passed since the previous one, so a missed sample is counted even when no code says so.
 """
 
 from __future__ import annotations
 
-import ctypes
+import time
 from typing import Any, Protocol
 
 import numpy as np
@@ -20,7 +23,10 @@ import numpy as np
 from ..rig import RigError
 from .settings import DaqSettings
 
-_LATE_CODES = (209802, -209802, -201027)  # missed sample clock(s): NI-DAQmx warning/error codes
+LATE_READ_CODES = frozenset({-209800, 209800, -209802, 209802, -209803})
+"""Read late or sample clocks missed: NI-DAQmx error and warning codes."""
+LATE_WRITE_CODES = frozenset({-209801, 209801})
+"""Write did not complete before the next sample clock."""
 
 
 class DaqIO(Protocol):
@@ -32,11 +38,12 @@ class DaqIO(Protocol):
     def start(self, ao_v: float) -> bool:
         """Output ao_v [V], then start the timing the settings ask for; True when hardware timed."""
 
-    def read(self) -> tuple[float, float, bool]:
-        """(position monitor [V], force sensor [V], late); waits for the sample clock when hardware timed."""
+    def read(self) -> tuple[float, float, int, int]:
+        """(position monitor [V], force sensor [V], sample clocks missed before this sample, host time it
+        returned [monotonic ns]); waits for the next sample clock when hardware timed."""
 
-    def write(self, ao_v: float) -> None:
-        """Output ao_v [V] (at the next sample clock when hardware timed)."""
+    def write(self, ao_v: float) -> bool:
+        """Output ao_v [V] (at the next sample clock when hardware timed); False if the device says it was late."""
 
     def close(self) -> None:
         """Stop and release the tasks; the output keeps its last value where the device allows; idempotent."""
@@ -54,6 +61,7 @@ class NidaqmxIO:
         self._buf = np.zeros(2)
         self.hardware_timed = False
         self.fallback: str | None = None
+        self._acquired = 0
         self._info: dict[str, Any] = {}
 
     def open(self, settings: DaqSettings) -> tuple[float, float]:
@@ -67,6 +75,9 @@ class NidaqmxIO:
             raise RigError(f"the DAQ backend needs the nidaqmx package (pip install '.[daq]'): {exc}") from exc
         self._s = s = settings
         self._daq_error: type[Exception] = DaqError
+        self.hardware_timed = False
+        self.fallback = None
+        self._acquired = 0
         terminal = {
             "differential": TerminalConfiguration.DIFF,
             "rse": TerminalConfiguration.RSE,
@@ -136,49 +147,46 @@ class NidaqmxIO:
         return self.hardware_timed
 
     def _hardware_timing(self, ao_v: float, mode: Any) -> None:
+        """AI on its own sample clock, AO on the AI's; the first output sample written before either starts.
+        The AO starts first so that it is armed for the AI clock's first edge."""
         s = self._s
-        from nidaqmx._lib import c_bool32, lib_importer
-
         rate = 1.0 / s.period_s
         self._ai.timing.cfg_samp_clk_timing(rate, sample_mode=mode)
         self._ao.timing.cfg_samp_clk_timing(rate, source=f"/{s.device}/ai/SampleClock", sample_mode=mode)
-        lib = lib_importer.windll
-        handle = lib_importer.task_handle
-        conv = lib.DAQmxSetRealTimeConvLateErrorsToWarnings
-        conv.argtypes = [handle, c_bool32]
-        for task in (self._ai, self._ao):
-            self._check(conv(task._handle, True))
-        self._wait = lib.DAQmxWaitForNextSampleClock
-        self._wait.argtypes = [handle, ctypes.c_double, ctypes.POINTER(c_bool32)]
-        self._late = c_bool32(False)
-        self._late_ref = ctypes.byref(self._late)
-        self._writer.write_one_sample(ao_v, timeout=s.timeout_s)  # the first sample, out at the first edge
+        self._writer.write_one_sample(ao_v, timeout=s.timeout_s)  # out at the first edge
         self._ao.start()
         self._ai.start()
+        self._acquired = 0
 
-    def _check(self, code: int) -> None:
-        if code < 0 and code not in _LATE_CODES:
-            from nidaqmx.errors import DaqError
-
-            raise DaqError(f"NI-DAQmx error {code}", code)
-
-    def read(self) -> tuple[float, float, bool]:
+    def read(self) -> tuple[float, float, int, int]:
         late = False
         try:
-            if self.hardware_timed:
-                code = self._wait(self._ai._handle, self._s.timeout_s, self._late_ref)
-                self._check(code)
-                late = bool(self._late.value) or code in _LATE_CODES
-            self._reader.read_one_sample(self._buf, timeout=self._s.timeout_s)
+            self._reader.read_one_sample(self._buf, timeout=self._s.timeout_s)  # HWTSP: waits for the next sample clock
         except self._daq_error as exc:
-            raise RigError(f"NI-DAQmx read failed on {self._s.device}: {exc}") from exc
-        return float(self._buf[0]), float(self._buf[1]), late
+            if getattr(exc, "error_code", None) not in LATE_READ_CODES:
+                raise RigError(f"NI-DAQmx read failed on {self._s.device}: {exc}") from exc
+            late = True  # the newest sample was read all the same
+        t_ns = time.monotonic_ns()
+        missed = 0
+        if self.hardware_timed:
+            try:
+                acquired = int(self._ai.in_stream.total_samp_per_chan_acquired)
+            except self._daq_error as exc:
+                raise RigError(f"NI-DAQmx read failed on {self._s.device}: {exc}") from exc
+            missed = max(acquired - self._acquired - 1, 0)
+            self._acquired = acquired
+            if late and not missed:
+                missed = 1
+        return float(self._buf[0]), float(self._buf[1]), missed, t_ns
 
-    def write(self, ao_v: float) -> None:
+    def write(self, ao_v: float) -> bool:
         try:
             self._writer.write_one_sample(ao_v, timeout=self._s.timeout_s)
         except self._daq_error as exc:
+            if getattr(exc, "error_code", None) in LATE_WRITE_CODES:
+                return False  # the sample still goes out, one clock late
             raise RigError(f"NI-DAQmx write failed on {self._s.device}: {exc}") from exc
+        return True
 
     def close(self) -> None:
         for name in ("_ai", "_ao"):

@@ -14,6 +14,7 @@ from typing import Any
 from ..calibration import Calibration, CalibrationError
 from ..link_timing import LinkStats, LinkTimer, require_fast_link
 from ..rig import RigError, RigLimits
+from .clock import EdgeTracker
 from .io import DaqIO, NidaqmxIO
 from .settings import DaqSettings
 
@@ -47,9 +48,17 @@ class DaqRig:
         )
         self.io: DaqIO = io if io is not None else NidaqmxIO()
         self.paced_by_hardware = False
-        """True when `read()` waits for the DAQ sample clock, which then paces the loop."""
+        """True when `read()` waits for the DAQ sample clock, which then paces the loop (`ClockPaced`)."""
+        self.late_s = 0.0
+        """Lateness of the last read after its sample clock edge, on the host's estimate of the DAQ clock [s]."""
         self.late_ticks = 0
+        """Reads the DAQ reported late or that missed sample clocks."""
+        self.missed_samples = 0
+        """Sample clocks that passed with no read of their own."""
+        self.late_writes = 0
+        """Writes the DAQ reported as not done before the next sample clock."""
         self.ticks = 0
+        self._edges = EdgeTracker(settings.period_s)
         self.fault: str | None = None
         self.link_check: LinkStats | None = None
         self._open = False
@@ -69,18 +78,34 @@ class DaqRig:
         except CalibrationError as exc:
             raise RigError(f"a DAQ rig needs piezo command and monitor scales: {exc}") from exc
         self.limits = _limits(self.settings, cal)
+        self._start_io()
+        self._held = False
+        self.fault = None
+        self.late_ticks = 0
+        self.missed_samples = 0
+        self.late_writes = 0
+        self.ticks = 0
+
+    def _start_io(self) -> None:
+        """Open the tasks, hold the position the monitor reads, start the timing."""
         monitor_v, _ = self.io.open(self.settings)
         try:
-            self._set_target(cal.monitor_position_m(monitor_v))
+            self._set_target(self.calibration.monitor_position_m(monitor_v))
             self.paced_by_hardware = self.io.start(self._target_v)
         except RigError:
             self.io.close()
             raise
+        self._edges.reset()
+        self.late_s = 0.0
         self._open = True
-        self._held = False
-        self.fault = None
-        self.late_ticks = 0
-        self.ticks = 0
+
+    def recover(self) -> None:
+        """After a driver error: release the tasks and start them again, holding where the monitor reads
+        (`Recovering`); RigError if the device still refuses. Commands stay held until `rearm()`."""
+        self._open = False
+        self.io.close()
+        self._held = True
+        self._start_io()
 
     def _set_target(self, x_p_m: float) -> None:
         lim = self.limits
@@ -95,12 +120,15 @@ class DaqRig:
         if not self._open:
             raise RigError("DAQ rig is not open")
         try:
-            monitor_v, force_v, late = self.io.read()
+            monitor_v, force_v, missed, t_ns = self.io.read()
         except RigError as exc:
             self.fault, self._held = str(exc), True
             raise
-        if late:
+        if missed:
             self.late_ticks += 1
+            self.missed_samples += missed
+        if self.paced_by_hardware:
+            self.late_s = self._edges.update(t_ns, 1 + missed)
         cal = self.calibration
         return cal.force_n(force_v), cal.monitor_position_m(monitor_v)
 
@@ -112,7 +140,8 @@ class DaqRig:
             self._set_target(x_p_m)
         try:
             # Written every tick, held or not: a hardware-timed output wants one sample per clock.
-            self.io.write(self._target_v)
+            if not self.io.write(self._target_v):
+                self.late_writes += 1
         except RigError as exc:
             self.fault, self._held = str(exc), True
             raise
@@ -149,6 +178,9 @@ class DaqRig:
             "io": self.io.info(),
             "paced_by_hardware": self.paced_by_hardware,
             "late_ticks": self.late_ticks,
+            "missed_samples": self.missed_samples,
+            "late_writes": self.late_writes,
+            "clock_period_s": self._edges.period_ns * 1e-9 if self.paced_by_hardware else None,
             "ticks": self.ticks,
             "limits": self.limits.model_dump(mode="json"),
             "link_check": self.link_check.model_dump() if self.link_check else None,
