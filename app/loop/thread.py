@@ -162,6 +162,7 @@ class LoopThread(StatusReadings, threading.Thread):
         clock = self._clock
         sleep = self._sleep
         f, x = rig.read()
+        rig.command(x)  # a whole tick's I/O: a clock-paced output wants a sample after every read
         self._hold_x = x
         self._last_reading = (f, x)
         t0 = self.epoch_ns = clock() + period_ns

@@ -34,7 +34,9 @@ class EdgeTracker:
         """The device clock's period as measured on the host's clock [ns]."""
 
     def update(self, t_ns: int, edges: int = 1) -> float:
-        """Lateness [s] of a read that returned at t_ns (host clock), `edges` clock edges after the previous read."""
+        """Lateness [s] of a read that returned at t_ns (host clock), `edges` clock edges after the previous read,
+        against the edge it was due at: the first after the previous read's (so a read that missed two
+        sample clocks is two periods later than one that missed none)."""
         anchor = self._anchor_ns
         if anchor is None:
             self._anchor_ns = t_ns
@@ -44,11 +46,12 @@ class EdgeTracker:
         self._edges += edges
         if self._edges >= RATE_AFTER_EDGES:
             self.period_ns = t / self._edges
-        edge = self._edge + edges * self.period_ns
-        late = t - edge
-        if late < 0.0:
-            edge, late = t, 0.0
+        due = self._edge + self.period_ns
+        edge = due + (edges - 1) * self.period_ns  # the edge of the sample read
+        after = t - edge
+        if after < 0.0:
+            edge, after = t, 0.0
         else:
-            edge += PULL * late
+            edge += PULL * after
         self._edge = edge
-        return late * 1e-9
+        return max(t - due, after) * 1e-9

@@ -16,6 +16,7 @@ sample clocks passed since the previous one, so a missed sample is counted even 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any, Protocol
 
 import numpy as np
@@ -55,7 +56,9 @@ class DaqIO(Protocol):
 class NidaqmxIO:
     """`DaqIO` on NI's `nidaqmx` package (needs the NI-DAQmx driver at run time)."""
 
-    def __init__(self) -> None:
+    def __init__(self, clock: Callable[[], int] = time.monotonic_ns) -> None:
+        """`clock`: the host clock [ns] a read's return is timed on (a test may give a simulated one)."""
+        self._clock = clock
         self._ai: Any = None
         self._ao: Any = None
         self._buf = np.zeros(2)
@@ -166,7 +169,7 @@ class NidaqmxIO:
             if getattr(exc, "error_code", None) not in LATE_READ_CODES:
                 raise RigError(f"NI-DAQmx read failed on {self._s.device}: {exc}") from exc
             late = True  # the newest sample was read all the same
-        t_ns = time.monotonic_ns()
+        t_ns = self._clock()
         missed = 0
         if self.hardware_timed:
             try:
