@@ -328,3 +328,44 @@ def test_hardware_timing_the_card_refuses_falls_back_to_on_demand_and_says_so(mo
         assert x == pytest.approx(SLACK_M, abs=1e-9) and f == pytest.approx(0.0)
     finally:
         rig.close()
+
+
+# -- the whole console on the DAQ path ---------------------------------------------------------------------
+def test_the_console_on_a_daq_card_faults_on_a_driver_error_says_why_and_comes_back(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Any) -> None:
+    """Through the API: a step run on the card, a driver error mid-run → the run failed with every tick
+    stored, health "fault" naming the NI-DAQmx code, a re-arm restarts the tasks, and the next run completes."""
+    from fastapi.testclient import TestClient
+
+    from api_util import sample, step
+    from app.api import create_app
+    from app.console import Console
+    from conftest import in_process_settings, wait_status
+
+    c = card(fake.HostClock())
+    rig = daq_rig(monkeypatch, c)
+    rig.close()  # the console opens it
+    settings = in_process_settings(tmp_path / "data", admission_overshoot_pct=None)
+    with TestClient(create_app(settings, Console(settings, rig=rig))) as client:
+        assert client.get("/api/rig").json()["rig"]["backend"] == "daq"
+        s = sample(client, "daq-1", length_um=100.0, diameter_nm=200.0)
+        r = client.post("/api/runs", json={"sample_id": s["id"], "protocol": step(duration_s=5.0)})
+        assert r.status_code == 201, r.text
+        run = r.json()
+        wait_status(client, run["id"], {"running"}, timeout=10)
+        c.fail_read[c.reads + 500] = fake.TRANSFER_ABORTED
+        ended = wait_status(client, run["id"], {"failed", "completed", "aborted"}, timeout=15)
+        assert ended["status"] == "failed" and "-50405" in str(ended["failure_reason"])
+        health = client.get("/api/health").json()
+        assert health["status"] == "fault" and health["loop_alive"] and health["rig_state"] == "fault"
+        assert "-50405" in health["reason"] and "NI-DAQmx read failed" in health["reason"]
+        assert rig.held
+        data = client.get(f"/api/runs/{run['id']}/data", params={"format": "json"}).json()
+        seq = np.array(data["data"]["seq"])
+        np.testing.assert_array_equal(seq, np.arange(len(seq)))
+        assert len(seq) >= 500 and len(seq) == client.get(f"/api/runs/{run['id']}").json()["stored_ticks"]
+        r = client.post("/api/rig/rearm")
+        assert r.status_code == 200, r.text
+        assert client.get("/api/health").json()["status"] == "ok"
+        again = client.post("/api/runs", json={"sample_id": s["id"], "protocol": step()}).json()
+        assert wait_status(client, again["id"], {"completed", "failed", "aborted"}, timeout=15)["status"] == "completed"
