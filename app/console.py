@@ -47,6 +47,11 @@ def build_rig(settings: Settings, calibration: Calibration | None = None) -> Rig
     if settings.rig_settings_file is None:
         raise RigSetupError(f"the {settings.rig_backend} backend needs FIBRIL_RIG_SETTINGS_FILE (its connection settings as JSON)")
     doc = json.loads(settings.rig_settings_file.read_text())
+    if settings.rig_backend == "pi_daq":
+        from hardware.pi_daq import PiDaqRig, PiDaqSettings
+
+        doc.setdefault("daq", {}).setdefault("period_s", settings.loop_period_s)
+        return PiDaqRig(PiDaqSettings.model_validate(doc), calibration)
     doc.setdefault("period_s", settings.loop_period_s)
     if settings.rig_backend == "gcs":
         from hardware.gcs import GcsRig, GcsSettings

@@ -39,10 +39,12 @@ class Settings(BaseSettings):
         None, validation_alias=AliasChoices("FIBRIL_DATABASE_URL", "database_url"),
         description="SQLAlchemy URL (FIBRIL_DATABASE_URL or DATABASE_URL; postgresql:// uses psycopg 3); default a SQLite file in data_dir",
     )
-    rig_backend: Literal["sim", "gcs", "daq"] = Field("sim", description="rig backend")
+    rig_backend: Literal["sim", "gcs", "daq", "pi_daq"] = Field(
+        "sim", description="rig backend: sim (the twin), gcs (a PI controller over GCS), daq (a piezo amplifier on a "
+        "DAQ card), pi_daq (a PI controller in its own servo, its target on a DAQ's analog output)")
     rig_name: str = Field("twin", min_length=1, max_length=100,
                           description="name of this rig; its selected calibration record is used for every run")
-    rig_settings_file: Path | None = Field(None, description="JSON file with the gcs or daq backend's connection settings")
+    rig_settings_file: Path | None = Field(None, description="JSON file with the gcs, daq or pi_daq backend's connection settings")
     loop_period_s: float = Field(1e-3, ge=2e-4, le=0.1, description="control loop period [s]")
     api_token: str | None = Field(None, min_length=8, description="bearer token required for mutating requests and websockets")
     protect_reads: bool | None = Field(

@@ -141,6 +141,10 @@ class GcsSimulator:
         self.overflow = False
         self.analog_input = analog_input or (lambda _x: 0.0)
         self.input_range_v = 10.0
+        self.analog_target_v = 0.0
+        """Voltage on the analog input an axis' 'ADC Channel for Target' names (set by `set_analog_target_volts`)."""
+        self.analog_target_um_per_v = tmx_um / 10.0
+        """The analog control input's scale: 0..10 V over 0..TMX (PI's default input scaling)."""
         self.csv = csv
         self.idn = idn or self.model.idn
         self.reply_delay_s = 0.0
@@ -189,6 +193,19 @@ class GcsSimulator:
     @analog_target_channel.setter
     def analog_target_channel(self, channel: int) -> None:
         self.axes[AXIS].analog_target_channel = channel
+
+    def set_analog_target_volts(self, volts: float) -> None:
+        """Drive the analog control input (a DAQ's output wired to it): an axis whose 'ADC Channel for Target'
+        is non-zero and whose servo is on takes volts × analog_target_um_per_v as its target, within TMN..TMX."""
+        with self.lock:
+            now = self.clock()
+            self.analog_target_v = volts
+            for ax in self.axes.values():
+                if ax.analog_target_channel and ax.servo:
+                    self._advance(ax, now)
+                    ax.target_um = min(max(volts * self.analog_target_um_per_v, self.tmn_um), self.tmx_um)
+                    if self.dynamics is None:
+                        ax.position_um, ax.velocity_um_s = ax.target_um, 0.0
 
     # -- faults ---------------------------------------------------------------------------
     def inject(self, kind: str, after_n_queries: int = 0, *, command: str | None = None, **options: Any) -> None:

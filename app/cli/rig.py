@@ -28,9 +28,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "reports the link's timing against the loop period and the calibration in use, and disconnects. "
         "Exit code 0: ready; 1: the rig or its link is not fit for the loop; 2: bad arguments.",
     )
-    c.add_argument("--backend", choices=["sim", "gcs", "daq"], default="sim", help="rig backend (default sim)")
-    c.add_argument("--calibration", type=Path, help="calibration record (JSON) for gcs and daq rigs")
-    c.add_argument("--settings", type=Path, help="backend settings (JSON of GcsSettings or DaqSettings)")
+    c.add_argument("--backend", choices=["sim", "gcs", "daq", "pi_daq"], default="sim", help="rig backend (default sim)")
+    c.add_argument("--calibration", type=Path, help="calibration record (JSON) for gcs, daq and pi_daq rigs")
+    c.add_argument("--settings", type=Path, help="backend settings (JSON of GcsSettings, DaqSettings or PiDaqSettings)")
     c.add_argument("--period-s", type=float, default=None, help="loop period to check against [s] (default: the backend's, 1 ms)")
     c.add_argument("--ticks", type=int, default=200, help="ticks to time (default 200)")
     c.add_argument("--host", help="gcs: controller address (TCP/IP)")
@@ -76,6 +76,15 @@ def build_rig(args: argparse.Namespace) -> Rig:
 
         doc["check_link_on_open"] = False  # timed below, after the first readings are shown
         return GcsRig(GcsSettings.model_validate(doc), cal)
+    if args.backend == "pi_daq":
+        from hardware.pi_daq import PiDaqRig, PiDaqSettings
+
+        # PiDaqSettings nests the controller's link under "gcs" and the card under "daq": the flags go there.
+        nested: dict[str, Any] = json.loads(args.settings.read_text()) if args.settings else {}
+        gcs, daq = nested.setdefault("gcs", {}), nested.setdefault("daq", {})
+        gcs.update({k: doc[k] for k in ("host", "port", "serial_port", "axis", "interface") if k in doc})
+        daq.update({k: doc[k] for k in ("device", "period_s") if k in doc})
+        return PiDaqRig(PiDaqSettings.model_validate(nested), cal)
     from hardware.daq import DaqRig, DaqSettings
 
     doc.pop("host", None)
