@@ -162,7 +162,7 @@ def main() -> None:
           f"p99 {med(g[1] for g in gcs) * 1e6:.0f} us, max {med(g[2] for g in gcs) * 1e3:.2f} ms "
           f"(medians of {a.repeats} runs of {a.ticks} ticks)")
     print(f"gcs tick's bytes on RS-232 at 115200 Bd: {serial_tick_s() * 1e3:.2f} ms")
-    work = med(d[0] - d[1] for d in daq)
+    work = med(d[0] for d in daq) - med(d[1] for d in daq)
     print(f"daq-paced loop: loop work per tick {work * 1e6:.0f} us (loop + fake driver {med(d[0] for d in daq) * 1e6:.0f} us, "
           f"fake driver {med(d[1] for d in daq) * 1e6:.0f} us): {work / 1e-3 * 100:.1f} % of a 1 ms period")
     print(f"pi_daq supervisor round (ERR?, OVF?, POS?): median {med(s[0] for s in sup) * 1e6:.0f} us, "
