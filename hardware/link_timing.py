@@ -20,6 +20,10 @@ class LinkStats(BaseModel):
     p99_s: float = Field(..., description="99th percentile link time per tick [s]")
     max_s: float = Field(..., description="longest link time per tick [s]")
 
+    def fastest_period_s(self, budget: float) -> float:
+        """The shortest loop period whose `budget` share this link's p99 tick fits in [s]."""
+        return self.p99_s / budget
+
     def text(self) -> str:
         """Human-readable figures in ms."""
         return (
@@ -71,8 +75,10 @@ def require_fast_link(stats: LinkStats, period_s: float, budget: float, what: st
     if stats.p99_s > allowed:
         raise RigError(
             f"{what} is too slow for a {1.0 / period_s:.0f} Hz loop: one tick takes {stats.text()}, "
-            f"but the loop allows {allowed * 1e3:.3f} ms ({budget:.0%} of the {period_s * 1e3:.3f} ms period). "
-            "Use a faster link (TCP/IP rather than USB or RS-232), a longer loop period, or the DAQ backend."
+            f"but the loop allows {allowed * 1e3:.3f} ms ({budget:.0%} of the {period_s * 1e3:.3f} ms period); "
+            f"this link keeps up with a period of {stats.fastest_period_s(budget) * 1e3:.3f} ms or longer "
+            f"({1.0 / stats.fastest_period_s(budget):.0f} Hz or slower). "
+            "Use a faster link (TCP/IP rather than USB or RS-232), a longer loop period, or a DAQ backend."
         )
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import re
 import socket
 from pathlib import Path
 
@@ -77,6 +78,11 @@ def test_check_refuses_a_slow_link_and_says_why(capsys: pytest.CaptureFixture[st
     assert "NOT READY: the GCS link (tcp 127.0.0.1" in out
     assert "too slow for a 1000 Hz loop" in out
     assert "calibration: bench rig calibrated 2026-03-01: Kc = 5 ± 0.2 N/m (thermal tune)" in out
+    # the rate it can keep: one round trip of 2 ms a tick (POS? and TSP? in one write) within half the period
+    m = re.search(r"fastest loop on this link: a period of ([0-9.]+) ms \(([0-9]+) Hz\)", out)
+    assert m is not None, out
+    assert float(m.group(1)) >= 4.0 and int(m.group(2)) == round(1000 / float(m.group(1)))
+    assert "this link keeps up with a period of" in out
 
 
 def test_check_needs_a_calibration_for_real_rigs() -> None:

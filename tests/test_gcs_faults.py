@@ -94,12 +94,41 @@ def test_stale_answer_after_a_timeout_is_never_read_as_a_later_answer(rig: GcsRi
     assert rig.last_recovery is not None and rig.last_recovery["dropped_bytes"] >= len("1=30.0000000\n")
 
 
-def test_merged_answers_in_one_segment_are_split_by_the_identity(rig: GcsRig, sim: GcsSimulator) -> None:
-    sim.inject("merged", command="POS?")  # POS?'s answer goes out only with the next answer, in one segment
+def test_a_ticks_two_answers_merged_in_one_segment_are_read_whole(rig: GcsRig, sim: GcsSimulator) -> None:
+    """One write asks POS? and TSP?; the controller sends both answers in one segment: one reading, no fault."""
+    sim.inject("merged", command="POS?")  # POS?'s answer goes out only with TSP?'s, in one segment
+    f, x = rig.read()
+    assert sim.faults_hit == ["merged"] and rig.fault is None
+    assert x == pytest.approx(30e-6, abs=1e-12) and f == pytest.approx(expected_force_n(30.0), rel=1e-9)
+
+
+def test_merged_answers_across_ticks_are_a_fault_and_split_by_the_identity(sim: GcsSimulator) -> None:
+    """Query by query (combined_query false): POS?'s answer held back until the next query's answer comes is
+    a timeout, and re-arm's *IDN? releases it with the identity in one segment."""
+    rig = GcsRig(GcsSettings(host="127.0.0.1", port=sim.port, check_link_on_open=False, timeout_s=TIMEOUT_S,
+                             error_check_every=5, combined_query=False), CAL)
+    rig.open()
+    try:
+        rig.command(30e-6)
+        sim.inject("merged", command="POS?")
+        with pytest.raises(RigError, match="Timeout"):
+            rig.read()
+        rig.rearm()  # *IDN? releases both: "1=30.0000000\n(c)… E-709 …\n" in one segment
+        assert rig.last_recovery == {"reconnected": False, "dropped_bytes": len("1=30.0000000\n"), "stale_lines": 1}
+        assert_in_step(rig, sim)
+    finally:
+        rig.close()
+
+
+def test_a_late_answer_arriving_with_the_next_ticks_is_refused_not_read_as_it(rig: GcsRig, sim: GcsSimulator) -> None:
+    """TSP?'s answer of one tick comes after the timeout, together with the next tick's answers: the stale
+    line is an unexpected answer, never a reading, and re-arm brings the link back in step."""
+    sim.inject("late", command="TSP?", delay_s=LATE_S)
     with pytest.raises(RigError, match="Timeout"):
         rig.read()
-    rig.rearm()  # *IDN? releases both: "1=30.0000000\n(c)… E-709 …\n" in one segment
-    assert rig.last_recovery == {"reconnected": False, "dropped_bytes": len("1=30.0000000\n"), "stale_lines": 1}
+    with pytest.raises(RigError, match="out of step"):
+        rig.read()
+    rig.rearm()
     assert_in_step(rig, sim)
 
 

@@ -133,6 +133,11 @@ def check(rig: Rig, ticks: int, period_s: float | None) -> dict[str, Any]:
                 stats = rig.link_check if isinstance(rig, LinkChecking) else None
                 report["link"] = stats.model_dump() if stats is not None else None
             report["describe"] = rig.describe()
+            budget = getattr(getattr(rig, "settings", None), "link_budget", None)
+            link = report.get("link")
+            if budget and link and not getattr(rig, "paced_by_hardware", False):
+                # a link the host paces: the shortest period its p99 tick fits in (a DAQ's clock sets its own)
+                report["fastest_period_s"] = link["p99_s"] / budget
         finally:
             rig.stop()
             rig.close()
@@ -165,6 +170,10 @@ def _print(report: dict[str, Any]) -> None:
             f"link per tick: {link['median_s'] * MS_PER_S:.3f} ms median, {link['p99_s'] * MS_PER_S:.3f} ms p99, "
             f"{link['max_s'] * MS_PER_S:.3f} ms max over {link['ticks']} ticks (period {report['period_s'] * MS_PER_S:.3f} ms)"
         )
+    fastest = report.get("fastest_period_s")
+    if fastest:
+        print(f"fastest loop on this link: a period of {fastest * MS_PER_S:.3f} ms ({1.0 / fastest:.0f} Hz), "
+              f"the p99 tick within the link budget")
     if report["ok"]:
         print(f"ready for a {1.0 / report['period_s']:.0f} Hz loop")
     else:

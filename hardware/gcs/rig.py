@@ -1,7 +1,8 @@
 """A rig on a PI digital piezo controller, spoken to in GCS 2 through PI's `pipython`.
 
-Per tick the backend sends `MOV <axis> <target>` (no answer) and asks `POS? <axis>` and the
-force input (`TSP? <ch>` by default). The controller keeps the only error it stores until
+Per tick the backend asks `POS? <axis>` and the force input (`TSP? <ch>` by default) in one
+write and reads both answers, one round trip (`combined_query`; or one query after the other
+through pipython), then sends `MOV <axis> <target>` (no answer). The controller keeps the only error it stores until
 `ERR?` reads it, so `ERR?` (and `OVF?`, the axis' overflow state) is asked every
 `error_check_every` ticks and at every state change, and a non-zero code becomes a `RigError`
 naming it. pipython's own check (one `ERR?` after every command) would double the round trips,
@@ -312,14 +313,60 @@ class GcsRig:
                            f"({self._link_fault}); re-arm it first")
         return g
 
+    def _values(self, queries: tuple[tuple[str, str], ...]) -> list[float]:
+        """Send every `<cmd> <item>` query in one write, read their answers in order: one round trip.
+
+        GCS answers a multi-item query with lines ending " \n" and its last line with a bare "\n", so an
+        answer is complete at a LF not preceded by a space. Each must be `<item>=<number>` for its item;
+        bytes after the last answer (an answer that arrived late) are an unexpected answer too.
+        """
+        link = interface(self._dev)
+        text = "".join(f"{cmd} {item}\n" for cmd, item in queries)
+        link.send(text)
+        timeout = self.settings.timeout_s
+        deadline = time.monotonic() + timeout
+        buf, answers = "", list[str]()
+        while len(answers) < len(queries):
+            chunk = str(link.read())
+            if chunk:
+                buf += chunk
+                deadline = time.monotonic() + timeout  # as pipython: the timeout runs from the last byte
+                start = 0
+                while len(answers) < len(queries):
+                    end = buf.find("\n", start)
+                    while end > 0 and buf[end - 1] == " ":
+                        end = buf.find("\n", end + 1)
+                    if end < 0:
+                        break
+                    answers.append(buf[:end])
+                    buf, start = buf[end + 1:], 0
+            elif time.monotonic() > deadline:
+                raise TimeoutError(f"no answer to {text.strip()!r} within {timeout:.3f} s (got {len(answers)} of "
+                                   f"{len(queries)})")
+        if buf:
+            raise _unexpected(text.strip(), "\n".join(answers) + "\n" + buf)
+        values = []
+        for (cmd, item), answer in zip(queries, answers):
+            m = _ITEM_VALUE.match(answer)
+            if m is None or m.group(1) != str(item):
+                raise _unexpected(f"{cmd} {item}", answer)
+            try:
+                values.append(float(m.group(2)))
+            except ValueError:
+                raise _unexpected(f"{cmd} {item}", answer) from None
+        return values
+
     def read(self) -> tuple[float, float]:
         """(force [N], piezo position [m]) from `POS?` and the force input channel."""
         self._require_link()
         s = self.settings
         t0 = time.perf_counter()
         try:
-            pos = self._value("POS?", s.axis)
-            raw = self._value(s.force_query, s.force_channel)
+            if s.combined_query:
+                pos, raw = self._values((("POS?", s.axis), (s.force_query, str(s.force_channel))))
+            else:
+                pos = self._value("POS?", s.axis)
+                raw = self._value(s.force_query, s.force_channel)
         except Exception as exc:  # noqa: BLE001
             raise self._lose_link("reading", exc) from exc
         self._read_s = time.perf_counter() - t0

@@ -34,6 +34,10 @@ class GcsSettings(BaseModel):
         1.0, description="answer units per volt of force-sensor output (1 for TSP? scaled to volts; 10 for TNS? on ±10 V)"
     )
     period_s: float = Field(1e-3, ge=1e-4, le=0.1, description="control loop period [s]")
+    combined_query: bool = Field(
+        True, description="ask POS? and the force query in one write and read both answers (one round trip a tick); "
+        "false: one query after the other through pipython"
+    )
     timeout_s: float = Field(0.5, gt=0, le=30, description="longest wait for an answer [s]")
     error_check_every: int = Field(100, ge=1, le=10_000, description="ticks between ERR? queries")
     link_budget: float = Field(0.5, gt=0, le=1, description="share of the period one tick's link traffic may take (p99)")
