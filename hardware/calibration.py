@@ -253,6 +253,8 @@ class Calibration(BaseModel):
     travel_min_m: float = Field(0.0, description="lowest calibrated piezo position [m]")
     travel_max_m: float = Field(100e-6, description="highest calibrated piezo position [m]")
     notes: str = Field("", max_length=2000, description="free text: sensor serials, who calibrated")
+    derived_from_record: int | None = Field(
+        None, ge=1, le=2**31 - 1, description="id of the stored record this one was derived from (a fresh InvOLS)")
 
     @model_validator(mode="before")
     @classmethod

@@ -152,7 +152,7 @@ def fit_invols(x_p_m: ArrayLike, volts: ArrayLike, *, min_points: int = MIN_POIN
     r_q = vc - design @ coef
     cov = float(np.dot(r_q, r_q)) / (m - 3) * np.linalg.inv(design.T @ design)
     c2, se_c2 = float(coef[2]), float(cov[2, 2]) ** 0.5
-    change = abs(2.0 * c2 * float(np.ptp(xc)) / coef[1])
+    change = abs(2.0 * c2 * float(np.ptp(xc)) / float(coef[1]))
     if change > max_slope_change and abs(c2) > 3.0 * se_c2:
         raise InvolsFitError(f"non-linear contact: the slope changes by {100 * change:.3g} % across the contact part "
                              f"(limit {100 * max_slope_change:g} %)")

@@ -120,3 +120,100 @@ def test_unknown_records_are_404(app_client: Any) -> None:
         r = app_client.request(method, path)
         assert r.status_code == 404 and "4242" in r.json()["detail"], (path, r.text)
     assert [r["selected"] for r in app_client.get("/api/calibrations").json()] == [True], "the selection stays"
+
+
+# -- InvOLS, K_c inputs, derived force sensitivity ----------------------------------------------------------
+def _ramp(invols: float = 4.2e-7, noise_v: float = 3e-3, seed: int = 1) -> dict[str, list[float]]:
+    rng = np.random.default_rng(seed)
+    x = np.linspace(0.0, 3e-6, 400)
+    v = 0.05 + np.clip(x - 1.1e-6, 0.0, None) / invols + rng.normal(0.0, noise_v, x.size)
+    return {"x_p_m": x.tolist(), "volts": v.tolist()}
+
+
+def test_a_fresh_invols_makes_a_new_selected_record_and_reports_the_change(app_client: Any) -> None:
+    c = app_client
+    old = _add(c, select=True, invols_m_per_v=2.5e-7, invols_uncertainty_m_per_v=5e-9, invols_measured_on="2026-11-02",
+               invols_method="contact ramp", force_sensitivity_n_per_v=1e-6)  # 4 N/m × 250 nm/V
+    assert old["invols_m_per_v"] == 2.5e-7 and old["force_relative_uncertainty"] == pytest.approx(np.hypot(0.05, 0.02))
+    r = c.post(f"/api/calibrations/{old['id']}/invols", json={**_ramp(), "measured_on": "2026-12-01"})
+    assert r.status_code == 201, r.text
+    got = r.json()
+    new = got["calibration"]
+    assert got["invols_m_per_v"] == pytest.approx(4.2e-7, rel=0.005)
+    assert got["invols_change_pct"] == pytest.approx(100 * (got["invols_m_per_v"] / 2.5e-7 - 1))
+    assert got["previous_invols_source"] == "record" and got["derived_from"] == old["id"]
+    assert new["id"] != old["id"] and new["selected"] and new["calibrated_on"] == "2026-12-01"
+    assert new["force_sensitivity_n_per_v"] == pytest.approx(4.0 * got["invols_m_per_v"])
+    rec = new["record"]
+    assert rec["invols_measured_on"] == "2026-12-01" and rec["kc_measured_on"] == "2026-11-02"
+    assert rec["derived_from_record"] == old["id"] and "contact ramp against a rigid stop" in rec["invols_method"]
+    assert got["free_level_v"] == pytest.approx(0.05, abs=0.01)
+    # The old record is unchanged and no longer selected; runs get the new one.
+    again = c.get(f"/api/calibrations/{old['id']}").json()
+    assert again["record"] == old["record"] and not again["selected"]
+
+
+def test_a_fresh_invols_on_a_record_without_one_compares_with_the_implied_invols(app_client: Any) -> None:
+    old = _add(app_client)  # 1 uN/V on 4 N/m: 250 nm/V implied
+    got = app_client.post(f"/api/calibrations/{old['id']}/invols", json={**_ramp(), "select": False}).json()
+    assert got["previous_invols_source"].startswith("implied")
+    assert got["previous_invols_m_per_v"] == pytest.approx(2.5e-7)
+    assert not got["calibration"]["selected"]
+
+
+@pytest.mark.parametrize("body, message", [
+    ({"x_p_m": [0.0, 1e-6], "volts": [0.0, 1.0]}, "too few points"),
+    ({**_ramp(), "volts": _ramp()["volts"][:-1]}, "x_p_m has 400 samples and volts 399"),
+    ({"x_p_m": _ramp()["x_p_m"], "volts": [0.1] * 400}, "no clear contact"),
+])
+def test_a_ramp_without_a_trustworthy_invols_is_422_and_stores_nothing(app_client: Any, body: dict[str, Any],
+                                                                        message: str) -> None:
+    old = _add(app_client, select=True)
+    r = app_client.post(f"/api/calibrations/{old['id']}/invols", json=body)
+    assert r.status_code == 422 and locs(r) == [["body", "volts"]] and message in r.text, r.text
+    assert stored(app_client)["calibrations"] == 1
+
+
+def test_invols_input_is_checked_at_the_edge(app_client: Any) -> None:
+    old = _add(app_client)
+    r = app_client.post(f"/api/calibrations/{old['id']}/invols", json={**_ramp(), "x_p_m": ["a"] * 400})
+    assert r.status_code == 422 and locs(r)[0][:2] == ["body", "x_p_m"]
+    r = app_client.post(f"/api/calibrations/{old['id']}/invols", json={**_ramp(), "select": "perhaps"})
+    assert r.status_code == 422 and locs(r) == [["body", "select"]]
+    r = app_client.post("/api/calibrations/4242/invols", json=_ramp())
+    assert r.status_code == 404 and "4242" in r.text
+    assert stored(app_client)["calibrations"] == 1
+
+
+def test_kc_inputs_and_invols_through_the_api(app_client: Any) -> None:
+    tune = {"method": "thermal_tune", "temperature_k": 296.0, "resonance_hz": 31e3, "quality_factor": 45.0,
+            "medium": "air", "psd_fit_dc_m2_per_hz": 2.0e-27, "psd_fit_dc_uncertainty_m2_per_hz": 1e-28,
+            "correction_factor": 0.8174}
+    body = {"rig_name": "twin", "calibrated_on": "2026-11-02", "kc_inputs": tune, "invols_m_per_v": 4e-7,
+            "invols_uncertainty_m_per_v": 4e-9, "invols_measured_on": "2026-11-02", "invols_method": "ramp"}
+    r = app_client.post("/api/calibrations", json=body)
+    assert r.status_code == 201, r.text
+    got = r.json()
+    kc = 0.8174 * 1.380649e-23 * 296.0 / (np.pi * 31e3 * 45.0 * 2.0e-27 / 2)
+    assert got["kc_n_per_m"] == pytest.approx(kc) and got["record"]["kc_method"] == "thermal tune in air"
+    assert got["force_sensitivity_n_per_v"] == pytest.approx(kc * 4e-7)
+    assert got["force_relative_uncertainty"] == pytest.approx(np.hypot(0.05, 0.01))
+    bad = app_client.post("/api/calibrations", json={**body, "force_sensitivity_n_per_v": 1e-6})
+    assert bad.status_code == 422 and "disagrees with K_eff·InvOLS" in bad.text and "1e-06 N/V" in bad.text
+    bad = app_client.post("/api/calibrations", json={**body, "kc_inputs": {**tune, "method": "guess"}})
+    assert bad.status_code == 422 and any(loc[:2] == ["body", "kc_inputs"] for loc in locs(bad)), bad.text
+    assert stored(app_client)["calibrations"] == 1
+
+
+def test_a_load_position_correction_sets_the_stiffness_runs_use(app_client: Any) -> None:
+    rec = _add(app_client, select=True, lever_length_m=200e-6, load_offset_m=20e-6)
+    assert rec["kc_effective_n_per_m"] == pytest.approx(4.0 * (200 / 180) ** 3)
+    sid = app_client.post("/api/samples", json={"label": "lp", "length_um": 40}).json()["id"]
+    run = app_client.post("/api/runs", json={"sample_id": sid, "protocol": {"kind": "step", "duration_s": 0.5, "step_at_s": 0.2}}).json()
+    run = wait_status(app_client, run["id"], {"completed"})
+    used = run["rig"]["calibration_in_use"]
+    assert used["kc_effective_n_per_m"] == pytest.approx(4.0 * (200 / 180) ** 3) and used["kc_n_per_m"] == 4.0
+    data = app_client.get(f"/api/runs/{run['id']}/data", params={"format": "json"}).json()["data"]
+    x, f, eps = (np.asarray(data[k]) for k in ("x_p_um", "f_uN", "strain"))
+    k_eff = 4.0 * (200 / 180) ** 3
+    assert np.allclose(eps - eps[0], (x - f / k_eff - (x[0] - f[0] / k_eff)) / 40.0, atol=1e-9)

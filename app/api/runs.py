@@ -92,7 +92,8 @@ def analyze(run_id: RunId, console: ConsoleDep, session: SessionDep) -> RunRead:
         raise Conflict(f"run {run_id} is {run.status}; analyse it once it has ended")
     assert console.sessions is not None
     rows = read_rows(console.sessions, run.id)
-    kc = float((run.rig.get("calibration_in_use") or {}).get("kc_n_per_m") or run.rig.get("kc_n_per_m") or 0.0)
+    used = run.rig.get("calibration_in_use") or {}
+    kc = float(used.get("kc_effective_n_per_m") or used.get("kc_n_per_m") or run.rig.get("kc_n_per_m") or 0.0)
     if kc <= 0:
         raise Conflict(f"run {run_id} stored no cantilever calibration to analyse with")
     results = dict(run.results or {})

@@ -8,6 +8,7 @@ from typing import Annotated, Any
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictBool
 
 from controller import ControllerSettings
+from hardware import Calibration
 
 from ..analysis import RunResults
 from ..protocols import Protocol
@@ -319,6 +320,8 @@ class QueueRead(BaseModel):
 
 
 class CalibrationRead(BaseModel):
+    """A stored record (`record`, SI units as stored) with what the console derives from it."""
+
     id: int
     rig_name: str
     calibrated_on: date
@@ -326,8 +329,53 @@ class CalibrationRead(BaseModel):
     selected: bool
     created_at: UtcDatetime
     record: dict[str, Any]
+    kc_effective_n_per_m: float = Field(description="K_c with the load-position correction [N/m] (K_c without one)")
+    kc_relative_uncertainty: float = Field(description="u(K_c)/K_c")
+    invols_m_per_v: float | None = Field(description="deflection sensitivity InvOLS [m/V], if the record has one")
+    force_sensitivity_n_per_v: float = Field(description="force sensitivity in use [N/V] (K_eff·InvOLS with an InvOLS)")
+    force_relative_uncertainty: float | None = Field(
+        description="u(F)/F of the force calibration: K_eff and InvOLS in quadrature (null when the record states none)")
 
     @classmethod
     def of(cls, r: CalibrationRecord) -> CalibrationRead:
+        cal = Calibration.model_validate(r.document)
         return cls(id=r.id, rig_name=r.rig_name, calibrated_on=r.calibrated_on, kc_n_per_m=r.kc_n_per_m,
-                   selected=r.selected, created_at=r.created_at, record=r.document)
+                   selected=r.selected, created_at=r.created_at, record=r.document,
+                   kc_effective_n_per_m=cal.kc_effective_n_per_m, kc_relative_uncertainty=cal.kc_relative_uncertainty(),
+                   invols_m_per_v=cal.invols_m_per_v, force_sensitivity_n_per_v=cal.force_sensitivity_n_per_v,
+                   force_relative_uncertainty=cal.force_relative_uncertainty())
+
+
+_RAMP_MAX = 200_000
+_RampValues = Annotated[list[float], Field(min_length=1, max_length=_RAMP_MAX)]
+
+
+class InvolsRamp(BaseModel):
+    """One pass of a contact ramp against a rigid stop, as measured (SI: metres and volts)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    x_p_m: _RampValues = Field(description="closed-loop piezo position of each sample [m]")
+    volts: _RampValues = Field(description="force-sensor output of each sample [V]")
+    measured_on: date | None = Field(None, description="date of the ramp (default: today, UTC)")
+    select: StrictBool = Field(True, description="make the new record the one in use for its rig")
+
+
+class InvolsResult(BaseModel):
+    """The fitted InvOLS, the new record it went into and the change from the previous record."""
+
+    calibration: CalibrationRead
+    derived_from: int
+    invols_m_per_v: float
+    invols_uncertainty_m_per_v: float
+    previous_invols_m_per_v: float
+    previous_invols_source: str = Field(description="'record', or 'implied by force sensitivity / K_eff' for a record without InvOLS")
+    invols_change_pct: float = Field(description="change of InvOLS against the previous record [%]")
+    force_sensitivity_n_per_v: float
+    previous_force_sensitivity_n_per_v: float
+    contact_position_m: float
+    free_level_v: float = Field(description="sensor output of the free lever before contact [V] (compare with force_offset_v)")
+    r_squared: float
+    slope_change: float = Field(description="relative change of the contact slope across the fit (curvature)")
+    contact_points: int
+    total_points: int
