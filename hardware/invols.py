@@ -93,8 +93,19 @@ def fit_invols(x_p_m: ArrayLike, volts: ArrayLike, *, min_points: int = MIN_POIN
     below `min_r_squared`, or the slope changes by more than `max_slope_change` across the contact part,
     significantly at 3σ).
     """
-    x = np.asarray(x_p_m, dtype=float)
-    v = np.asarray(volts, dtype=float)
+    try:
+        with np.errstate(all="ignore"):
+            fit = _fit(np.asarray(x_p_m, dtype=float), np.asarray(volts, dtype=float), min_points, min_r_squared,
+                       max_slope_change)
+    except np.linalg.LinAlgError as exc:
+        raise InvolsFitError(f"the ramp gives a degenerate fit ({exc}); check that x_p and the signal vary") from None
+    if not (np.isfinite(fit.invols_m_per_v) and np.isfinite(fit.uncertainty_m_per_v)):
+        raise InvolsFitError("the ramp gives no finite InvOLS; check the units (metres and volts)")
+    return fit
+
+
+def _fit(x: NDArray[np.float64], v: NDArray[np.float64], min_points: int, min_r_squared: float,
+         max_slope_change: float) -> InvolsFit:
     if x.ndim != 1 or v.ndim != 1 or x.size != v.size:
         raise InvolsFitError(f"x_p_m and volts must be two 1-D arrays of one length (got {x.shape} and {v.shape})")
     if not (np.isfinite(x).all() and np.isfinite(v).all()):
@@ -132,7 +143,9 @@ def fit_invols(x_p_m: ArrayLike, volts: ArrayLike, *, min_points: int = MIN_POIN
     xc, vc = x[sel], v[sel]
     xc0 = xc - xc.mean()
     sxx = float(np.dot(xc0, xc0))
-    s = float(np.dot(xc0, vc - vc.mean()) / sxx)
+    s = float(np.dot(xc0, vc - vc.mean()) / sxx) if sxx > 0 else 0.0
+    if not s:
+        raise InvolsFitError("no clear contact: the signal does not change over the contact part")
     resid = vc - vc.mean() - s * xc0
     sse_c = float(np.dot(resid, resid))
     sst = float(np.dot(vc - vc.mean(), vc - vc.mean()))

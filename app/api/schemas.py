@@ -347,7 +347,8 @@ class CalibrationRead(BaseModel):
 
 
 _RAMP_MAX = 200_000
-_RampValues = Annotated[list[float], Field(min_length=1, max_length=_RAMP_MAX)]
+_Position = Annotated[float, Field(ge=-1.0, le=1.0)]
+_Volts = Annotated[float, Field(ge=-1000.0, le=1000.0)]
 
 
 class InvolsRamp(BaseModel):
@@ -355,8 +356,8 @@ class InvolsRamp(BaseModel):
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
-    x_p_m: _RampValues = Field(description="closed-loop piezo position of each sample [m]")
-    volts: _RampValues = Field(description="force-sensor output of each sample [V]")
+    x_p_m: list[_Position] = Field(min_length=1, max_length=_RAMP_MAX, description="closed-loop piezo position of each sample [m]")
+    volts: list[_Volts] = Field(min_length=1, max_length=_RAMP_MAX, description="force-sensor output of each sample [V]")
     measured_on: date | None = Field(None, description="date of the ramp (default: today, UTC)")
     select: StrictBool = Field(True, description="make the new record the one in use for its rig")
 

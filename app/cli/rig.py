@@ -1,8 +1,11 @@
-"""`fibril rig check`: connect to a rig, read a few ticks, report link timing and calibration, disconnect."""
+"""`fibril rig check`: connect to a rig, read a few ticks, report link timing and calibration, disconnect.
+`fibril rig invols`: a fresh InvOLS for a new mount from a contact ramp (CSV), stored as a new calibration record."""
 
 from __future__ import annotations
 
 import argparse
+import csv
+import datetime as _dt
 import json
 import math
 import sys
@@ -41,6 +44,24 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     c.add_argument("--device", help="daq: NI-DAQmx device name")
     c.add_argument("--json", action="store_true", help="print the report as JSON")
     c.set_defaults(func=run)
+    i = rsub.add_parser(
+        "invols",
+        help="fit a fresh InvOLS from a contact ramp (CSV) and store it as a new calibration record",
+        description="Fits the deflection sensitivity InvOLS = dx_p/dV of the contact part of a ramp against a rigid "
+        "stop (CSV with columns x_p_m,volts: closed-loop piezo position [m] and force-sensor output [V]) and stores "
+        "a new calibration record: the rig's selected one (or --calibration ID) with the fresh InvOLS, its date and "
+        "the force sensitivity K_eff*InvOLS, selected for the rig. Prints the fit and the change against the "
+        "previous InvOLS. Exit code 0: stored (or fitted, --dry-run); 1: the ramp gives no trustworthy InvOLS; "
+        "2: bad arguments or file.",
+    )
+    i.add_argument("file", type=Path, help="CSV of the ramp with a header line naming x_p_m and volts")
+    i.add_argument("--calibration", type=int, metavar="ID", help="derive from this record (default: the rig's selected one)")
+    i.add_argument("--rig-name", help="rig whose selected record to use (default FIBRIL_RIG_NAME, 'twin')")
+    i.add_argument("--measured-on", type=_dt.date.fromisoformat, metavar="YYYY-MM-DD", help="date of the ramp (default today, UTC)")
+    i.add_argument("--no-select", action="store_true", help="store the new record without selecting it")
+    i.add_argument("--dry-run", action="store_true", help="fit and print only; store nothing")
+    i.add_argument("--data-dir", type=Path, help="data directory (FIBRIL_DATA_DIR)")
+    i.set_defaults(func=invols)
 
 
 def _settings_doc(args: argparse.Namespace) -> dict[str, Any]:
@@ -174,3 +195,85 @@ def run(args: argparse.Namespace) -> int:
     else:
         _print(report)
     return 0 if report["ok"] else 1
+
+
+def read_ramp(path: Path) -> tuple[list[float], list[float]]:
+    """The x_p_m and volts columns of a ramp CSV (a header line names them; other columns are ignored)."""
+    with path.open(newline="") as fh:
+        reader = csv.DictReader(fh)
+        names = [n.strip() for n in reader.fieldnames or []]
+        missing = [c for c in ("x_p_m", "volts") if c not in names]
+        if missing:
+            raise ValueError(f"{path}: the header line must name x_p_m and volts (missing {', '.join(missing)}; found {names})")
+        reader.fieldnames = names
+        xs, vs = [], []
+        for line, row in enumerate(reader, start=2):
+            try:
+                xs.append(float(row["x_p_m"]))
+                vs.append(float(row["volts"]))
+            except (TypeError, ValueError):
+                raise ValueError(f"{path}:{line}: not a number in x_p_m or volts: {row.get('x_p_m')!r}, {row.get('volts')!r}") from None
+    return xs, vs
+
+
+def invols(args: argparse.Namespace) -> int:
+    from hardware.invols import InvolsFitError, fit_invols
+
+    from .. import calibrations
+    from ..errors import NotFound
+    from ..storage.models import CalibrationRecord
+    from .calibration import _sessions
+    from .serve import _settings
+
+    try:
+        xs, vs = read_ramp(args.file)
+    except (OSError, ValueError, csv.Error) as exc:
+        print(f"fibril: {exc}", file=sys.stderr)
+        return 2
+    try:
+        fit = fit_invols(xs, vs)
+    except InvolsFitError as exc:
+        print(f"fibril: no InvOLS from {args.file}: {exc}", file=sys.stderr)
+        return 1
+    rig_name = args.rig_name or _settings(args).rig_name
+    with _sessions(args)() as s:
+        if args.calibration is not None:
+            rec = s.get(CalibrationRecord, args.calibration)
+            if rec is None:
+                print(f"fibril: calibration {args.calibration} does not exist", file=sys.stderr)
+                return 2
+            source_id = rec.id
+        else:
+            chosen = calibrations.selected(s, rig_name)
+            if chosen is None:
+                print(f"fibril: rig {rig_name!r} has no selected calibration record; name one with --calibration ID "
+                      "or add one with `fibril calibration add FILE --select`", file=sys.stderr)
+                return 2
+            source_id = chosen[0]
+        rec = s.get(CalibrationRecord, source_id)
+        assert rec is not None
+        old = Calibration.model_validate(rec.document)
+        prev, prev_source = calibrations.previous_invols(old)
+        print(f"InvOLS {fit.invols_m_per_v * 1e9:.5g} ± {fit.uncertainty_m_per_v * 1e9:.2g} nm/V "
+              f"({100 * fit.relative_uncertainty:.2g} %), R^2 = {fit.r_squared:.6f}, slope change {100 * fit.slope_change:.2g} %, "
+              f"{fit.contact_points} of {fit.total_points} points in contact from x_p = {fit.contact_position_m * UM_PER_M:.4g} um, "
+              f"free lever at {fit.free_level_v:+.4g} V (force offset in the record {old.force_offset_v:+.4g} V)")
+        change = 100.0 * fit.invols_m_per_v / prev - 100.0
+        where = f"calibration {source_id}" + ("" if prev_source == "record" else f", {prev_source}")
+        print(f"previous InvOLS {prev * 1e9:.5g} nm/V ({where}): change {change:+.3g} %")
+        if args.dry_run:
+            return 0
+        measured_on = args.measured_on or _dt.datetime.now(_dt.timezone.utc).date()
+        try:
+            fresh = calibrations.with_fresh_invols(s, source_id, fit, measured_on, not args.no_select)
+        except (NotFound, ValueError) as exc:
+            print(f"fibril: the fitted InvOLS makes no valid record: {exc}", file=sys.stderr)
+            return 1
+        s.commit()
+        new = fresh.calibration
+        print(f"force sensitivity {new.force_sensitivity_n_per_v * UN_PER_N:.5g} uN/V "
+              f"(was {old.force_sensitivity_n_per_v * UN_PER_N:.5g} uN/V)"
+              + (f", u(F)/F = {100 * u:.2g} %" if (u := new.force_relative_uncertainty()) is not None else ""))
+        print(f"calibration {fresh.record.id} for rig {fresh.record.rig_name!r} ({fresh.record.calibrated_on}), "
+              f"derived from {source_id}" + (", selected" if fresh.record.selected else ""))
+    return 0
