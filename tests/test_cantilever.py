@@ -110,8 +110,8 @@ def test_sader_gives_back_the_stiffness_of_a_lever_built_from_beam_theory() -> N
     est = sader_kc(L, b, w / (2 * math.pi), q, rho, eta)
     # Sader's Reynolds number is built on the angular frequency: Re = ρ ω b² / (4 η).
     assert sader_reynolds(rho, eta, 1e4, b) == pytest.approx(rho * 2 * math.pi * 1e4 * b**2 / (4 * eta), rel=1e-12)
-    # 0.1906 is 3π/(4λ₁⁴) = 0.19064 rounded: the two agree to that rounding.
-    assert est.kc_n_per_m == pytest.approx(k_beam, rel=5e-4)
+    # 0.1906 is 3π/(4λ₁⁴) = 0.190594 rounded: the two agree to that rounding (3e-5).
+    assert est.kc_n_per_m == pytest.approx(k_beam, rel=1e-4)
 
 
 def test_sader_uncertainty_uses_each_inputs_sensitivity() -> None:
