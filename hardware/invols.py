@@ -99,7 +99,9 @@ def fit_invols(x_p_m: ArrayLike, volts: ArrayLike, *, min_points: int = MIN_POIN
                        max_slope_change)
     except np.linalg.LinAlgError as exc:
         raise InvolsFitError(f"the ramp gives a degenerate fit ({exc}); check that x_p and the signal vary") from None
-    if not (np.isfinite(fit.invols_m_per_v) and np.isfinite(fit.uncertainty_m_per_v)):
+    numbers = (fit.invols_m_per_v, fit.uncertainty_m_per_v, fit.contact_position_m, fit.free_level_v, fit.r_squared,
+               fit.slope_change)
+    if not all(np.isfinite(numbers)):
         raise InvolsFitError("the ramp gives no finite InvOLS; check the units (metres and volts)")
     return fit
 

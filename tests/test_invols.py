@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hardware.invols import MIN_R_SQUARED, InvolsFitError, fit_invols
 
@@ -97,3 +99,17 @@ def test_a_mildly_curved_but_noisy_contact_within_the_limit_is_accepted() -> Non
     # 2 % slope change is within the 5 % limit: accepted, with the curvature reported.
     fit = fit_invols(*ramp(np.random.default_rng(5), curvature=0.02, noise_v=0.2e-3))
     assert 0.005 < fit.slope_change < 0.05
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.floats(-1.0, 1.0), st.floats(-1000.0, 1000.0)), min_size=0, max_size=80))
+def test_any_ramp_gives_a_finite_fit_or_a_reason(points: list[tuple[float, float]]) -> None:
+    x = np.array([p[0] for p in points], dtype=float)
+    v = np.array([p[1] for p in points], dtype=float)
+    try:
+        fit = fit_invols(x, v)
+    except InvolsFitError as exc:
+        assert str(exc)
+        return
+    assert np.isfinite([fit.invols_m_per_v, fit.uncertainty_m_per_v, fit.r_squared]).all()
+    assert fit.r_squared >= MIN_R_SQUARED

@@ -67,7 +67,7 @@ def select_calibration(calibration_id: CalibrationId, session: SessionDep) -> Ca
 
 
 @router.post("/{calibration_id}/invols", response_model=InvolsResult, status_code=status.HTTP_201_CREATED,
-             responses=responses(404, 422))
+             responses=responses(404))
 def fresh_invols(calibration_id: CalibrationId, body: InvolsRamp, session: SessionDep) -> InvolsResult:
     """A fresh InvOLS for a new mount from a contact ramp against a rigid stop (the measured arrays).
 
