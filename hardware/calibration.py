@@ -48,8 +48,21 @@ def _below(u: float, value: float, what: str) -> None:
         raise ValueError(f"the uncertainty of {what} ({u:.6g}) must be smaller than {what} ({value:.6g})")
 
 
+def _no_control_characters(v: str, allowed: str = "") -> str:
+    # Databases refuse some control characters (PostgreSQL: NUL, also inside a JSON document).
+    for ch in v:
+        if ch not in allowed and unicodedata.category(ch) == "Cc":
+            raise ValueError(f"must not contain control characters (found U+{ord(ch):04X})")
+    return v
+
+
 class _Inputs(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="after")
+    @classmethod
+    def _printable(cls, v: Any) -> Any:
+        return _no_control_characters(v) if isinstance(v, str) else v
 
 
 class ThermalTune(_Inputs):
@@ -286,15 +299,12 @@ class Calibration(BaseModel):
             data["force_sensitivity_n_per_v"] = kc * factor * invols
         return data
 
-    @field_validator("rig_name", "kc_method", "notes")
+    @field_validator("rig_name", "kc_method", "invols_method", "notes")
     @classmethod
-    def _printable(cls, v: str, info: object) -> str:
-        # Databases refuse some control characters (PostgreSQL: NUL); line breaks are fine in notes.
+    def _printable(cls, v: str | None, info: object) -> str | None:
+        # Line breaks are fine in notes.
         allowed = "\t\n\r" if getattr(info, "field_name", "") == "notes" else ""
-        for ch in v:
-            if ch not in allowed and unicodedata.category(ch) == "Cc":
-                raise ValueError(f"must not contain control characters (found U+{ord(ch):04X})")
-        return v
+        return None if v is None else _no_control_characters(v, allowed)
 
     @model_validator(mode="after")
     def _check(self) -> Calibration:

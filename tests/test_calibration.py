@@ -203,3 +203,11 @@ def test_a_fresh_invols_makes_a_new_record_with_the_old_kc_and_its_date() -> Non
     assert new.calibrated_on == datetime.date(2026, 4, 1) and new.kc_measured_on == datetime.date(2026, 3, 1)
     assert new.kc_n_per_m == old.kc_n_per_m and new.force_sensitivity_n_per_v == pytest.approx(5.0 * 4.3e-7)
     assert old.invols_m_per_v is None  # records are not changed
+
+
+@pytest.mark.parametrize("change", [{"invols_method": "ramp\u0000"}, {"kc_inputs": {**TUNE, "medium": "air\u0000"}}])
+def test_control_characters_are_refused_in_the_new_text_fields_too(change: dict[str, object]) -> None:
+    base = {k: v for k, v in DOCS_RECORD.items() if k not in ("force_sensitivity_n_per_v", "kc_n_per_m",
+                                                              "kc_uncertainty_n_per_m", "kc_method")}
+    with pytest.raises(ValidationError, match="control characters"):
+        Calibration.model_validate({**base, "kc_inputs": TUNE, **INVOLS, **change})
