@@ -238,7 +238,8 @@ class Calibration(BaseModel):
     kc_method: str = Field(..., min_length=1, max_length=100, description="how K_c was found, e.g. 'thermal tune'")
     kc_inputs: KcInputs | None = Field(
         None, description="the measurement K_c is computed from (thermal tune, Sader, reference cantilever); "
-        "without it K_c is given. K_c, its uncertainty and kc_method are then derived when left out")
+        "without it K_c is given. K_c, its uncertainty and kc_method are then derived when left out (an explicit "
+        "uncertainty may be larger than the inputs', to add the method's own, not smaller)")
     kc_measured_on: _dt.date | None = Field(None, description="date K_c was measured, when it is older than the record")
     lever_length_m: float | None = Field(None, gt=0, le=0.1, description="lever length L, clamp to free end [m] (for the load position)")
     lever_length_uncertainty_m: float = Field(0.0, ge=0, description="standard uncertainty of L [m]")
@@ -326,8 +327,10 @@ class Calibration(BaseModel):
             if not _close(self.kc_n_per_m, est.kc_n_per_m):
                 raise ValueError(f"kc_n_per_m = {self.kc_n_per_m:.6g} N/m disagrees with the {est.kc_n_per_m:.6g} N/m its "
                                  f"{self.kc_inputs.label()} inputs give; leave kc_n_per_m out to have it derived")
-            if not _close(self.kc_uncertainty_n_per_m, est.uncertainty_n_per_m):
-                raise ValueError(f"kc_uncertainty_n_per_m = {self.kc_uncertainty_n_per_m:.6g} N/m disagrees with the "
+            # An explicit uncertainty may add what the inputs do not carry (the method's own, systematic
+            # terms), but cannot be smaller than what they propagate to.
+            if self.kc_uncertainty_n_per_m < est.uncertainty_n_per_m and not _close(self.kc_uncertainty_n_per_m, est.uncertainty_n_per_m):
+                raise ValueError(f"kc_uncertainty_n_per_m = {self.kc_uncertainty_n_per_m:.6g} N/m is smaller than the "
                                  f"{est.uncertainty_n_per_m:.6g} N/m its inputs give; leave it out to have it derived")
         if (self.lever_length_m is None) != (self.load_offset_m is None):
             raise ValueError("the load-position correction needs both lever_length_m and load_offset_m")

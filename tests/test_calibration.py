@@ -158,6 +158,11 @@ def test_kc_is_derived_from_thermal_tune_inputs_and_an_explicit_one_must_agree()
     assert Calibration.model_validate_json(c.model_dump_json()) == c
     with pytest.raises(ValidationError, match=r"kc_n_per_m = 5 N/m disagrees with the 5.06\d* N/m its thermal tune"):
         Calibration.model_validate({**base, "kc_inputs": TUNE, "kc_n_per_m": 5.0, **INVOLS})
+    # An uncertainty above the inputs' (a method term added) is kept; one below is refused.
+    wider = Calibration.model_validate({**base, "kc_inputs": TUNE, "kc_uncertainty_n_per_m": 0.1 * kc, **INVOLS})
+    assert wider.kc_relative_uncertainty() == pytest.approx(0.1)
+    with pytest.raises(ValidationError, match="is smaller than the 0.25"):
+        Calibration.model_validate({**base, "kc_inputs": TUNE, "kc_uncertainty_n_per_m": 0.01 * kc, **INVOLS})
     with pytest.raises(ValidationError, match="exactly one of mean_square_deflection_m2 and psd_fit_dc_m2_per_hz"):
         Calibration.model_validate({**base, "kc_inputs": {**TUNE, "psd_fit_dc_m2_per_hz": 1e-26}, **INVOLS})
 
