@@ -216,3 +216,18 @@ def test_control_characters_are_refused_in_the_new_text_fields_too(change: dict[
                                                               "kc_uncertainty_n_per_m", "kc_method")}
     with pytest.raises(ValidationError, match="control characters"):
         Calibration.model_validate({**base, "kc_inputs": TUNE, **INVOLS, **change})
+
+
+def test_the_example_record_in_docs_calibration_validates() -> None:
+    import json
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "calibration.md").read_text()
+    block = re.search(r"```json\n(.*?)```", text, re.S)
+    assert block is not None
+    c = Calibration.model_validate(json.loads(block.group(1)))
+    kc = 0.8174 * 1.380649e-23 * 296.0 / 6.6e-22
+    assert c.kc_n_per_m == pytest.approx(kc)
+    assert c.force_sensitivity_n_per_v == pytest.approx(kc * (350 / 342) ** 3 * 4.1e-7)
+    assert c.force_relative_uncertainty() is not None and 0.05 < c.force_relative_uncertainty() < 0.06  # type: ignore[operator]
