@@ -85,6 +85,7 @@ def test_rig_invols_stores_a_new_selected_record_and_prints_the_change(tmp_path:
     assert float(m.group(2)) == pytest.approx(100 * 0.1 / 4.2, abs=0.05)  # K_c's 2.4 % dominates the fit's 0.01 %
     listed = _fibril("calibration", "list", "--data-dir", str(data)).stdout.splitlines()
     assert listed[0].startswith("*    2") and listed[1].startswith("     1")
+    assert f"InvOLS {fitted:.4g} nm/V" in listed[0] and "InvOLS" not in listed[1]
     # Again on the new record: the previous InvOLS is now the record's own.
     again = _fibril("rig", "invols", str(ramp), "--dry-run", "--rig-name", "rig A", "--data-dir", str(data))
     m = re.search(r"\(calibration 2\): change ([+-][\d.e-]+) %", again.stdout)

@@ -73,5 +73,7 @@ def list_records(args: argparse.Namespace) -> int:
             q = q.where(CalibrationRecord.rig_name == args.rig_name)
         for r in s.scalars(q).all():
             mark = "*" if r.selected else " "
-            print(f"{mark} {r.id:4d}  {r.rig_name:<20} {r.calibrated_on}  K_c {r.kc_n_per_m:g} N/m  {r.document.get('kc_method', '')}")
+            invols = r.document.get("invols_m_per_v")
+            inv = f"  InvOLS {invols * 1e9:.4g} nm/V" if isinstance(invols, (int, float)) else ""
+            print(f"{mark} {r.id:4d}  {r.rig_name:<20} {r.calibrated_on}  K_c {r.kc_n_per_m:g} N/m  {r.document.get('kc_method', '')}{inv}")
     return 0
