@@ -1,10 +1,11 @@
 """The results document of a run, as stored with it and answered by the API (SI units).
 
 One source for every figure: the whole-record figures here (peaks, the end, the force error), the
-analysis by kind (`analysis`: step metrics and strain, creep compliance and fits, DMA moduli,
-each with its `version`), and what the loop reported when it stopped the run. Records stored
-before `RESULTS_VERSION` 3 also carry their own copies of the step and creep figures
-(`step`, `creep`); they are read back as they are.
+analysis by kind (`analysis`: step metrics and strain, creep compliance and fits, DMA moduli, a
+ramp's stress–strain figures, each with its `version`; the rupture point of a run that ended
+ruptured), and what the loop reported when it stopped the run. Records stored before
+`RESULTS_VERSION` 3 also carry their own copies of the step and creep figures (`step`, `creep`),
+and before 4 the rupture point beside the analysis (`rupture`); they are read back as they are.
 """
 
 from __future__ import annotations
@@ -15,8 +16,9 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
-RESULTS_VERSION = "3"
-"""3: the step and creep figures live only in `analysis` (2 and before: also in `step`, `creep`)."""
+RESULTS_VERSION = "4"
+"""4: the rupture point lives only in `analysis.rupture` (3 and before: in `rupture`, beside it).
+3: the step and creep figures live only in `analysis` (2 and before: also in `step`, `creep`)."""
 
 
 class RunResults(BaseModel):
@@ -33,7 +35,8 @@ class RunResults(BaseModel):
     analysis: dict[str, Any] | None = Field(
         None, description="the analysis by kind with its version, or {error: why there is none}")
     controller: dict[str, Any] | None = Field(None, description="the controller's report at the end (auto: the identification)")
-    rupture: dict[str, Any] | None = Field(None, description="where a rupture was detected")
+    rupture: dict[str, Any] | None = Field(
+        None, description="records before version 4: where a rupture was detected (now `analysis.rupture`)")
     stop: dict[str, Any] | None = Field(None, description="the tick and readings where a limit, e-stop or fault stopped the run")
 
     def step_metrics(self) -> dict[str, Any] | None:
@@ -44,6 +47,14 @@ class RunResults(BaseModel):
             return metrics
         old = (self.model_extra or {}).get("step")
         return old if isinstance(old, dict) else None
+
+    def rupture_point(self) -> dict[str, Any] | None:
+        """The break of a run that ended ruptured (force_n, strain, t_s, …), from the analysis or an older record's copy."""
+        a = self.analysis or {}
+        point = a.get("rupture")
+        if isinstance(point, dict):
+            return point
+        return self.rupture if isinstance(self.rupture, dict) else None
 
     def creep_hold(self) -> tuple[float, float] | None:
         """(mean force of the hold [N], strain at its end), from the analysis or an older record's copy."""

@@ -96,7 +96,11 @@ def analyze(run_id: RunId, console: ConsoleDep, session: SessionDep) -> RunRead:
     if kc <= 0:
         raise Conflict(f"run {run_id} stored no cantilever calibration to analyse with")
     results = dict(run.results or {})
-    results["analysis"] = analyze_run(run.kind, run.protocol, rows, run.sample_snapshot, kc)
+    rupture_seq = None
+    if run.outcome == "ruptured":
+        seqs = [e.seq for e in run.events if e.kind == "ruptured" and e.seq is not None]
+        rupture_seq = seqs[0] if seqs else rows.shape[0] - 1
+    results["analysis"] = analyze_run(run.kind, run.protocol, rows, run.sample_snapshot, kc, rupture_seq)
     run.results = results
     session.add(RunEvent(run_id=run.id, seq=None, kind="analyzed", message=f"analysis version {results['analysis']['version']}"))
     session.commit()

@@ -24,7 +24,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from controller import Program
 
-from ..loop import COL, NCOL, AbortRun, EventKind, Loop, LoopEvent, Ring
+from ..loop import NCOL, AbortRun, EventKind, Loop, LoopEvent, Ring
 from ..storage import chunks
 from ..storage.models import Run, RunChunk, RunEvent, Sample, utcnow
 from .analysis import analyze_run
@@ -204,11 +204,10 @@ class Recorder(threading.Thread):
         controller_report = data.pop("controller", None)
         rows = read_rows(self.sessions, active.run_id)
         results = _guarded(f"run {active.run_id}: results", run_results, rows)
+        rupture_seq = int(data.get("seq", rows.shape[0] - 1)) if outcome == "ruptured" else None
         results["analysis"] = _guarded(f"run {active.run_id}: analysis", analyze_run, active.kind, active.protocol,
-                                       rows, active.sample, active.kc_n_per_m)
-        if outcome == "ruptured":
-            results["rupture"] = _guarded(f"run {active.run_id}: rupture figures", _rupture_results, rows, data)
-        elif outcome in ("limit", "estop", "fault"):
+                                       rows, active.sample, active.kc_n_per_m, rupture_seq)
+        if outcome in ("limit", "estop", "fault"):
             results["stop"] = data
         if controller_report is not None:
             results["controller"] = controller_report
@@ -273,20 +272,6 @@ def _guarded(what: str, fn: Callable[..., dict[str, Any]], *args: Any) -> dict[s
     except Exception as exc:  # noqa: BLE001 — logged with its traceback, stored as the figure's error
         log.exception("%s failed", what)
         return {"error": f"{type(exc).__name__}: {exc}"}
-
-
-def _rupture_results(rows: NDArray[np.float64], data: dict[str, Any]) -> dict[str, Any]:
-    """Rupture force and strain: the peak force in the ticks before the drop was detected, and its strain."""
-    seq = int(data.get("seq", rows.shape[0] - 1))
-    lo = max(0, seq - 10)
-    window = rows[lo:seq + 1]
-    if window.shape[0] == 0:
-        return {"seq": seq}
-    j = int(np.argmax(window[:, COL["f_n"]]))
-    return {
-        "seq": seq, "t_s": float(window[j, COL["t_s"]]), "detected_t_s": float(rows[min(seq, rows.shape[0] - 1), COL["t_s"]]),
-        "force_n": float(window[j, COL["f_n"]]), "strain": float(window[j, COL["strain"]]),
-    }
 
 
 def read_rows(sessions: sessionmaker[Session], run_id: int) -> NDArray[np.float64]:
