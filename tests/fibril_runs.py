@@ -13,6 +13,7 @@ from numpy.typing import NDArray
 from app.loop import Ring
 from app.loop.tick import ClosedLoop, StrainReference, column, run_offline
 from controller import ControllerKind, ControllerSettings, PIGains, Program, build_controller, laws
+from controller.safety import RUPTURE, RuptureDetector
 from controller.stability import sample_nominal
 from controller.stability import separate_zoh_estimator as _separate_estimator
 from hardware.sim import RealisticFibrilParams, SensorParams, SimulatedRig, sample_twin_params
@@ -53,6 +54,8 @@ class Run:
     x_p_m: NDArray[np.float64]
     strain: NDArray[np.float64]
     rig: SimulatedRig
+    rupture_seq: int | None = None
+    """the tick at which the rupture detector fired (None: it did not, or there was none)"""
 
 
 def run_program(
@@ -63,12 +66,14 @@ def run_program(
     settings: ControllerSettings | None = None,
     seed: int = 0,
     separate_zoh_estimator: bool = False,
+    rupture: RuptureDetector | None = None,
 ) -> Run:
     """Run `program` on the twin with `fibril` under `settings` (default `tracking_settings`), offline.
 
     `separate_zoh_estimator` builds the MEC with eq. 9 ZOH-discretised on its own
     (`controller.stability.separate_zoh_estimator`) in place of the law's exact inverse of the
-    feed-forward, to show on the twin what that inverse prevents.
+    feed-forward, to show on the twin what that inverse prevents. With a `rupture` detector the run
+    stops at the tick it fires, as the console's loop does (that tick is the record's last).
     """
     params = sample_twin_params(fibril.diameter_m, fibril.length_m, **fibril.model_dump(exclude={"diameter_m", "length_m"}))
     params = params.model_copy(update={"sensors": sensors, "seed": seed})
@@ -78,11 +83,13 @@ def run_program(
     with patch.object(laws, "discretise_estimator", _separate_estimator) if separate_zoh_estimator else nullcontext():
         controller = build_controller(settings, rig.period_s, rig.limits.x_min_m, rig.limits.x_max_m)
     n = int(round(program.duration_s / rig.period_s))
-    loop = ClosedLoop(rig, controller, program, Ring(n + 1), StrainReference(fibril.length_m, KC_N_PER_M))
+    loop = ClosedLoop(rig, controller, program, Ring(n + 1), StrainReference(fibril.length_m, KC_N_PER_M),
+                      rupture=rupture)
     rows = run_offline(loop)
     return Run(
         t_s=column(rows, "t_s"), f_n=column(rows, "f_n"), f_cmd_n=column(rows, "f_cmd_n"),
         x_p_m=column(rows, "x_p_m"), strain=column(rows, "strain"), rig=rig,
+        rupture_seq=rows.shape[0] - 1 if loop.stop_code == RUPTURE else None,
     )
 
 

@@ -20,6 +20,7 @@ import orjson
 import pytest
 from websockets.asyncio.client import connect
 
+from app.analysis import RESULTS_VERSION
 from conftest import ServerProcess, start_server
 
 EXPORT_HEADER = ["seq", "t_s", "f_cmd_uN", "f_uN", "x_p_cmd_um", "x_p_um", "strain", "x_ff_um", "x_fb_um",
@@ -189,7 +190,7 @@ def test_step_run_streams_and_stores_every_tick(srv: ServerProcess) -> None:
         # The command is the step itself.
         expect_cmd = np.where(d["t_s"] < 1.0 - 1e-9, 0.2, 0.7)
         np.testing.assert_allclose(d["f_cmd_uN"], expect_cmd, rtol=0, atol=1e-9)
-        assert run["results"]["version"] == "3" and "step" not in run["results"], "one copy of the step figures"
+        assert run["results"]["version"] == RESULTS_VERSION and "step" not in run["results"], "one copy of the step figures"
         step = run["results"]["analysis"]["metrics"]
         assert step["step_n"] == pytest.approx(0.5e-6, rel=1e-9)
         # The force settled on the command: final mean within 5 nN of 0.7 µN (sensor noise is a few nN).
