@@ -53,6 +53,9 @@ PA_PER_MPA = 1e6
 MPA_PER_PA = 1 / PA_PER_MPA
 """MPa per Pa (1e-6): `modulus_pa * MPA_PER_PA` is in MPa."""
 
+MJ_PER_M3_PER_J_PER_M3 = 1e-6
+"""MJ/m³ per J/m³ (1e-6; energy per volume, e.g. a toughness): `toughness_j_per_m3 * MJ_PER_M3_PER_J_PER_M3` is in MJ/m³."""
+
 # -- time -----------------------------------------------------------------------------------------
 
 MS_PER_S = 1e3

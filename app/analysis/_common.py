@@ -9,8 +9,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-ANALYSIS_VERSION = "2"
-"""Version of the analysis definitions; bump when a stored result would come out differently."""
+ANALYSIS_VERSION = "3"
+"""Version of the analysis definitions; bump when a stored result would come out differently.
+
+3: ramp runs are analysed (stress–strain, `tensile`); a ruptured run's analysis carries its rupture point.
+"""
 
 
 class AnalysisError(ValueError):

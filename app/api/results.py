@@ -17,7 +17,7 @@ from ..units import MPA_PER_PA, NM_PER_M, PA_PER_MPA, PCT_PER_FRACTION, UM_PER_M
 from .deps import SessionDep
 from .filters import SampleFilter, sample_filter
 from .problems import DB_ID_MAX
-from .schemas import step_key_results
+from .schemas import ramp_key_results, step_key_results
 
 router = APIRouter(prefix="/api/results", tags=["results"])
 
@@ -78,17 +78,30 @@ def _step_row(a: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def _ramp_row(a: dict[str, Any], protocol: dict[str, Any]) -> dict[str, Any]:
+    """A ramp's figures under the names of its key results, after the loading rate and whether it broke."""
+    return {"rate_uN_per_s": protocol.get("rate_uN_per_s"), "ruptured": a.get("ruptured"), **ramp_key_results(a)}
+
+
+ResultStatus = Literal["completed", "aborted", "failed", "interrupted", "any"]
+
+
 @router.get("", response_model=None)
 def results(
     session: SessionDep,
-    kind: Annotated[Literal["step", "creep", "dma"], Query(description="which analysis")],
+    kind: Annotated[Literal["step", "creep", "dma", "ramp"], Query(description="which analysis")],
     where: Annotated[SampleFilter, Depends(sample_filter)],
     sample_id: Annotated[int | None, Query(ge=1, le=DB_ID_MAX)] = None,
     controller: Annotated[ControllerKind | None, Query(description="only runs with this controller")] = None,
     format: Annotated[Literal["json", "csv"], Query()] = "json",
+    status: Annotated[ResultStatus, Query(
+        description="only runs that ended so (default completed: a run aborted, failed or interrupted is left out "
+                    "unless asked for; any: every run)")] = "completed",
 ) -> Any:
     """Per-run (DMA: per run and frequency) analysed values in display units, with the sample's fields."""
     q = select(Run, Sample).join(Sample, Run.sample_id == Sample.id).where(Run.kind == kind)
+    if status != "any":
+        q = q.where(Run.status == status)
     q = where.apply(q)
     if sample_id is not None:
         q = q.where(Sample.id == sample_id)
@@ -104,6 +117,8 @@ def results(
             rows.extend(base | r for r in _dma_rows(a))
         elif kind == "creep":
             rows.append(base | _creep_row(a))
+        elif kind == "ramp":
+            rows.append(base | _ramp_row(a, run.protocol or {}))
         else:
             rows.append(base | _step_row(a))
     if format == "json":

@@ -13,7 +13,9 @@ from ..analysis import RunResults
 from ..protocols import Protocol
 from ..storage.models import CalibrationRecord, Run, RunQueue, Sample, SavedProtocol
 from ..text import FreeText, Line
-from ..units import MS_PER_S, NM_PER_M, PCT_PER_FRACTION, UM_PER_M, UN_PER_N, display, scaled
+from ..units import (
+    MJ_PER_M3_PER_J_PER_M3, MPA_PER_PA, MS_PER_S, NM_PER_M, PCT_PER_FRACTION, UM_PER_M, UN_PER_N, display, scaled,
+)
 from .problems import DB_ID_MAX
 
 
@@ -183,6 +185,27 @@ def step_key_results(step: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def rupture_key_results(point: dict[str, Any] | None) -> dict[str, Any]:
+    """The break of a ruptured run in display units: rupture_force_uN, rupture_strain_pct (None: not ruptured)."""
+    p = point or {}
+    return {"rupture_force_uN": scaled(p.get("force_n"), UN_PER_N),
+            "rupture_strain_pct": scaled(p.get("strain"), PCT_PER_FRACTION)}
+
+
+def ramp_key_results(a: dict[str, Any]) -> dict[str, Any]:
+    """Headline figures of a ramp's analysis in display units (None where the run has none: no yield, no break)."""
+    return {
+        "modulus_MPa": scaled(a.get("modulus_pa"), MPA_PER_PA), "modulus_r2": a.get("modulus_r2"),
+        "toe_strain_pct": scaled(a.get("toe_strain"), PCT_PER_FRACTION),
+        "yield_stress_MPa": scaled(a.get("yield_stress_pa"), MPA_PER_PA),
+        "yield_strain_pct": scaled(a.get("yield_strain"), PCT_PER_FRACTION),
+        "ultimate_stress_MPa": scaled(a.get("ultimate_stress_pa"), MPA_PER_PA),
+        "strain_at_break_pct": scaled(a.get("strain_at_break"), PCT_PER_FRACTION),
+        "toughness_MJ_per_m3": scaled(a.get("toughness_j_per_m3"), MJ_PER_M3_PER_J_PER_M3),
+        **rupture_key_results(a.get("rupture")),
+    }
+
+
 def key_results(run: Run) -> dict[str, Any]:
     """Headline figures of a run in display units (from its results document, any version)."""
     r = RunResults.model_validate(run.results or {})
@@ -197,6 +220,11 @@ def key_results(run: Run) -> dict[str, Any]:
     hold = r.creep_hold()
     if hold is not None:
         out["hold_force_mean_uN"], out["creep_strain_end_pct"] = hold[0] * UN_PER_N, hold[1] * PCT_PER_FRACTION
+    a = r.analysis or {}
+    if run.kind == "ramp" and a.get("modulus_pa") is not None:
+        out.update(ramp_key_results(a))
+    elif r.rupture_point() is not None:
+        out.update(rupture_key_results(r.rupture_point()))
     return out
 
 
