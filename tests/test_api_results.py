@@ -9,11 +9,14 @@ from __future__ import annotations
 
 import csv
 import io
+import time
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
 from api_util import FINISHED, locs, sample, step
-from conftest import wait_status
+from conftest import in_process_settings, wait_status
 
 
 def _run(c: Any, sample_id: int, protocol: dict[str, Any], controller: str = "auto") -> dict[str, Any]:
@@ -107,7 +110,8 @@ def test_no_analysed_run_gives_no_rows(app_client: Any) -> None:
 
 
 @pytest.mark.parametrize("params, name", [
-    ({}, "kind"), ({"kind": "ramp"}, "kind"), ({"kind": "step", "format": "xlsx"}, "format"),
+    ({}, "kind"), ({"kind": "tensile"}, "kind"), ({"kind": "step", "format": "xlsx"}, "format"),
+    ({"kind": "step", "status": "ruptured"}, "status"),
     ({"kind": "step", "controller": "pid"}, "controller"), ({"kind": "step", "sample_id": 0}, "sample_id"),
     ({"kind": "step", "diameter_min_nm": -1}, "diameter_min_nm"), ({"kind": "step", "diameter_max_nm": "nan"}, "diameter_max_nm"),
     ({"kind": "step", "species": "m\u0000"}, "species"), ({"kind": "step", "label": "l" * 201}, "label"),
@@ -115,3 +119,76 @@ def test_no_analysed_run_gives_no_rows(app_client: Any) -> None:
 def test_a_bad_query_is_422_naming_the_parameter(app_client: Any, params: dict[str, Any], name: str) -> None:
     r = app_client.get("/api/results", params=params)
     assert r.status_code == 422 and locs(r) == [["query", name]], r.text
+
+
+@pytest.fixture
+def realistic_client(tmp_path: Path) -> Iterator[Any]:
+    """`app_client` on the realistic twin: a fibril of each sample's geometry that yields and ruptures."""
+    from fastapi.testclient import TestClient
+
+    from app.api import create_app
+
+    with TestClient(create_app(in_process_settings(tmp_path / "data", twin_model="realistic"))) as client:
+        yield client
+
+
+RAMP = {"kind": "ramp", "start_uN": 0.0, "preload_s": 0.2, "rate_uN_per_s": 1.5, "end_uN": 6.0}
+"""A ramp to rupture: a 150 nm fibril of the realistic twin breaks near 1.6 µN, about 1 s into the ramp."""
+
+
+def test_ramp_rows_are_the_ramps_figures_and_aborted_runs_only_when_asked(realistic_client: Any) -> None:
+    c = realistic_client
+    s = sample(c, "RAMP-1", species="rat", diameter_nm=150, length_um=50)
+    r = c.post("/api/runs", json={"sample_id": s["id"], "protocol": RAMP, "controller": {"kind": "auto"}})
+    assert r.status_code == 201, r.text
+    broken = wait_status(c, r.json()["id"], FINISHED, timeout=60)
+    assert (broken["status"], broken["outcome"]) == ("completed", "ruptured"), broken["failure_reason"]
+    a = broken["results"]["analysis"]
+    assert a["kind"] == "ramp" and not a.get("error") and a["ruptured"], a
+    # One rupture point, in the analysis (results version 4 keeps no second copy beside it).
+    assert broken["results"].get("rupture") is None and a["rupture"]["seq"] == broken["stored_ticks"] - 1
+    ruptured_event = next(e for e in broken["events"] if e["kind"] == "ruptured")
+    assert ruptured_event["seq"] == a["rupture"]["seq"], "the break is found from the detector's tick"
+    # A second ramp on a new fibril, aborted before it breaks: analysed, but no row unless asked for. (Another
+    # length: the twin mounts a new fibril only for a new geometry, and the first one is broken.)
+    s2 = sample(c, "RAMP-2", species="rat", diameter_nm=150, length_um=45)
+    slow = {**RAMP, "rate_uN_per_s": 0.2}
+    r2 = c.post("/api/runs", json={"sample_id": s2["id"], "protocol": slow, "controller": {"kind": "auto"}})
+    assert r2.status_code == 201, r2.text
+    wait_status(c, r2.json()["id"], {"running"}, timeout=10)
+    time.sleep(1.5)
+    ab = c.post(f"/api/runs/{r2.json()['id']}/abort")
+    assert ab.status_code == 200, ab.text
+    aborted = ab.json()
+    aborted = wait_status(c, aborted["id"], FINISHED, timeout=10)
+    assert aborted["status"] == "aborted" and not aborted["results"]["analysis"]["ruptured"]
+
+    doc = c.get("/api/results", params={"kind": "ramp"}).json()
+    assert [row["run_id"] for row in doc["rows"]] == [broken["id"]], "the aborted run is left out by default"
+    assert _ids(c, kind="ramp", status="aborted") == [aborted["id"]]
+    assert _ids(c, kind="ramp", status="any") == [broken["id"], aborted["id"]]
+    assert _ids(c, kind="ramp", status="failed") == []
+    row = doc["rows"][0]
+    assert row["label"] == "RAMP-1" and row["outcome"] == "ruptured" and row["ruptured"] is True
+    assert row["rate_uN_per_s"] == RAMP["rate_uN_per_s"]
+    # The row holds the analysis in display units, under the names of the run's key results.
+    want = {
+        "modulus_MPa": a["modulus_pa"] / 1e6, "modulus_r2": a["modulus_r2"], "toe_strain_pct": a["toe_strain"] * 100,
+        "yield_stress_MPa": a["yield_stress_pa"] / 1e6, "yield_strain_pct": a["yield_strain"] * 100,
+        "ultimate_stress_MPa": a["ultimate_stress_pa"] / 1e6, "strain_at_break_pct": a["strain_at_break"] * 100,
+        "toughness_MJ_per_m3": a["toughness_j_per_m3"] / 1e6, "rupture_force_uN": a["rupture"]["force_n"] * 1e6,
+        "rupture_strain_pct": a["rupture"]["strain"] * 100,
+    }
+    for key, value in want.items():
+        assert row[key] == pytest.approx(value, rel=1e-12), key
+        assert broken["key_results"][key] == pytest.approx(value, rel=1e-12), key
+    # The figures are a tensile test's: the break's stress is the force over the area, the strength at least that.
+    area = 3.141592653589793 * (150e-9) ** 2 / 4
+    assert a["stress_at_break_pa"] == pytest.approx(a["rupture"]["force_n"] / area, rel=1e-12)
+    assert a["ultimate_stress_pa"] >= a["stress_at_break_pa"] > a["yield_stress_pa"] > 0
+    assert 0 < a["toe_strain"] < a["yield_strain"] < a["strain_at_break"]
+    # Redone on request from the stored ticks and the ruptured event: the same figures.
+    again = c.post(f"/api/runs/{broken['id']}/analyze").json()["results"]["analysis"]
+    for key in ("modulus_pa", "yield_stress_pa", "ultimate_stress_pa", "strain_at_break", "toughness_j_per_m3"):
+        assert again[key] == a[key], key
+    assert again["rupture"] == a["rupture"]

@@ -270,7 +270,10 @@ def test_rupture_is_detected_within_five_ticks_and_the_piezo_holds(make_console,
     plant = rig.plant
     assert plant is not None and plant.ruptured  # type: ignore[attr-defined]
     rows = _assert_ticks_complete(c, run)
-    rupture = run.results["rupture"]  # type: ignore[index]
+    from app.analysis import RunResults
+
+    rupture = RunResults.model_validate(run.results).rupture_point()  # the analysis's: one copy per record
+    assert rupture is not None and run.results.get("rupture") is None  # type: ignore[union-attr]
     # The twin's force drops to zero in the tick the fibril breaks; the console must notice within 5 ticks.
     f = rows[:, COL["f_n"]]
     peak = int(np.argmax(f))
