@@ -131,3 +131,42 @@ export function mergeOnX(parts) {
   });
   return [xs, ...cols];
 }
+
+/** Circles of `r` px at every point of a series (mode 2), stroked and filled as the series says. */
+function circles(r) {
+  return (u, seriesIdx) => {
+    const [xs, ys] = u.data[seriesIdx];
+    const path = new Path2D();
+    for (let i = 0; i < xs.length; i++) {
+      const px = u.valToPos(xs[i], "x", true);
+      const py = u.valToPos(ys[i], "y", true);
+      path.moveTo(px + r, py);
+      path.arc(px, py, r, 0, 2 * Math.PI);
+    }
+    return { stroke: path, fill: path, clip: null };
+  };
+}
+
+/**
+ * Stress–strain (mode 2): lines in data order and circle markers (`marker: true`, `radius` px), each series its own
+ * [x, y]. The chart's data-points counts the first series' points (the measured curve).
+ */
+export function stressStrainChart(el, { title, xLabel, yLabel, series }) {
+  const opts = {
+    title,
+    mode: 2,
+    width: 400,
+    height: 260,
+    scales: { x: { time: false, auto: true }, y: { auto: true } },
+    axes: [
+      { label: xLabel, size: 36, labelSize: 16, values: fmtTick() },
+      { label: yLabel, size: 64, labelSize: 16, values: fmtTick() },
+    ],
+    cursor: { drag: { x: false, y: false }, points: { show: false } },
+    legend: { show: true, live: false },
+    series: [{}, ...series.map((s) => (s.marker
+      ? { label: s.label, stroke: s.color, fill: s.fill || s.color, width: 2, paths: circles((s.radius || 6) * (window.devicePixelRatio || 1)), points: { show: false } }
+      : { label: s.label, stroke: s.color, width: s.width || 1.25, dash: s.dash, paths: inOrder, points: { show: false } }))],
+  };
+  return wrap(el, opts, 0, true);
+}

@@ -69,6 +69,13 @@ export function keyResultRows(k) {
     [`settling 2 % (smoothed, ${win})`, k.smoothed_settling_time_2pct_s !== undefined ? inMs(k.smoothed_settling_time_2pct_s) : undefined],
     ["creep strain at hold end", k.creep_strain_end_pct !== undefined ? fmt(k.creep_strain_end_pct, "%") : undefined],
     ["mean hold force", k.hold_force_mean_uN !== undefined ? fmt(k.hold_force_mean_uN, "µN") : undefined],
+    ["modulus E", k.modulus_MPa !== undefined ? `${fmt(k.modulus_MPa, "MPa")} (R² ${fmt(k.modulus_r2, "", 5)})` : undefined],
+    ["yield (0.2 % offset)", k.yield_stress_MPa !== undefined ? (k.yield_stress_MPa === null ? "none" : `${fmt(k.yield_stress_MPa, "MPa")} at ${fmt(k.yield_strain_pct, "%")}`) : undefined],
+    ["ultimate tensile strength", k.ultimate_stress_MPa !== undefined ? fmt(k.ultimate_stress_MPa, "MPa") : undefined],
+    ["strain at break", k.strain_at_break_pct !== undefined ? fmt(k.strain_at_break_pct, "%") : undefined],
+    ["toughness", k.toughness_MJ_per_m3 !== undefined ? fmt(k.toughness_MJ_per_m3, "MJ/m³") : undefined],
+    ["rupture force", k.rupture_force_uN !== undefined ? fmt(k.rupture_force_uN, "µN") : undefined],
+    ["rupture strain", k.rupture_strain_pct !== undefined ? fmt(k.rupture_strain_pct, "%") : undefined],
   ];
   return rows.filter(([, v]) => v !== undefined && (k.max_force_uN !== undefined || v !== "–"));
 }
@@ -92,3 +99,12 @@ export function table(rows, cls = "kv") {
 
 export const CONTROLLER_LABELS = { auto: "auto (robust)", fb: "FB only", "2dof": "2-DOF", "2dof-mec": "2-DOF + MEC" };
 export const KIND_LABELS = { step: "Step", creep: "Creep", dma: "DMA (sinusoidal)", ramp: "Ramp" };
+
+/** The badge of a run's end: its status, or "ruptured" for a run that completed because its fibril broke. */
+export function runBadge(run, id = null) {
+  const ruptured = run.status === "completed" && run.outcome === "ruptured";
+  return el("span", {
+    class: "badge", id, "data-state": ruptured ? "ruptured" : run.status, "data-status": run.status,
+    text: ruptured ? "ruptured" : run.status, title: ruptured ? "completed: the fibril ruptured (the rupture detector stopped the run)" : null,
+  });
+}

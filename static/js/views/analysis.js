@@ -1,10 +1,11 @@
 // The analysis of a stored run on its page: creep J(t) with its fits, DMA moduli and loops, step
-// metrics and strain response; tables in display units; "Re-analyse" redoes it on the server.
+// metrics and strain response, a ramp's stress–strain with its E fit, yield, strength and break;
+// tables in display units; "Re-analyse" redoes it on the server.
 
 import { api } from "../api.js";
 import { elongationUm, fitCompliance, fittedLoop, logspace, windowRange } from "../analysis.js";
 import { COLORS, timeChart } from "../charts.js";
-import { logXChart, loopChart, mergeOnX } from "../plots.js";
+import { logXChart, loopChart, mergeOnX, stressStrainChart } from "../plots.js";
 import { el, fmt, fmtTime } from "../ui.js";
 
 const MPA = 1e-6;
@@ -256,6 +257,78 @@ function stepSection(run, a, data, charts) {
   };
 }
 
+// -- ramp (tensile) ---------------------------------------------------------------------------
+
+const RAMP_MARKS = {
+  yield: { label: "yield (0.2 % offset)", color: "#7048e8" },
+  uts: { label: "ultimate strength", color: "#2b8a3e" },
+  break: { label: "break", color: "#c92a2a" },
+};
+
+function rampSection(run, a, data, charts) {
+  const mpa = (v) => fmt(sc(v, MPA), "MPa");
+  const pct = (v) => fmt(sc(v, 100), "%");
+  const r = a.rupture;
+  const summary = kv("analysis-ramp-summary", [
+    ["modulus E (steepest window)", mpa(a.modulus_pa), "modulus"],
+    ["R² of the E fit", fmt(a.modulus_r2, "", 5), "modulus_r2"],
+    ["E fitted over strain", `${fmt(sc(a.modulus_fit_strain[0], 100), "")}–${pct(a.modulus_fit_strain[1])} (${a.modulus_fit_points} ticks, width ${pct(a.fit_width_strain)})`, "fit_range"],
+    ["toe region (to where the E line meets σ = 0)", `0–${pct(a.toe_strain)}`, "toe"],
+    ["yield (0.2 % offset)", a.yield_stress_pa === null ? "none before the break" : `${mpa(a.yield_stress_pa)} at ${pct(a.yield_strain)}`, "yield"],
+    ["ultimate tensile strength", `${mpa(a.ultimate_stress_pa)} at ${pct(a.ultimate_strain)}`, "uts"],
+    ["strain at break", a.ruptured ? pct(a.strain_at_break) : "no break", "strain_at_break"],
+    ["toughness (∫σ dε to the break)", a.ruptured ? fmt(sc(a.toughness_j_per_m3, 1e-6), "MJ/m³") : "–", "toughness"],
+    r ? ["rupture force", fmt(sc(r.force_n, 1e6), "µN"), "rupture_force"] : null,
+    r ? ["rupture strain", pct(r.strain), "rupture_strain"] : null,
+    r ? ["break / detected at", `tick ${r.break_seq} (${fmt(r.t_s, "s")}) / tick ${r.seq}`, "rupture_ticks"] : null,
+  ]);
+  const chartBox = box("analysis-ramp-stress-strain", "chart-box analysis-chart wide");
+  const root = el("div", { class: "analysis-body" },
+    el("div", { class: "analysis-charts" }, chartBox),
+    el("div", { class: "result-tables" },
+      el("div", {}, el("h4", { text: a.ruptured ? "Tensile test to rupture" : "Tensile test (no rupture)" }), summary)));
+  return {
+    root,
+    draw() {
+      if (!data) return;
+      const d = data.data;
+      // σ = F/A [MPa] and ε = (X − X₀)/L0 [%] with X = x_p − F/Kc, up to the break tick (app/analysis/tensile.py).
+      const n = r ? Math.min(r.break_seq + 1, d.t_s.length) : d.t_s.length;
+      const x = elongationUm(d.x_p_um.slice(0, n), d.f_uN.slice(0, n), kcOf(run, a));
+      const l0Um = a.length_m * 1e6;
+      const eps = x.map((v) => ((v - x[0]) / l0Um) * 100);
+      const sigma = d.f_uN.slice(0, n).map((f) => (f * 1e-12) / a.area_m2);
+      const e = a.modulus_pa * MPA / 100; // MPa per % strain
+      const b = a.modulus_intercept_pa * MPA;
+      const toePct = a.toe_strain * 100;
+      const fitTo = a.modulus_fit_strain[1] * 100;
+      const series = [
+        { label: "measured σ(ε)", color: COLORS.force, width: 1.25 },
+        { label: `E fit ${fmt(a.modulus_pa * MPA, "MPa")}`, color: "#1d2330", dash: [6, 4], width: 2 },
+      ];
+      const parts = [[eps, sigma], [[toePct, fitTo], [0, e * fitTo + b]]];
+      if (a.yield_stress_pa !== null) {
+        const off = a.yield_offset_strain * 100;
+        series.push({ label: "0.2 % offset line", color: RAMP_MARKS.yield.color, dash: [2, 3], width: 1 });
+        parts.push([[toePct + off, a.yield_strain * 100], [0, e * (a.yield_strain * 100 - off) + b]]);
+        series.push({ ...RAMP_MARKS.yield, marker: true });
+        parts.push([[a.yield_strain * 100], [a.yield_stress_pa * MPA]]);
+      }
+      // The break as a ring under the strength's dot: on a force ramp the two are often the same tick.
+      if (a.ruptured) {
+        series.push({ ...RAMP_MARKS.break, marker: true, fill: "#fff", radius: 9 });
+        parts.push([[a.strain_at_break * 100], [a.stress_at_break_pa * MPA]]);
+      }
+      series.push({ ...RAMP_MARKS.uts, marker: true, radius: 5 });
+      parts.push([[a.ultimate_strain * 100], [a.ultimate_stress_pa * MPA]]);
+      const c = stressStrainChart(chartBox, { title: "Stress–strain σ = F/A, ε = (X − X₀)/L0", xLabel: "strain [%]", yLabel: "stress [MPa]", series });
+      c.setData([null, ...parts]);
+      chartBox.dataset.series = series.map((s) => s.label).join("|");
+      charts.push(c);
+    },
+  };
+}
+
 // -- the panel --------------------------------------------------------------------------------
 
 /** The analysis card of run `id`: show(run, data) draws it; the Re-analyse button redoes it. */
@@ -303,6 +376,7 @@ export function analysisPanel(id) {
     if (run.kind === "creep") section = creepSection(run, a, charts);
     else if (run.kind === "dma") section = dmaSection(run, a, data, charts);
     else if (run.kind === "step") section = stepSection(run, a, data, charts);
+    else if (run.kind === "ramp") section = rampSection(run, a, data, charts);
     else {
       body.append(el("p", { class: "muted", text: `No analysis view for ${run.kind} runs.` }));
       return;

@@ -5,12 +5,13 @@ import { api, download } from "../api.js";
 import { logXChart, mergeOnX } from "../plots.js";
 import { CONTROLLER_LABELS, el, fmt, fmtTime } from "../ui.js";
 
-const KINDS = { dma: "DMA", creep: "Creep", step: "Step" };
+const KINDS = { dma: "DMA", creep: "Creep", step: "Step", ramp: "Ramp" };
+const STATUSES = { completed: "completed", aborted: "aborted", failed: "failed", interrupted: "interrupted", any: "any" };
 const SAMPLE_COLORS = ["#d9480f", "#1971c2", "#2b8a3e", "#7048e8", "#c2255c", "#e67700", "#0c8599", "#5c940d", "#862e9c", "#495057"];
 // Shown in their own columns first (run, sample) or not at all.
 const HIDDEN = new Set(["run_id", "sample_id", "label", "analysis_version", "donor_age", "outcome"]);
 const UNITS = [
-  [/_per_MPa$/, "1/MPa"], [/_pct_per_min$/, "%/min"], [/_MPa$/, "MPa"], [/_uN$/, "µN"], [/_pct$/, "%"], [/_hz$/, "Hz"],
+  [/_MJ_per_m3$/, "MJ/m³"], [/_uN_per_s$/, "µN/s"], [/_per_MPa$/, "1/MPa"], [/_pct_per_min$/, "%/min"], [/_MPa$/, "MPa"], [/_uN$/, "µN"], [/_pct$/, "%"], [/_hz$/, "Hz"],
   [/_nm$/, "nm"], [/_um$/, "µm"], [/_s$/, "s"],
 ];
 
@@ -40,8 +41,9 @@ export function resultsView(query = "") {
     diameter_max_nm: el("input", { type: "number", min: 0, step: "any", id: "results-dmax", placeholder: "≤" }),
     controller: el("select", { id: "results-controller", "aria-label": "controller" },
       el("option", { value: "", text: "any" }), ...Object.entries(CONTROLLER_LABELS).map(([k, v]) => el("option", { value: k, text: v }))),
+    status: el("select", { id: "results-status", "aria-label": "status" }, ...Object.entries(STATUSES).map(([k, v]) => el("option", { value: k, text: v }))),
   };
-  const labels = { kind: "kind", species: "species", tissue: "tissue", label: "label", diameter_min_nm: "diameter ≥ [nm]", diameter_max_nm: "diameter ≤ [nm]", controller: "controller" };
+  const labels = { kind: "kind", species: "species", tissue: "tissue", label: "label", diameter_min_nm: "diameter ≥ [nm]", diameter_max_nm: "diameter ≤ [nm]", controller: "controller", status: "run status" };
   for (const [k, input] of Object.entries(f)) if (initial.has(k)) input.value = initial.get(k);
   if (!f.kind.value) f.kind.value = "dma";
 
@@ -132,7 +134,7 @@ export function resultsView(query = "") {
     ...Object.entries(f).map(([k, input]) => el("label", { for: input.id }, labels[k], input)), csv);
   const root = el("div", { class: "page results-page" },
     el("section", { class: "card" }, el("h2", {}, "Results across samples ", count), filters, err,
-      el("p", { class: "hint", text: "Analysed runs only, in display units, with their samples' fields (GET /api/results). DMA: one row per run and frequency." })),
+      el("p", { class: "hint", text: "Analysed runs only, in display units, with their samples' fields (GET /api/results); completed runs unless another status is chosen. DMA: one row per run and frequency." })),
     plotCard,
     el("section", { class: "card table-scroll" }, el("table", { class: "list analysis-table", id: "results-table" }, thead, tbody)),
   );

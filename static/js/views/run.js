@@ -2,7 +2,7 @@
 
 import { api, download } from "../api.js";
 import { COLORS, timeChart, xyChart } from "../charts.js";
-import { CONTROLLER_LABELS, KIND_LABELS, el, fmt, fmtTime, keyResultRows, table, timingRows } from "../ui.js";
+import { CONTROLLER_LABELS, KIND_LABELS, el, fmt, fmtTime, keyResultRows, runBadge, table, timingRows } from "../ui.js";
 import { analysisPanel } from "./analysis.js";
 
 function snapshot(title, obj) {
@@ -33,7 +33,7 @@ export function runView(id) {
     const run = await api(`/api/runs/${id}`);
     head.textContent = `Run ${run.id} · ${KIND_LABELS[run.kind] || run.kind} · ${CONTROLLER_LABELS[run.controller_kind] || run.controller_kind}`;
     meta.replaceChildren(...[
-      el("span", { class: "badge", id: "run-status", "data-state": run.status, text: run.status }),
+      runBadge(run, "run-status"),
       " sample ", el("a", { href: `#/samples/${run.sample_id}`, text: run.sample.label || `#${run.sample_id}` }),
       ` · created ${fmtTime(run.created_at)} · started ${fmtTime(run.started_at)} · ended ${fmtTime(run.ended_at)}`,
       run.failure_reason ? el("div", { class: "warn-text", text: run.failure_reason }) : null,

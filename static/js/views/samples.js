@@ -2,7 +2,7 @@
 
 import { api, ApiError, schema } from "../api.js";
 import { SchemaForm, locWithin } from "../schemaform.js";
-import { CONTROLLER_LABELS, KIND_LABELS, el, fmt, fmtTime, keyResultRows } from "../ui.js";
+import { CONTROLLER_LABELS, KIND_LABELS, el, fmt, fmtTime, keyResultRows, runBadge } from "../ui.js";
 
 const SAMPLE_KEY = "fibril.sample";
 
@@ -178,7 +178,7 @@ function runRow(r) {
     el("td", {}, el("a", { href: `#/runs/${r.id}`, text: `run ${r.id}` })),
     el("td", { text: KIND_LABELS[r.kind] || r.kind }),
     el("td", { text: CONTROLLER_LABELS[r.controller_kind] || r.controller_kind }),
-    el("td", {}, el("span", { class: "badge", "data-state": r.status, text: r.status })),
+    el("td", {}, runBadge(r)),
     el("td", { text: fmtTime(r.created_at) }),
     el("td", { class: "num", text: String(r.stored_ticks) }),
     el("td", { class: "key-results" }, kr.length ? kr.map(([k, v]) => el("span", { class: "kr" }, el("span", { class: "muted", text: `${k} ` }), v)) : "–"),
