@@ -336,3 +336,43 @@ def test_results_page_lists_filters_plots_and_downloads(tabs: Any, api: httpx.Cl
     page.reload()
     page.wait_for_selector('#results-count[data-n="1"]')
     assert page.input_value("#results-species") == "rat" and page.input_value("#results-kind") == "creep"
+
+
+def test_ramp_to_rupture_page_draws_stress_strain_with_its_marks_and_a_ruptured_badge(tabs: Any, api: httpx.Client) -> None:
+    """A ramp that breaks its fibril: a `ruptured` badge (not `completed`), the stress–strain curve up to the break
+    with the E fit, yield, strength and break marked, and the figures of the API in the tables."""
+    _wait_idle(api)
+    sid = _sample(api, "T-1", "rat", 120)  # a geometry of its own: the twin mounts a new fibril for it
+    ramp = {"kind": "ramp", "start_uN": 0.0, "preload_s": 0.2, "rate_uN_per_s": 1.0, "end_uN": 4.0}
+    r = api.post("/api/runs", json={"sample_id": sid, "protocol": ramp})
+    assert r.status_code == 201, r.text
+    run = wait_status(api, r.json()["id"], {"completed", "aborted", "failed"}, timeout=60)
+    assert (run["status"], run["outcome"]) == ("completed", "ruptured"), run["failure_reason"]
+    a = run["results"]["analysis"]
+    assert not a.get("error") and a["ruptured"] and a["yield_stress_pa"] is not None, a
+    tab = tabs()
+    page = tab.open(f"#/runs/{run['id']}")
+    page.wait_for_selector("#analysis[data-state=ok]")
+    assert page.get_attribute("#run-status", "data-state") == "ruptured" and page.text_content("#run-status") == "ruptured"
+    assert page.get_attribute("#run-status", "data-status") == "completed"
+    page.wait_for_selector("#analysis-ramp-stress-strain canvas")
+    # The curve ends at the break tick: every tick up to it, none after (the detector's tick shows the force gone).
+    assert page.get_attribute("#analysis-ramp-stress-strain", "data-points") == str(a["rupture"]["break_seq"] + 1)
+    series = (page.get_attribute("#analysis-ramp-stress-strain", "data-series") or "").split("|")
+    assert series[0] == "measured σ(ε)" and series[1].startswith("E fit")
+    assert {"yield (0.2 % offset)", "ultimate strength", "break"} <= set(series)
+
+    def shown(key: str) -> str:
+        return page.text_content(f'#analysis-ramp-summary [data-key="{key}"]') or ""
+
+    assert shown("modulus").endswith("MPa") and _shown(shown("modulus")) == _sig4(a["modulus_pa"] / 1e6)
+    assert _shown(shown("modulus_r2")) == float(format(a["modulus_r2"], ".5g"))
+    assert _shown(shown("yield")) == _sig4(a["yield_stress_pa"] / 1e6)
+    assert _shown(shown("uts")) == _sig4(a["ultimate_stress_pa"] / 1e6)
+    assert shown("strain_at_break").endswith("%") and _shown(shown("strain_at_break")) == _sig4(a["strain_at_break"] * 100)
+    assert shown("toughness").endswith("MJ/m³") and _shown(shown("toughness")) == _sig4(a["toughness_j_per_m3"] / 1e6)
+    assert _shown(shown("rupture_force")) == _sig4(a["rupture"]["force_n"] * 1e6)
+    # The key results table names the tensile figures too.
+    assert "ultimate tensile strength" in (page.text_content("#run-metrics") or "")
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "dashboard-ramp-run.png"), full_page=True)
