@@ -324,3 +324,11 @@ def test_fibril_run_rides_out_a_console_restart(tmp_path: Path) -> None:
     assert "still trying" in out and "the console answers again" in out
     assert re.search(r"\[1/2\] run \d+ creep interrupted", out) and re.search(r"\[2/2\] run \d+ step completed", out), out
     assert "1 interrupted, 1 completed" in out
+
+
+def test_the_result_line_names_a_ramps_tensile_figures() -> None:
+    from app.cli._progress import results_line
+
+    line = results_line({"max_force_uN": 3.14, "modulus_MPa": 300.07, "modulus_r2": 0.99977, "yield_stress_MPa": None,
+                         "ultimate_stress_MPa": 99.93, "toughness_MJ_per_m3": 18.77})
+    assert line == "max force 3.14 µN, modulus E 300.1 MPa, R² of E 0.99977, ultimate strength 99.93 MPa, toughness 18.8 MJ/m³"

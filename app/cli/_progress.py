@@ -27,6 +27,16 @@ RESULT_FIELDS: tuple[tuple[str, str, str, str], ...] = (
     ("smoothed_overshoot_pct", "overshoot (smoothed)", "%", ".3g"),
     ("smoothed_settling_time_2pct_s", "settling 2 % (smoothed)", "s", ".3g"),
     ("smoothed_window_ms", "smoothing window", "ms", ".3g"),
+    ("modulus_MPa", "modulus E", "MPa", ".4g"),
+    ("modulus_r2", "R² of E", "", ".5g"),
+    ("toe_strain_pct", "toe to", "%", ".3g"),
+    ("yield_stress_MPa", "yield (0.2 % offset)", "MPa", ".4g"),
+    ("yield_strain_pct", "yield strain", "%", ".3g"),
+    ("ultimate_stress_MPa", "ultimate strength", "MPa", ".4g"),
+    ("strain_at_break_pct", "strain at break", "%", ".3g"),
+    ("toughness_MJ_per_m3", "toughness", "MJ/m³", ".3g"),
+    ("rupture_force_uN", "rupture force", "µN", ".4g"),
+    ("rupture_strain_pct", "rupture strain", "%", ".3g"),
 )
 
 
@@ -44,7 +54,7 @@ def results_line(key_results: Mapping[str, Any]) -> str:
     for key, label, unit, fmt in RESULT_FIELDS:
         v = key_results.get(key)
         if isinstance(v, (int, float)):
-            parts.append(f"{label} {v:{fmt}} {unit}")
+            parts.append(f"{label} {v:{fmt}} {unit}".rstrip())
         elif key == "settling_time_s" and key in key_results and isinstance(key_results.get("settling_band_uN"), (int, float)):
             parts.append(f"{label} never")  # measured, and still outside the band at the end
     for key, v in key_results.items():
