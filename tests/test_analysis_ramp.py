@@ -176,3 +176,32 @@ def test_ramp_on_the_default_twin_is_as_stiff_as_its_creep_compliance_allows() -
     want = float(np.polyfit(eps_model, sigma, 1)[0])
     assert res.modulus_pa == pytest.approx(want, rel=0.02)
     assert res.modulus_pa < 0.95 * fib.modulus_lin_pa, "softer than the spring alone: the ramp is slow for the creep units"
+
+
+def test_any_run_that_breaks_its_fibril_carries_its_rupture_point_even_without_a_diameter() -> None:
+    """A creep loaded past the fibril's strength: its analysis (here an error, the hold never came) has the break."""
+    from app.loop import COL, NCOL
+    from app.protocols import CreepProtocol
+    from app.runs.analysis import analyze_run
+
+    fib = RealisticFibrilParams()
+    proto = CreepProtocol(preload_uN=0.1, preload_s=0.3, hold_uN=4.0, ramp_s=1.0, hold_s=2.0)
+    run = run_program(proto.program(), fib, sensors=SensorParams(), seed=5, rupture=RuptureDetector())
+    assert run.rupture_seq is not None and run.rupture_seq == run.t_s.size - 1
+    rows = np.zeros((run.t_s.size, NCOL))
+    for name, col in (("t_s", run.t_s), ("f_n", run.f_n), ("x_p_m", run.x_p_m), ("strain", run.strain)):
+        rows[:, COL[name]] = col
+    window = slice(run.rupture_seq - 9, run.rupture_seq + 1)
+    j = run.rupture_seq - 9 + int(np.argmax(run.f_n[window]))
+    x_el = run.x_p_m - run.f_n / KC_N_PER_M
+    for sample in ({"diameter_m": fib.diameter_m, "length_m": fib.length_m}, {"diameter_m": None, "length_m": fib.length_m}):
+        a = analyze_run("creep", proto.model_dump(), rows, sample, KC_N_PER_M, run.rupture_seq)
+        assert a["error"], "the record ends before the hold"
+        p = a["rupture"]
+        assert (p["seq"], p["break_seq"], p["force_n"]) == (run.rupture_seq, j, run.f_n[j])
+        assert p["strain"] == pytest.approx((x_el[j] - x_el[0]) / fib.length_m, rel=1e-12)
+    no_length = analyze_run("creep", proto.model_dump(), rows, {"diameter_m": fib.diameter_m, "length_m": None},
+                            KC_N_PER_M, run.rupture_seq)
+    assert no_length["rupture"]["force_n"] == run.f_n[j] and no_length["rupture"]["strain"] is None
+    # Not ruptured: no rupture point.
+    assert "rupture" not in analyze_run("creep", proto.model_dump(), rows, sample, KC_N_PER_M)
