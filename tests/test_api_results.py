@@ -187,6 +187,10 @@ def test_ramp_rows_are_the_ramps_figures_and_aborted_runs_only_when_asked(realis
     assert a["stress_at_break_pa"] == pytest.approx(a["rupture"]["force_n"] / area, rel=1e-12)
     assert a["ultimate_stress_pa"] >= a["stress_at_break_pa"] > a["yield_stress_pa"] > 0
     assert 0 < a["toe_strain"] < a["yield_strain"] < a["strain_at_break"]
+    table = list(csv.DictReader(io.StringIO(c.get("/api/results", params={"kind": "ramp", "format": "csv"}).text)))
+    assert len(table) == 1 and table[0]["ruptured"] == "True" and table[0]["outcome"] == "ruptured"
+    for key, value in want.items():
+        assert float(table[0][key]) == pytest.approx(value, rel=1e-12), key
     # Redone on request from the stored ticks and the ruptured event: the same figures.
     again = c.post(f"/api/runs/{broken['id']}/analyze").json()["results"]["analysis"]
     for key in ("modulus_pa", "yield_stress_pa", "ultimate_stress_pa", "strain_at_break", "toughness_j_per_m3"):
