@@ -62,6 +62,18 @@ def build_rig(settings: Settings, calibration: Calibration | None = None) -> Rig
     return DaqRig(DaqSettings.model_validate(doc), calibration)
 
 
+def open_rig(rig: Rig) -> str | None:
+    """Open the rig; None, or why it did not open. A rig that does not open leaves the console up, its loop in
+    FAULT with that reason (health and the page say it), and a re-arm tries again."""
+    try:
+        rig.open()
+    except Exception as exc:  # noqa: BLE001 — any failure of the device or its driver
+        reason = f"the rig did not open: {type(exc).__name__}: {exc}"
+        log.error("%s", reason)
+        return reason
+    return None
+
+
 class Console:
     """Everything that runs behind the API, started and stopped by the app's lifespan."""
 
@@ -143,9 +155,8 @@ class Console:
             loop: Loop = self._loop_process
             what = "the control loop's process did not report ready within 30 s"
         else:
-            rig.open()
             thread = LoopThread(rig, self.ring, st.loop_period_s, st.realtime_priority,
-                                fifo_priority=st.loop_priority, spin_ns=st.loop_spin_ns)
+                                fifo_priority=st.loop_priority, spin_ns=st.loop_spin_ns, open_error=open_rig(rig))
             thread.start()
             loop = thread
             what = "the control loop did not take its first reading of the rig within 5 s"

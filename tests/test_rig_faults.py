@@ -219,3 +219,78 @@ def test_in_the_loops_own_process_a_rig_fault_fails_the_run_and_re_arm_recovers_
         assert _run(c, again).status == "completed"
     finally:
         c.stop()
+
+
+class OffAtStartRig(LinkDownRig):
+    """A rig switched off when the console starts: `open()` raises while the flag file exists."""
+
+    def open(self) -> None:
+        if self.down_flag.exists():
+            raise RigError("cannot reach the controller at tcp 192.0.2.7:50000: connection refused")
+        super().open()
+
+
+def test_a_stop_that_fails_faults_the_loop_and_a_later_rearm_recovers(rig_console) -> None:  # type: ignore[no-untyped-def]
+    """An e-stop whose `stop()` raises: the run ends failed with every tick, the loop is in FAULT and leaves the rig
+    alone, health names the error; once the rig answers again a re-arm brings it back."""
+    c, rig = rig_console
+    assert c.manager is not None and c.sessions is not None and c.loop is not None
+    sid = _sample(c)
+    run_id = c.manager.start(sid, StepProtocol(step_at_s=0.2, duration_s=5.0), None,
+                             ControllerSettings(kind=ControllerKind.TWO_DOF_MEC))
+    _until(lambda: c.loop.active_k > 300)  # type: ignore[union-attr]
+
+    def broken_stop() -> None:
+        rig.stops += 1
+        raise RigError("controller error 10: HLT refused")
+
+    rig.stop = broken_stop  # type: ignore[method-assign]
+    c.manager.estop("operator")
+    _until(lambda: RunStatus(_run(c, run_id).status).finished)
+    run = _run(c, run_id)
+    assert run.status == "failed" and "HLT refused" in (run.failure_reason or "")
+    rows = read_rows(c.sessions, run_id)
+    assert rows.shape[0] == run.stored_ticks > 300
+    np.testing.assert_array_equal(rows[:, COL["seq"]], np.arange(rows.shape[0]))
+    assert c.loop.state.value == "fault" and c.loop.is_alive() and _ticking(c)
+    reads = rig.reads
+    time.sleep(0.1)
+    assert rig.reads == reads  # a rig that failed to stop is left alone
+    assert "HLT refused" in (health(c)["reason"] or "")
+    del rig.stop  # the controller answers again
+    c.manager.rearm()
+    _until(lambda: c.loop.state.value == "idle")  # type: ignore[union-attr]
+    assert health(c)["status"] == "ok" and rig.reads > reads
+
+
+@pytest.mark.parametrize("loop_process", [False, True], ids=["thread", "process"])
+def test_a_rig_off_at_start_leaves_the_console_up_in_fault_and_rearm_opens_it(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, loop_process: bool) -> None:
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).resolve().parent))  # the child unpickles this module's rig
+    flag = tmp_path / "rig-off"
+    flag.touch()
+    rig = OffAtStartRig(TwinParams(fibril_model="paper"), flag)
+    c = Console(Settings(data_dir=tmp_path, viser_enabled=False, loop_process=loop_process, watchdog_s=0.25), rig=rig)
+    c.start()  # does not raise: the console comes up and says what is wrong
+    try:
+        assert c.manager is not None and c.loop is not None
+        assert c.loop.state.value == "fault" and c.loop.is_alive()
+        _until(lambda: "did not open" in (health(c)["reason"] or ""))
+        h = health(c)
+        assert h["status"] == "fault" and h["loop_alive"] and "connection refused" in (h["reason"] or "")
+        sid = _sample(c)
+        with pytest.raises(Exception, match="re-arm|fault"):
+            c.manager.start(sid, StepProtocol(step_at_s=0.2, duration_s=0.5), None, ControllerSettings())
+        c.manager.rearm()  # still off: refused, saying why
+        _until(lambda: "re-arm failed" in (c.manager.last_fault or ""))  # type: ignore[union-attr]
+        assert c.loop.state.value == "fault" and "connection refused" in (c.manager.last_fault or "")
+        flag.unlink()  # switched on
+        c.manager.rearm()
+        _until(lambda: c.loop.state.value == "idle")  # type: ignore[union-attr]
+        assert health(c)["status"] == "ok"
+        run_id = c.manager.start(sid, StepProtocol(step_at_s=0.2, duration_s=0.5), None,
+                                 ControllerSettings(kind=ControllerKind.TWO_DOF_MEC))
+        _until(lambda: RunStatus(_run(c, run_id).status).finished)
+        assert _run(c, run_id).status == "completed"
+    finally:
+        c.stop()

@@ -360,17 +360,19 @@ def _run_child(conn: Connection, buf: mmap.mmap, start: ChildStart) -> None:
     rig, realtime_priority = start.rig, start.realtime_priority
     status, ring = _views(buf, start.capacity)
     wake_r, wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
+    # Opened before real-time priority: opening may compute (the twin discretises its plant) or wait on a link.
+    # A rig that does not open leaves the loop in FAULT saying why; a re-arm opens it.
     try:
-        rig.open()  # before real-time priority: opening may compute (the twin discretises its plant) or wait on a link
-    except Exception as exc:  # noqa: BLE001 — reported to the console, which refuses to start
-        conn.send(ChildFailed(f"{type(exc).__name__}: {exc}"))
-        return
+        rig.open()
+        open_error = None
+    except Exception as exc:  # noqa: BLE001 — any failure of the device or its driver
+        open_error = f"the rig did not open: {type(exc).__name__}: {exc}"
     not_asked = {"requested": False, "granted": False, "detail": "not requested"}
     helper = raise_process_priority(start.helper_priority) if realtime_priority else not_asked
     memory = lock_memory() if realtime_priority else not_asked
     try:
         loop = LoopThread(rig, ring, start.period_s, realtime_priority, status, start.loop_priority, start.spin_ns,
-                          _WakingDeque(wake_w))
+                          _WakingDeque(wake_w), open_error=open_error)
         loop.start()
         if not loop.wait_ready():
             loop.shutdown()

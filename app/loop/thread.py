@@ -55,8 +55,12 @@ class LoopThread(StatusReadings, threading.Thread):
         self, rig: Rig, ring: Ring, period_s: float, realtime_priority: bool = True, status: LoopStatus | None = None,
         fifo_priority: int = 80, spin_ns: int | None = None, events: deque[LoopEvent] | None = None,
         clock: Callable[[], int] = time.monotonic_ns, sleep: Callable[[float], None] = time.sleep,
+        open_error: str | None = None,
     ) -> None:
-        """`clock` [ns] and `sleep` [s] are the host's; a test may give a simulated pair (with spin_ns=0)."""
+        """`clock` [ns] and `sleep` [s] are the host's; a test may give a simulated pair (with spin_ns=0).
+
+        `open_error`: why the rig did not open. The loop then starts in FAULT saying so, touches the rig
+        not at all, and a re-arm opens it."""
         super().__init__(name="fibril-loop", daemon=True)
         self.rig = rig
         self.ring = ring
@@ -90,6 +94,14 @@ class LoopThread(StatusReadings, threading.Thread):
         self._clock = clock
         self._sleep = sleep
         self._clock_paced = isinstance(rig, ClockPaced)
+        self._open_error = open_error
+        self._unopened = open_error is not None
+        """The rig never opened: a re-arm opens it (instead of resynchronising it)."""
+        if open_error is not None:
+            self._rig_broken = True
+            self.last_fault = open_error
+            self._state = RigState.FAULT
+            self.status.fields.state = STATES.index(RigState.FAULT)
         self.epoch_ns = 0  # deadline of tick 0 on CLOCK_MONOTONIC [ns]; tick k is due at epoch_ns + k·period
         self._ready = threading.Event()
 
@@ -161,10 +173,13 @@ class LoopThread(StatusReadings, threading.Thread):
         period_ns = self.period_ns
         clock = self._clock
         sleep = self._sleep
-        f, x = rig.read()
-        rig.command(x)  # a whole tick's I/O: a clock-paced output wants a sample after every read
-        self._hold_x = x
-        self._last_reading = (f, x)
+        if self._open_error is None:
+            f, x = rig.read()
+            rig.command(x)  # a whole tick's I/O: a clock-paced output wants a sample after every read
+            self._hold_x = x
+            self._last_reading = (f, x)
+        else:
+            self.events.append(LoopEvent(EventKind.FAULT, None, self.ring.head, clock(), reason=self._open_error))
         t0 = self.epoch_ns = clock() + period_ns
         self._ready.set()
         k = 0
@@ -251,7 +266,10 @@ class LoopThread(StatusReadings, threading.Thread):
         """Leave ESTOPPED or FAULT; after a rig fault, resynchronise the rig and read it once, or stay in FAULT and say why."""
         rig = self.rig
         try:
-            if self._rig_broken and isinstance(rig, Recovering):
+            if self._unopened:
+                rig.open()
+                self._unopened = False
+            elif self._rig_broken and isinstance(rig, Recovering):
                 rig.recover()  # a driver's own resynchronisation (flush, identify) after a fault
             rig.rearm()
             if self._rig_broken:
