@@ -23,7 +23,7 @@ from app.runs.state import RunStatus
 from app.settings import Settings
 from app.storage.models import Run
 from controller import ControllerKind, ControllerSettings
-from hardware import RigError
+from hardware import RigError, RigLimits
 from hardware.sim import SimulatedRig, TwinParams
 
 
@@ -228,6 +228,7 @@ class OffAtStartRig(LinkDownRig):
         if self.down_flag.exists():
             raise RigError("cannot reach the controller at tcp 192.0.2.7:50000: connection refused")
         super().open()
+        self.limits = RigLimits(x_min_m=1e-6, x_max_m=80e-6)  # opening narrows them, as a DAQ rig's AO range does
 
 
 def test_a_stop_that_fails_faults_the_loop_and_a_later_rearm_recovers(rig_console) -> None:  # type: ignore[no-untyped-def]
@@ -288,6 +289,7 @@ def test_a_rig_off_at_start_leaves_the_console_up_in_fault_and_rearm_opens_it(
         c.manager.rearm()
         _until(lambda: c.loop.state.value == "idle")  # type: ignore[union-attr]
         assert health(c)["status"] == "ok"
+        _until(lambda: c.rig.limits.x_max_m == 80e-6)  # the console's copy follows, in either loop form
         run_id = c.manager.start(sid, StepProtocol(step_at_s=0.2, duration_s=0.5), None,
                                  ControllerSettings(kind=ControllerKind.TWO_DOF_MEC))
         _until(lambda: RunStatus(_run(c, run_id).status).finished)

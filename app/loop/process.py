@@ -44,7 +44,7 @@ from multiprocessing.connection import Connection, wait
 from pathlib import Path
 from typing import Any
 
-from hardware import FibrilMount, Rig
+from hardware import FibrilMount, Rig, RigLimits
 
 from .messages import (
     ChildFailed,
@@ -278,6 +278,8 @@ class LoopProcess(StatusReadings):
             while True:
                 msg: FromChild = conn.recv()
                 if isinstance(msg, LoopEvent):
+                    if msg.kind is EventKind.REARMED and self.rig is not None and "limits" in msg.data:
+                        self.rig.limits = RigLimits.model_validate(msg.data["limits"])  # the rig may have opened only now
                     self.events.append(msg)
                 elif isinstance(msg, RigReply):
                     slot = self._calls.get(msg.call_id)

@@ -286,7 +286,8 @@ class LoopThread(StatusReadings, threading.Thread):
         self._rig_broken = False
         self.last_fault = None
         self.state = RigState.IDLE
-        self.events.append(LoopEvent(EventKind.REARMED, None, self.ring.head, now))
+        # The limits a rig opened or reopened with (a DAQ rig's depend on its AO range): the console's copy follows them.
+        self.events.append(LoopEvent(EventKind.REARMED, None, self.ring.head, now, data={"limits": rig.limits.model_dump()}))
 
     def _rig_fault(self, exc: Exception, tick: int, now: int) -> None:
         """An exception from the rig (or from the test's code) inside a tick: stop the rig, FAULT, end the run failed."""
