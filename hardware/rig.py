@@ -95,3 +95,6 @@ class ClockPaced(Protocol):
     paced_by_hardware: bool
     late_s: float
     """Lateness of the last `read()` after the clock edge it waited for [s]."""
+
+    def clock_counts(self) -> dict[str, int]:
+        """The device's own counts so far: late reads, sample clocks missed, late writes."""

@@ -250,6 +250,7 @@ def test_a_stalled_host_gives_a_late_read_that_is_counted_and_the_run_goes_on(mo
     ended = events(loop, "ended")[0]
     assert ended.status == "completed" and loop.state.value == "idle"
     assert rig.late_ticks == 1 and rig.missed_samples == 2
+    assert ended.data["clock"] == {"late_ticks": 1, "missed_samples": 2, "late_writes": 0}  # the run's own account
     assert sorted(np.diff(np.array(c.read_edges)))[-2:] == [1, 3]  # one jump, of three edges
     started = events(loop, "started")[0]
     rows = ring.rows(started.ring_head, ended.ring_head)
@@ -368,4 +369,7 @@ def test_the_console_on_a_daq_card_faults_on_a_driver_error_says_why_and_comes_b
         assert r.status_code == 200, r.text
         assert client.get("/api/health").json()["status"] == "ok"
         again = client.post("/api/runs", json={"sample_id": s["id"], "protocol": step()}).json()
-        assert wait_status(client, again["id"], {"completed", "failed", "aborted"}, timeout=15)["status"] == "completed"
+        done = wait_status(client, again["id"], {"completed", "failed", "aborted"}, timeout=15)
+        assert done["status"] == "completed"
+        clock = client.get(f"/api/runs/{again['id']}").json()["timing"]["device_clock"]  # what the card counted
+        assert set(clock) == {"late_ticks", "missed_samples", "late_writes"} and min(clock.values()) >= 0

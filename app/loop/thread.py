@@ -91,6 +91,8 @@ class LoopThread(StatusReadings, threading.Thread):
         """(force [N], position [m]) of the latest tick's read: a run starting in the next tick takes its zero from it."""
         self._io_done = False
         """The tick's one read and command were done already (by a re-arm)."""
+        self._clock_at_start: dict[str, int] | None = None
+        """A clock-paced rig's counts when the active run started."""
         self._clock = clock
         self._sleep = sleep
         self._clock_paced = isinstance(rig, ClockPaced)
@@ -312,6 +314,8 @@ class LoopThread(StatusReadings, threading.Thread):
             return
         loop = cmd.plan.build(self.rig, self.ring)
         loop.start(self._last_reading)
+        rig = self.rig
+        self._clock_at_start = rig.clock_counts() if isinstance(rig, ClockPaced) and rig.paced_by_hardware else None
         gc.freeze()
         gc.disable()
         self._start = cmd
@@ -364,6 +368,11 @@ class LoopThread(StatusReadings, threading.Thread):
         gc.unfreeze()
         gc.enable()
         payload = dict(data or {})
+        counts0, self._clock_at_start = self._clock_at_start, None
+        rig = self.rig
+        if counts0 is not None and isinstance(rig, ClockPaced):
+            # what the device itself counted during the run: late reads, sample clocks missed, late writes
+            payload["clock"] = {k: v - counts0.get(k, 0) for k, v in rig.clock_counts().items()}
         report = active.controller.report() if active is not None else None
         if report is not None:
             payload["controller"] = report  # once, at the run's end: the nominal in use and the identification

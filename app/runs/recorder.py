@@ -202,6 +202,7 @@ class Recorder(threading.Thread):
                    data: dict[str, Any]) -> NDArray[np.float64]:
         outcome = data.pop("outcome", None)
         controller_report = data.pop("controller", None)
+        clock = data.pop("clock", None)
         rows = read_rows(self.sessions, active.run_id)
         results = _guarded(f"run {active.run_id}: results", run_results, rows)
         rupture_seq = int(data.get("seq", rows.shape[0] - 1)) if outcome == "ruptured" else None
@@ -212,6 +213,8 @@ class Recorder(threading.Thread):
         if controller_report is not None:
             results["controller"] = controller_report
         timing = _guarded(f"run {active.run_id}: timing", timing_figures, rows, self.period_s)
+        if clock is not None:
+            timing["device_clock"] = clock  # the DAQ's own account of the run: late reads, missed samples, late writes
         timing["priority"] = dict(self.loop.priority)
         timing["console_priority"] = dict(self.console_priority)
         with self.sessions() as s:

@@ -158,6 +158,10 @@ class DaqRig:
         self.fault = None
         self._held = False
 
+    def clock_counts(self) -> dict[str, int]:
+        """Late reads, sample clocks missed and late writes since open (`ClockPaced`)."""
+        return {"late_ticks": self.late_ticks, "missed_samples": self.missed_samples, "late_writes": self.late_writes}
+
     @property
     def held(self) -> bool:
         return self._held
