@@ -24,7 +24,9 @@ Like hardware, it can be imperfect:
 - `inject(kind, after_n_queries=n, ...)`: a fault at the (n+1)-th query from now (see `inject`).
 
 `clock` (default `time.monotonic`) drives the servo dynamics; a test may pass its own to step
-time by hand. Test helper only.
+time by hand. `start()` serves on a TCP port; `start_serial(baudrate)` on a pseudo-terminal as an
+RS-232 line whose bytes take 10 bits each (what an E-709, which has no TCP, really offers). Test
+helper only.
 """
 
 from __future__ import annotations
@@ -278,6 +280,23 @@ class GcsSimulator:
         t.start()
         self._threads.append(t)
         return self.port
+
+    def start_serial(self, baudrate: int = 115200) -> str:
+        """Serve on a pseudo-terminal as an RS-232 link at `baudrate` (8N1: 10 bits a byte, both ways);
+        returns the device path a client opens as its serial port."""
+        import os
+        import tty
+
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        self.serial_path = os.ttyname(slave)
+        self._pty = (master, slave)
+        conn = _SerialWire(master, baudrate, self._quit)
+        self._clients.append(conn)  # type: ignore[arg-type]
+        t = threading.Thread(target=self._serve, args=(conn,), name="gcs-sim-serial", daemon=True)
+        t.start()
+        self._threads.append(t)
+        return self.serial_path
 
     def stop(self) -> None:
         """Close the listener and every client; join the threads (bounded)."""
@@ -551,6 +570,36 @@ class GcsSimulator:
         if any(not 1 <= c <= self.channels for c in chans):
             raise _Fail(23)
         return chans
+
+
+class _SerialWire:
+    """The controller's end of an RS-232 line on a pseudo-terminal: what crosses it takes 10 bits a byte."""
+
+    def __init__(self, fd: int, baudrate: int, quit_: threading.Event) -> None:
+        self.fd, self.byte_s, self._quit = fd, 10.0 / baudrate, quit_
+
+    def recv(self, n: int) -> bytes:
+        import os
+        import select
+
+        ready, _, _ = select.select([self.fd], [], [], 0.1)
+        if not ready:
+            raise TimeoutError
+        data = os.read(self.fd, n)
+        self._quit.wait(len(data) * self.byte_s)  # the query's bytes arrive one after the other
+        return data
+
+    def sendall(self, data: bytes) -> None:
+        import os
+
+        self._quit.wait(len(data) * self.byte_s)  # the answer's last byte arrives this much later
+        os.write(self.fd, data)
+
+    def shutdown(self, how: int) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
 
 
 _GARBLE = str.maketrans("0123456789", "OlZEhSbTBq")

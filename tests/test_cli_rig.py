@@ -98,3 +98,23 @@ def test_unreachable_controller_is_not_ready(capsys: pytest.CaptureFixture[str],
                                 "--calibration", str(cal_file))
     assert code == 1
     assert "cannot reach the GCS controller" in str(report["problem"])
+
+
+def test_check_over_rs232_refuses_1_khz_and_gives_the_rate_the_wire_allows(
+    capsys: pytest.CaptureFixture[str], cal_file: Path
+) -> None:
+    """An E-709 on RS-232 at 115200 Bd (the simulator on a pseudo-terminal, 10 bits a byte both ways): one tick's
+    bytes alone take 4.9 ms, so 1 kHz is refused, and the fastest period it names is at least twice that."""
+    lines = ["POS? 1\nTSP? 2\n", "1=30.0000000\n", "2=2.0500000\n", "MOV 1 30.0000000\n"]
+    wire_s = sum(len(s) for s in lines) * 10 / 115200
+    sim = GcsSimulator(model="E-709", position_um=30.0, analog_input=lambda x_um: 0.05 + 0.1 * (x_um - 10.0))
+    path = sim.start_serial(115200)
+    try:
+        code, report = run_json(capsys, "--backend", "gcs", "--serial-port", path, "--calibration", str(cal_file),
+                                "--ticks", "30")
+    finally:
+        sim.stop()
+    assert code == 1 and "too slow for a 1000 Hz loop" in str(report["problem"])
+    assert report["link"]["median_s"] >= 0.95 * wire_s  # type: ignore[index]
+    assert report["fastest_period_s"] >= 2 * 0.95 * wire_s  # type: ignore[operator]
+    assert "serial" in str(report["problem"]) and "115200 Bd" in str(report["problem"])
