@@ -39,6 +39,7 @@ def rig_state(console: ConsoleDep) -> dict[str, Any]:
         "force_max_uN": console.rig.limits.force_max_n * UN_PER_N,
     }
     info["rig"]["period_s"] = console.rig.period_s
+    info["rig"]["name"] = console.settings.rig_name
     return info
 
 

@@ -255,7 +255,8 @@ class RigLimitsRead(BaseModel):
 
 
 class RigStatusRead(BaseModel):
-    backend: str = Field(description="sim, gcs or daq")
+    backend: str = Field(description="sim, gcs, daq or pi_daq")
+    name: str | None = Field(None, description="the rig's name (FIBRIL_RIG_NAME): its selected calibration record is in use")
     state: str = Field(description="idle, running, retracting, estopped, fault; offline before the loop runs")
     force_uN: float | None = Field(None, description="force read while no test runs [µN]")
     x_p_um: float | None = Field(None, description="piezo position read while no test runs [µm]")

@@ -5,6 +5,7 @@ import { live } from "./live.js";
 import { banner } from "./ui.js";
 import { liveView } from "./views/live.js";
 import { resultsView } from "./views/results.js";
+import { rigView } from "./views/rig.js";
 import { runView } from "./views/run.js";
 import { sampleView, samplesView } from "./views/samples.js";
 
@@ -14,6 +15,7 @@ const ROUTES = [
   [/^#\/samples\/(\d+)$/, (m) => sampleView(Number(m[1]))],
   [/^#\/runs\/(\d+)$/, (m) => runView(Number(m[1]))],
   [/^#\/results(?:\?(.*))?$/, (m) => resultsView(m[1] || "")],
+  [/^#\/rig$/, () => rigView()],
 ];
 
 let current = null;
