@@ -27,6 +27,43 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+_HOST_NAME = re.compile(r"[a-z0-9]([a-z0-9_-]*[a-z0-9])?(\.[a-z0-9]([a-z0-9_-]*[a-z0-9])?)*")
+
+
+def split_host(value: str) -> tuple[str, int | None] | None:
+    """(name, port) of a Host header or an allowed-host entry, the name in lower case (an IPv6 address in brackets,
+    `[::1]`); port None when none is given; None for anything else (a scheme, a path, a wildcard, a bad port)."""
+    value = value.strip().lower()
+    if value.startswith("["):
+        name, sep, rest = value.partition("]")
+        name += sep
+        try:
+            ipaddress.IPv6Address(name[1:-1])
+        except ValueError:
+            return None
+    else:
+        name, sep, port = value.partition(":")
+        rest = sep + port
+        if not _HOST_NAME.fullmatch(name):
+            return None
+    if not rest:
+        return name, None
+    port_text = rest[1:]
+    if rest[0] != ":" or not port_text.isdigit() or len(port_text) > 5 or int(port_text) > 65535:
+        return None
+    return name, int(port_text)
+
+
+def host_name(address: str) -> str:
+    """An address as a Host header names it: an IPv6 address in brackets."""
+    try:
+        if isinstance(ipaddress.ip_address(address), ipaddress.IPv6Address):
+            return f"[{address.lower()}]"
+    except ValueError:
+        pass
+    return address.lower()
+
+
 class Settings(BaseSettings):
     """Console settings (SI units)."""
 
@@ -48,9 +85,15 @@ class Settings(BaseSettings):
     protect_reads: bool | None = Field(
         None, description="require the token for GET /api/* too (default: only when bound off loopback)"
     )
+    allowed_hosts: list[str] = Field(
+        default_factory=list,
+        description="further names (a Host header's host or host:port) the console answers to, besides the loopback "
+                    "names and its own host on its port; every other Host is refused (DNS rebinding)",
+    )
     allowed_origins: list[str] = Field(
         default_factory=list,
-        description="other browser origins (scheme://host:port) allowed to call the API (CORS); the console's own origin always is",
+        description="other browser origins (scheme://host:port) allowed to call the API (CORS); the origins of the allowed "
+                    "hosts always are",
     )
     max_body_bytes: int = Field(1 << 20, ge=1024, le=64 << 20, description="largest request body accepted [bytes]")
     ws_frame_hz: float = Field(25.0, ge=1, le=100, description="live websocket frames per second")
@@ -88,6 +131,15 @@ class Settings(BaseSettings):
     slew_max_um_per_s: float = Field(2000.0, gt=0, le=1e6, description="largest piezo command rate [µm/s]")
     retract_um_per_s: float = Field(2.0, gt=0, le=1000, description="piezo speed of the 'retract' safe state [µm/s]")
     stuck_ticks: int = Field(500, ge=0, le=1_000_000, description="identical readings in a row that count as a stuck sensor (0 = off)")
+
+    @field_validator("allowed_hosts")
+    @classmethod
+    def _explicit_hosts(cls, v: list[str]) -> list[str]:
+        for host in v:
+            if split_host(host) is None:
+                raise ValueError(f"allowed host {host!r} must be a name or address, optionally with :port "
+                                 "(IPv6 in brackets; no scheme, no path, no wildcard)")
+        return v
 
     @field_validator("allowed_origins")
     @classmethod
@@ -148,10 +200,12 @@ class Settings(BaseSettings):
                 f"refusing to bind {self.host}: a non-loopback address needs FIBRIL_API_TOKEN set "
                 "(at least 8 characters), or bind 127.0.0.1"
             )
-        if self.viser_enabled and not is_loopback(self.viser_host) and not self.api_token:
+        if self.viser_enabled and not is_loopback(self.viser_host):
+            # The 3D view is viser's own server: it checks neither the API token nor the browser's origin.
             raise SettingsError(
-                f"refusing to serve the 3D view on {self.viser_host}: a non-loopback address needs FIBRIL_API_TOKEN set, "
-                "or keep FIBRIL_VISER_HOST=127.0.0.1"
+                f"refusing to serve the 3D view on {self.viser_host}: the 3D view checks neither FIBRIL_API_TOKEN nor "
+                "the browser's origin, so it serves loopback only; keep FIBRIL_VISER_HOST=127.0.0.1 (reach it from "
+                "another machine through an SSH tunnel) or set FIBRIL_VISER_ENABLED=false"
             )
         return self
 

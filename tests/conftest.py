@@ -193,11 +193,13 @@ def wait_status(client: httpx.Client, run_id: int, statuses: set[str], timeout: 
 
 
 def in_process_settings(data_dir: Path, **overrides: object) -> Any:
-    """Settings of a console inside the test process: the loop as a thread, the paper's twin, no 3D view."""
+    """Settings of a console inside the test process: the loop as a thread, the paper's twin, no 3D view.
+
+    Starlette's TestClient names the server `testserver` (its websockets always do), so that host is allowed."""
     from app.settings import Settings
 
     values: dict[str, object] = {"data_dir": data_dir, "loop_process": False, "viser_enabled": False,
-                                 "twin_model": "paper", "watchdog_s": 0.25, **overrides}
+                                 "twin_model": "paper", "watchdog_s": 0.25, "allowed_hosts": ["testserver"], **overrides}
     return Settings(**values)  # type: ignore[arg-type]
 
 

@@ -40,10 +40,11 @@ def test_public_bind_without_token_refuses_to_start(tmp_path: Path) -> None:
     assert not (tmp_path / "d").exists(), "nothing is created before the settings are accepted"
 
 
-def test_public_3d_view_without_token_refuses_to_start(tmp_path: Path) -> None:
-    done = _serve(tmp_path, FIBRIL_VISER_HOST="0.0.0.0")
-    assert done.returncode == 1
-    assert "3D view on 0.0.0.0" in done.stderr and "FIBRIL_API_TOKEN" in done.stderr, done.stderr
+def test_public_3d_view_refuses_to_start_token_or_not(tmp_path: Path) -> None:
+    for env in ({}, {"FIBRIL_API_TOKEN": TOKEN}):
+        done = _serve(tmp_path, FIBRIL_VISER_HOST="0.0.0.0", **env)
+        assert done.returncode == 1
+        assert "3D view on 0.0.0.0" in done.stderr and "checks neither FIBRIL_API_TOKEN" in done.stderr, done.stderr
 
 
 def test_short_token_or_wildcard_origin_refuses_to_start(tmp_path: Path) -> None:

@@ -89,7 +89,7 @@ def test_a_trusted_identification_is_offered_as_the_samples_nominal(tmp_path: Pa
     settings = Settings(data_dir=tmp_path, viser_enabled=False, loop_process=False, watchdog_s=0.25)
     quiet = TwinParams(fibril_model="realistic", sensors=SensorParams(force_noise_n=0.5e-9, position_noise_m=0.1e-9))
     console = Console(settings, rig=SimulatedRig(quiet))
-    with TestClient(create_app(settings, console)) as http:
+    with TestClient(create_app(settings, console), base_url="http://127.0.0.1:8000") as http:
         sid = http.post("/api/samples", json={"label": "ID-1", "diameter_nm": 200, "length_um": 50}).json()["id"]
         assert http.get(f"/api/samples/{sid}/identified").status_code == 404
         r = http.post("/api/runs", json={"sample_id": sid, "protocol": {"kind": "step", "preload_uN": 0.11, "step_uN": 0.19,

@@ -24,7 +24,7 @@ STEP = {"kind": "step", "preload_uN": 0.1, "step_uN": 0.2, "step_at_s": 0.5, "du
 @pytest.fixture(scope="module")
 def http(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestClient]:
     settings = Settings(data_dir=tmp_path_factory.mktemp("planner"), viser_enabled=False, loop_process=False)
-    with TestClient(create_app(settings, Console(settings))) as client:
+    with TestClient(create_app(settings, Console(settings)), base_url="http://127.0.0.1:8000") as client:
         yield client
 
 

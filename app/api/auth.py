@@ -2,6 +2,10 @@
 
 Rules (documented in docs/api.md, "Access and bad input"):
 
+- Every HTTP request and websocket must name the console in its `Host` header: a loopback name
+  (127.0.0.1, localhost, [::1]) or the configured host on the console's port, or an entry of
+  `FIBRIL_ALLOWED_HOSTS`. Others get 400 (websockets: accepted and closed with 1008 and a reason),
+  so a page whose own name was made to resolve to this machine (DNS rebinding) reaches nothing.
 - With `FIBRIL_API_TOKEN` set, every mutating request (POST, PUT, PATCH, DELETE) and every
   websocket must carry it: `Authorization: Bearer <token>`, or for websockets (browsers cannot
   set headers on them) the query `?token=<token>`. HTTP requests without it get 401 with
@@ -10,9 +14,9 @@ Rules (documented in docs/api.md, "Access and bad input"):
 - GET/HEAD of `/api/*` need the token only when `reads_need_token` (by default when the console
   is bound off loopback); `/api/health`, the dashboard's static files and the OpenAPI document
   stay open so a browser can load the page and ask for the token.
-- A request a browser sends from another origin (an `Origin` header that is neither the
-  console's own host nor in `FIBRIL_ALLOWED_ORIGINS`) is refused with 403 when it mutates or
-  opens a websocket, token or not: a web page on the operator's machine cannot press e-stop or
+- A request a browser sends from another origin (an `Origin` header that is neither http(s) on
+  an allowed host nor in `FIBRIL_ALLOWED_ORIGINS`; never compared with the request's own Host)
+  is refused with 403 when it mutates or opens a websocket, token or not: a web page on the operator's machine cannot press e-stop or
   start a run behind their back. There is no wildcard CORS.
 - Request bodies larger than `max_body_bytes` get 413 before they are read in full.
 """
@@ -23,13 +27,13 @@ import hmac
 import logging
 import re
 from typing import Any
-from urllib.parse import parse_qsl, urlsplit
+from urllib.parse import parse_qsl
 
 import orjson
 from fastapi import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from ..settings import Settings
+from ..settings import Settings, host_name, split_host
 
 MUTATING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 OPEN_PATHS = frozenset({"/api/health"})
@@ -67,13 +71,81 @@ def token_matches(given: str | None, expected: str) -> bool:
     return hmac.compare_digest(given.encode("utf-8", "surrogateescape"), expected.encode("utf-8"))
 
 
-def same_origin(scope: Scope, origin: str, allowed: frozenset[str]) -> bool:
-    """True if a browser `Origin` is the console's own (its Host header) or explicitly allowed."""
-    if origin.rstrip("/") in allowed:
-        return True
-    host = _header(scope, b"host")
-    parts = urlsplit(origin)
-    return bool(host) and parts.scheme in ("http", "https") and parts.netloc.lower() == host.lower()  # type: ignore[union-attr]
+LOOPBACK_NAMES = ("127.0.0.1", "localhost", "[::1]")
+DEFAULT_PORTS = {"http": 80, "https": 443, "ws": 80, "wss": 443}
+
+
+class HostPolicy:
+    """Which `Host` headers and browser `Origin`s the console answers (DNS rebinding, cross-site requests).
+
+    A Host is allowed when it is a loopback name (127.0.0.1, localhost, [::1]) or the configured host on the
+    console's port, or an entry of FIBRIL_ALLOWED_HOSTS (`name`: any port; `name:port`: that port). A Host without
+    a port means the scheme's default one. The console's port is the configured one, or with port 0 the port the
+    request came in on. An Origin is allowed when it is in FIBRIL_ALLOWED_ORIGINS, or is http(s) on an allowed host.
+    """
+
+    def __init__(self, settings: Settings) -> None:
+        self.port = settings.port
+        on_port = set(LOOPBACK_NAMES)
+        if settings.host not in ("", "0.0.0.0", "::"):
+            on_port.add(host_name(settings.host))
+        self.on_port = frozenset(on_port)
+        any_port: set[str] = set()
+        exact: set[tuple[str, int]] = set()
+        for entry in settings.allowed_hosts:
+            parsed = split_host(entry)
+            assert parsed is not None, entry  # the settings validated it
+            name, port = parsed
+            if port is None:
+                any_port.add(name)
+            else:
+                exact.add((name, port))
+        self.any_port, self.exact = frozenset(any_port), frozenset(exact)
+        self.origins = frozenset(o.rstrip("/").lower() for o in settings.allowed_origins)
+
+    def console_port(self, scope: Scope) -> int | None:
+        if self.port:
+            return self.port
+        server = scope.get("server")
+        return int(server[1]) if server and server[1] is not None else None
+
+    def _allowed(self, name: str, port: int | None, scope: Scope) -> bool:
+        if name in self.any_port or (name, port) in self.exact:
+            return True
+        return name in self.on_port and port is not None and port == self.console_port(scope)
+
+    def host_allowed(self, scope: Scope) -> bool:
+        """True if the request's Host header names this console (a request without one is let through: browsers
+        always send it, and only a browser can be made to send a request behind the operator's back)."""
+        host = _header(scope, b"host")
+        if host is None:
+            return True
+        parsed = split_host(host)
+        if parsed is None:
+            return False
+        name, port = parsed
+        return self._allowed(name, port if port is not None else DEFAULT_PORTS.get(scope.get("scheme", "http")), scope)
+
+    def origin_allowed(self, origin: str, scope: Scope) -> bool:
+        """True if a browser `Origin` is an allowed host's (http or https) or in FIBRIL_ALLOWED_ORIGINS."""
+        origin = origin.strip().rstrip("/").lower()
+        if origin in self.origins:
+            return True
+        scheme, sep, rest = origin.partition("://")
+        if not sep or scheme not in ("http", "https"):
+            return False
+        parsed = split_host(rest)
+        if parsed is None:
+            return False
+        name, port = parsed
+        return self._allowed(name, port if port is not None else DEFAULT_PORTS[scheme], scope)
+
+    def describe(self, scope: Scope) -> str:
+        """The names this console answers to, for a refusal."""
+        port = self.console_port(scope)
+        names = [f"{n}:{port}" for n in sorted(self.on_port)] + sorted(self.any_port)
+        names += [f"{n}:{p}" for n, p in sorted(self.exact)]
+        return ", ".join(names)
 
 
 async def _json(send: Send, status: int, detail: str, headers: list[tuple[bytes, bytes]] | None = None) -> None:
@@ -100,13 +172,26 @@ class AccessMiddleware:
         self.app = app
         self.token = settings.api_token
         self.reads_need_token = settings.reads_need_token
-        self.allowed = frozenset(o.rstrip("/") for o in settings.allowed_origins)
+        self.hosts = HostPolicy(settings)
+
+    def _host_refusal(self, scope: Scope) -> str:
+        host = _header(scope, b"host")
+        return (f"Host {host!r} is not a name this console answers to ({self.hosts.describe(scope)}); a page that "
+                "reached the console through another name (DNS rebinding) is refused. If the name is this "
+                "console's, add it to FIBRIL_ALLOWED_HOSTS")
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         kind = scope["type"]
+        if kind in ("http", "websocket") and not self.hosts.host_allowed(scope):
+            if kind == "websocket":
+                host = _header(scope, b"host")
+                await _refuse_websocket(receive, send, f"Host {host!r} is not allowed; add it to FIBRIL_ALLOWED_HOSTS")
+            else:
+                await _json(send, 400, self._host_refusal(scope))
+            return
         if kind == "websocket":
             origin = _header(scope, b"origin")
-            if origin is not None and not same_origin(scope, origin, self.allowed):
+            if origin is not None and not self.hosts.origin_allowed(origin, scope):
                 await _refuse_websocket(receive, send, f"origin {origin} is not allowed; add it to FIBRIL_ALLOWED_ORIGINS")
                 return
             if self.token is not None and not token_matches(bearer_token(scope) or query_token(scope), self.token):
@@ -119,9 +204,9 @@ class AccessMiddleware:
             mutating = method in MUTATING
             if mutating:
                 origin = _header(scope, b"origin")
-                if origin is not None and not same_origin(scope, origin, self.allowed):
+                if origin is not None and not self.hosts.origin_allowed(origin, scope):
                     await _json(send, 403, f"cross-origin {method} from {origin} refused; the console answers its own "
-                                           "pages and the origins in FIBRIL_ALLOWED_ORIGINS")
+                                           "pages (the allowed hosts) and the origins in FIBRIL_ALLOWED_ORIGINS")
                     return
             needs = self.token is not None and path not in OPEN_PATHS and (
                 mutating or (self.reads_need_token and path.startswith("/api/")))
