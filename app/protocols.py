@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, model_validator
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, field_validator, model_validator
 
 from controller import Program, commands
 
@@ -30,10 +30,10 @@ class _Base(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     force_limit_uN: float | None = Field(
-        None, gt=0, le=1000, description="tighter force limit for this run [µN] (default: the rig's)"
+        None, gt=0, le=1000, strict=True, description="tighter force limit for this run [µN] (default: the rig's)"
     )
     strain_limit_pct: float | None = Field(
-        None, gt=0, le=500, description="tighter strain limit for this run [%] (default: the console's)"
+        None, gt=0, le=500, strict=True, description="tighter strain limit for this run [%] (default: the console's)"
     )
     on_limit: Literal["hold", "retract"] = Field(
         "hold", description="safe state after a limit: hold the piezo where it is, or retract it to the start position at a bounded rate"
@@ -44,10 +44,10 @@ class StepProtocol(_Base):
     """The paper's experiment: hold a preload, then a force step, then hold."""
 
     kind: Literal["step"] = "step"
-    preload_uN: float = Field(0.0, ge=0, le=1000, description="force held before the step [µN]")
-    step_uN: float = Field(0.5, ge=-1000, le=1000, description="size of the force step [µN]")
-    step_at_s: float = Field(2.0, ge=0, le=MAX_DURATION_S, description="time of the step from the start [s]")
-    duration_s: float = Field(4.0, gt=0, le=MAX_DURATION_S, description="length of the whole test [s]")
+    preload_uN: float = Field(0.0, ge=0, le=1000, strict=True, description="force held before the step [µN]")
+    step_uN: float = Field(0.5, ge=-1000, le=1000, strict=True, description="size of the force step [µN]")
+    step_at_s: float = Field(2.0, ge=0, le=MAX_DURATION_S, strict=True, description="time of the step from the start [s]")
+    duration_s: float = Field(4.0, gt=0, le=MAX_DURATION_S, strict=True, description="length of the whole test [s]")
 
     @model_validator(mode="after")
     def _order(self) -> StepProtocol:
@@ -68,12 +68,26 @@ class CreepProtocol(_Base):
     """Preload, a fast ramp to the hold force, a long hold, then optionally release and recover."""
 
     kind: Literal["creep"] = "creep"
-    preload_uN: float = Field(0.1, ge=0, le=1000, description="preload force [µN]")
-    preload_s: float = Field(1.0, ge=0, le=MAX_DURATION_S, description="time at the preload before loading [s]")
-    hold_uN: float = Field(1.0, gt=0, le=1000, description="creep hold force [µN]")
-    ramp_s: float = Field(0.05, ge=0, le=600, description="loading ramp time [s]")
-    hold_s: float = Field(60.0, gt=0, le=MAX_DURATION_S, description="hold time [s]")
-    recovery_s: float = Field(0.0, ge=0, le=MAX_DURATION_S, description="recovery time at the preload after release (0 = none) [s]")
+    preload_uN: float = Field(0.1, ge=0, le=1000, strict=True, description="preload force [µN]")
+    preload_s: float = Field(1.0, ge=0, le=MAX_DURATION_S, strict=True, description="time at the preload before loading [s]")
+    hold_uN: float = Field(1.0, gt=0, le=1000, strict=True, description="creep hold force [µN]")
+    ramp_s: float = Field(0.05, ge=0, le=600, strict=True, description="loading ramp time [s]")
+    hold_s: float = Field(60.0, gt=0, le=MAX_DURATION_S, strict=True, description="hold time [s]")
+    recovery_s: float = Field(0.0, ge=0, le=MAX_DURATION_S, strict=True, description="recovery time at the preload after release (0 = none) [s]")
+
+    @model_validator(mode="after")
+    def _length(self) -> CreepProtocol:
+        total = self.total_s()
+        if total > MAX_DURATION_S:
+            raise ValueError(f"the test would last {total:.9g} s (preload_s + ramp_s + hold_s"
+                             f"{' + the release ramp (ramp_s) + recovery_s' if self.recovery_s > 0 else ''}), "
+                             f"more than {MAX_DURATION_S:.0f} s (24 h); shorten hold_s or split the test")
+        return self
+
+    def total_s(self) -> float:
+        """Length of the whole test [s]: preload, loading ramp, hold, and with a recovery the release ramp and it."""
+        release = self.ramp_s + self.recovery_s if self.recovery_s > 0 else 0.0
+        return self.preload_s + self.ramp_s + self.hold_s + release
 
     def program(self) -> Program:
         return commands.creep(self.preload_uN * UN, self.preload_s, self.hold_uN * UN, self.ramp_s,
@@ -87,14 +101,24 @@ class DmaProtocol(_Base):
     """Sinusoidal force about a mean preload at one or several frequencies (dynamic mechanical analysis)."""
 
     kind: Literal["dma"] = "dma"
-    mean_uN: float = Field(1.0, gt=0, le=1000, description="mean force [µN]")
-    amplitude_uN: float = Field(0.2, gt=0, le=1000, description="force amplitude [µN] (at most the mean, so the fibril stays taut)")
-    frequencies_hz: list[Annotated[float, Field(gt=0, le=500)]] = Field(
-        default_factory=lambda: [0.5, 1.0, 2.0], min_length=1, max_length=20, description="frequencies [Hz], in order"
+    mean_uN: float = Field(1.0, gt=0, le=1000, strict=True, description="mean force [µN]")
+    amplitude_uN: float = Field(0.2, gt=0, le=1000, strict=True, description="force amplitude [µN] (at most the mean, so the fibril stays taut)")
+    frequencies_hz: list[Annotated[float, Field(strict=True, gt=0, le=500)]] = Field(
+        default_factory=lambda: [0.5, 1.0, 2.0], min_length=1, max_length=20,
+        description="frequencies [Hz], run in this order: strictly increasing, each once"
     )
-    cycles: int = Field(10, ge=4, le=10_000, description="cycles per frequency (the analysis discards the first 3)")
-    preload_s: float = Field(2.0, ge=0, le=MAX_DURATION_S, description="hold at the mean force before the first frequency [s]")
-    rest_s: float = Field(0.0, ge=0, le=3600, description="hold at the mean between frequencies [s]")
+    cycles: int = Field(10, ge=4, le=10_000, strict=True, description="cycles per frequency (the analysis discards the first 3)")
+    preload_s: float = Field(2.0, ge=0, le=MAX_DURATION_S, strict=True, description="hold at the mean force before the first frequency [s]")
+    rest_s: float = Field(0.0, ge=0, le=3600, strict=True, description="hold at the mean between frequencies [s]")
+
+    @field_validator("frequencies_hz")
+    @classmethod
+    def _increasing(cls, v: list[float]) -> list[float]:
+        for i in range(1, len(v)):
+            if not v[i] > v[i - 1]:
+                raise ValueError(f"frequencies_hz must be strictly increasing, each frequency once: value {i + 1} "
+                                 f"({v[i]:g} Hz) is not above value {i} ({v[i - 1]:g} Hz); sort them, lowest first")
+        return v
 
     @model_validator(mode="after")
     def _taut(self) -> DmaProtocol:
@@ -117,10 +141,10 @@ class RampProtocol(_Base):
     """Hold a start force, then ramp at a constant rate to an end force (or until the fibril ruptures)."""
 
     kind: Literal["ramp"] = "ramp"
-    start_uN: float = Field(0.0, ge=0, le=1000, description="start force [µN]")
-    preload_s: float = Field(1.0, ge=0, le=MAX_DURATION_S, description="hold at the start force [s]")
-    rate_uN_per_s: float = Field(0.1, gt=0, le=1000, description="loading rate [µN/s]")
-    end_uN: float = Field(2.0, gt=0, le=1000, description="end force (ceiling for a ramp to rupture) [µN]")
+    start_uN: float = Field(0.0, ge=0, le=1000, strict=True, description="start force [µN]")
+    preload_s: float = Field(1.0, ge=0, le=MAX_DURATION_S, strict=True, description="hold at the start force [s]")
+    rate_uN_per_s: float = Field(0.1, gt=0, le=1000, strict=True, description="loading rate [µN/s]")
+    end_uN: float = Field(2.0, gt=0, le=1000, strict=True, description="end force (ceiling for a ramp to rupture) [µN]")
 
     @model_validator(mode="after")
     def _order(self) -> RampProtocol:

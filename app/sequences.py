@@ -35,8 +35,8 @@ class SequenceFile(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     runs: list[SequenceItem] = Field(min_length=1, max_length=1000)
-    rest_s: float = Field(0.0, ge=0, le=24 * 3600, description="rest at zero command between runs [s]")
-    stop_on_failure: bool = Field(True, description="stop the queue when a run ends other than completed")
+    rest_s: float = Field(0.0, ge=0, le=24 * 3600, strict=True, description="rest at zero command between runs [s]")
+    stop_on_failure: StrictBool = Field(True, description="stop the queue when a run ends other than completed")
 
 
 class QueueItemCreate(BaseModel):
@@ -44,9 +44,9 @@ class QueueItemCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    sample_id: int = Field(ge=1, le=_ID_MAX)
+    sample_id: int = Field(ge=1, le=_ID_MAX, strict=True)
     protocol: Protocol | None = None
-    protocol_id: int | None = Field(None, ge=1, le=_ID_MAX)
+    protocol_id: int | None = Field(None, ge=1, le=_ID_MAX, strict=True)
     controller: ControllerSettings = ControllerSettings()
     allow_ruptured: StrictBool = Field(False, description="start it even if its sample is marked ruptured (when the queue "
                                  "is created or by the time the item starts)")
@@ -58,6 +58,6 @@ class QueueCreate(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     items: list[QueueItemCreate] = Field(min_length=1, max_length=1000)
-    rest_s: float = Field(0.0, ge=0, le=24 * 3600, description="rest between runs [s]")
-    stop_on_failure: bool = True
+    rest_s: float = Field(0.0, ge=0, le=24 * 3600, strict=True, description="rest between runs [s]")
+    stop_on_failure: StrictBool = True
     name: Line | None = Field(None, max_length=200)

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 from enum import Enum
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, model_validator
 
 
 class ControllerKind(str, Enum):
@@ -28,10 +28,10 @@ class NominalModel(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    kc_n_per_m: float = Field(5.0, gt=0, le=1e3, description="cantilever spring constant K_c^nom [N/m]")
-    kf_n_per_m: float = Field(0.33, gt=0, le=1e3, description="fibril spring coefficient K_f^nom [N/m]")
-    df_ns_per_m: float = Field(0.05, gt=0, le=1e3, description="fibril damper coefficient D_f^nom [N·s/m]")
-    mf_kg: float = Field(1e-5, gt=0, le=1.0, description="fibril mass coefficient M_f^nom [kg] (0.01 g)")
+    kc_n_per_m: float = Field(5.0, gt=0, le=1e3, strict=True, description="cantilever spring constant K_c^nom [N/m]")
+    kf_n_per_m: float = Field(0.33, gt=0, le=1e3, strict=True, description="fibril spring coefficient K_f^nom [N/m]")
+    df_ns_per_m: float = Field(0.05, gt=0, le=1e3, strict=True, description="fibril damper coefficient D_f^nom [N·s/m]")
+    mf_kg: float = Field(1e-5, gt=0, le=1.0, strict=True, description="fibril mass coefficient M_f^nom [kg] (0.01 g)")
 
 
 class PIGains(BaseModel):
@@ -39,8 +39,8 @@ class PIGains(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    kp_m_per_n: float = Field(0.1, ge=0, le=1e3, description="proportional gain K_p [m/N]")
-    ki_m_per_n_s: float = Field(4.0, ge=0, le=1e5, description="integral gain K_i [m/(N·s)]")
+    kp_m_per_n: float = Field(0.1, ge=0, le=1e3, strict=True, description="proportional gain K_p [m/N]")
+    ki_m_per_n_s: float = Field(4.0, ge=0, le=1e5, strict=True, description="integral gain K_i [m/(N·s)]")
 
 
 class AutoTuning(BaseModel):
@@ -53,20 +53,20 @@ class AutoTuning(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    q_bandwidth_hz: float = Field(30.0, gt=0, le=200, description="bandwidth of the MEC's Q filter (disturbance observer) [Hz]")
-    ki_per_s: float = Field(5.0, ge=0, le=500, description="integral gain of the PI on the identified stiffness, K_i·k_s [1/s] (none on the prior)")
-    kp: float = Field(0.0, ge=0, le=1.0, description="proportional gain of the PI on the identified stiffness, K_p·k_s (dimensionless)")
-    shaping_time_s: float = Field(1.5e-3, ge=0, le=0.5, description="time constant τ of the command shaping 1/(τs + 1)³ [s]")
-    piezo_bandwidth_hz: float = Field(150.0, gt=0, le=1e4, description="piezo −3 dB bandwidth assumed before (or without) identification [Hz]")
-    piezo_damping: float = Field(0.7, gt=0, le=5, description="piezo damping ratio assumed before (or without) identification")
-    stiffness_range: tuple[float, float] = Field(
+    q_bandwidth_hz: float = Field(30.0, gt=0, le=200, strict=True, description="bandwidth of the MEC's Q filter (disturbance observer) [Hz]")
+    ki_per_s: float = Field(5.0, ge=0, le=500, strict=True, description="integral gain of the PI on the identified stiffness, K_i·k_s [1/s] (none on the prior)")
+    kp: float = Field(0.0, ge=0, le=1.0, strict=True, description="proportional gain of the PI on the identified stiffness, K_p·k_s (dimensionless)")
+    shaping_time_s: float = Field(1.5e-3, ge=0, le=0.5, strict=True, description="time constant τ of the command shaping 1/(τs + 1)³ [s]")
+    piezo_bandwidth_hz: float = Field(150.0, gt=0, le=1e4, strict=True, description="piezo −3 dB bandwidth assumed before (or without) identification [Hz]")
+    piezo_damping: float = Field(0.7, gt=0, le=5, strict=True, description="piezo damping ratio assumed before (or without) identification")
+    stiffness_range: tuple[Annotated[float, Field(strict=True)], Annotated[float, Field(strict=True)]] = Field(
         (0.3, 3.0), description="true/identified stiffness ratios the tuned loop must hold (toe to linear region)"
     )
-    probe: bool = Field(True, description="identify the plant at the preload before the test proper")
-    probe_at_s: float | None = Field(None, ge=0, le=86400, description="start of the probe from the start of the test [s] (None: the planner's choice)")
-    probe_force_fraction: float = Field(0.1, gt=0, le=0.5, description="largest force change of the probe, as a fraction of the force at the probe")
-    probe_max_s: float = Field(0.2, ge=0.016, le=1.0, description="longest the probe may take [s]")
-    trust_rel_uncertainty: float = Field(0.05, gt=0, le=1.0, description="largest relative standard uncertainty of the identified stiffness that is used")
+    probe: StrictBool = Field(True, description="identify the plant at the preload before the test proper")
+    probe_at_s: float | None = Field(None, ge=0, le=86400, strict=True, description="start of the probe from the start of the test [s] (None: the planner's choice)")
+    probe_force_fraction: float = Field(0.1, gt=0, le=0.5, strict=True, description="largest force change of the probe, as a fraction of the force at the probe")
+    probe_max_s: float = Field(0.2, ge=0.016, le=1.0, strict=True, description="longest the probe may take [s]")
+    trust_rel_uncertainty: float = Field(0.05, gt=0, le=1.0, strict=True, description="largest relative standard uncertainty of the identified stiffness that is used")
     on_untrusted: Literal["prior", "refuse"] = Field(
         "prior", description="an untrusted identification: go on with the prior nominal (stable, slower) or end the run"
     )

@@ -29,21 +29,21 @@ class Calibration(BaseModel):
 
     rig_name: str = Field(..., min_length=1, max_length=100, description="rig the record belongs to")
     calibrated_on: _dt.date = Field(..., description="date the calibration was made")
-    kc_n_per_m: float = Field(..., ge=1e-3, le=1e4, description="cantilever spring constant K_c [N/m] (1 mN/m … 10 kN/m)")
-    kc_uncertainty_n_per_m: float = Field(0.0, ge=0, description="standard uncertainty of K_c [N/m]")
+    kc_n_per_m: float = Field(..., ge=1e-3, le=1e4, strict=True, description="cantilever spring constant K_c [N/m] (1 mN/m … 10 kN/m)")
+    kc_uncertainty_n_per_m: float = Field(0.0, ge=0, strict=True, description="standard uncertainty of K_c [N/m]")
     kc_method: str = Field(..., min_length=1, max_length=100, description="how K_c was found, e.g. 'thermal tune'")
-    force_sensitivity_n_per_v: float = Field(..., description="force-sensor sensitivity [N/V]")
-    force_offset_v: float = Field(0.0, description="force-sensor output at zero force [V]")
+    force_sensitivity_n_per_v: float = Field(..., strict=True, description="force-sensor sensitivity [N/V]")
+    force_offset_v: float = Field(0.0, strict=True, description="force-sensor output at zero force [V]")
     piezo_command_scale_m_per_v: float | None = Field(
-        None, description="piezo amplifier input scale [m/V] (DAQ rigs; a GCS controller scales its own axis)"
+        None, strict=True, description="piezo amplifier input scale [m/V] (DAQ rigs; a GCS controller scales its own axis)"
     )
-    piezo_command_offset_v: float = Field(0.0, description="amplifier input that puts the piezo at 0 m [V]")
+    piezo_command_offset_v: float = Field(0.0, strict=True, description="amplifier input that puts the piezo at 0 m [V]")
     piezo_monitor_scale_m_per_v: float | None = Field(
-        None, description="piezo position-monitor scale [m/V] (DAQ rigs)"
+        None, strict=True, description="piezo position-monitor scale [m/V] (DAQ rigs)"
     )
-    piezo_monitor_offset_v: float = Field(0.0, description="position-monitor output at 0 m [V]")
-    travel_min_m: float = Field(0.0, description="lowest calibrated piezo position [m]")
-    travel_max_m: float = Field(100e-6, description="highest calibrated piezo position [m]")
+    piezo_monitor_offset_v: float = Field(0.0, strict=True, description="position-monitor output at 0 m [V]")
+    travel_min_m: float = Field(0.0, strict=True, description="lowest calibrated piezo position [m]")
+    travel_max_m: float = Field(100e-6, strict=True, description="highest calibrated piezo position [m]")
     notes: str = Field("", max_length=2000, description="free text: sensor serials, who calibrated")
 
     @field_validator("rig_name", "kc_method", "notes")

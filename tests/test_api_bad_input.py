@@ -49,6 +49,43 @@ CASES: list[tuple[str, str, str, bytes | None, str, int, str]] = [
      "application/json", 422, "step_at_s must be before duration_s"),
     ("unknown protocol kind", "POST", "/api/protocols", orjson.dumps({"name": "k", "protocol": {"kind": "twist"}}),
      "application/json", 422, "step"),
+    ("JSON nested 1000 deep", "POST", "/api/samples", b'{"label": ' + b"[" * 1000 + b"]" * 1000 + b"}",
+     "application/json", 400, "nested too deeply"),
+    ("creep of three days", "POST", "/api/protocols",
+     orjson.dumps({"name": "long", "protocol": {"kind": "creep", "preload_s": 86400, "hold_s": 86400, "recovery_s": 86400}}),
+     "application/json", 422, "the test would last 259200.1 s"),
+    ("DMA frequencies out of order", "POST", "/api/protocols",
+     orjson.dumps({"name": "sweep", "protocol": {"kind": "dma", "frequencies_hz": [10, 1, 1, 5]}}),
+     "application/json", 422, "strictly increasing"),
+    ("DMA frequency twice", "POST", "/api/runs",
+     orjson.dumps({"sample_id": 1, "protocol": {"kind": "dma", "frequencies_hz": [1, 2, 2]}}),
+     "application/json", 422, "value 3 (2 Hz) is not above value 2 (2 Hz)"),
+    ("true as a sample id", "POST", "/api/runs", orjson.dumps({"sample_id": True, "protocol": _step()}),
+     "application/json", 422, "not a boolean"),
+    ("1.0 as a sample id", "POST", "/api/runs", orjson.dumps({"sample_id": 1.0, "protocol": _step()}),
+     "application/json", 422, "valid integer"),
+    ("true as a protocol id", "POST", "/api/runs", orjson.dumps({"sample_id": 1, "protocol_id": True}),
+     "application/json", 422, "not a boolean"),
+    ("true as a duration", "POST", "/api/runs", orjson.dumps({"sample_id": 1, "protocol": _step(duration_s=True)}),
+     "application/json", 422, "not a boolean"),
+    ("true as a gain", "POST", "/api/runs",
+     orjson.dumps({"sample_id": 1, "protocol": _step(), "controller": {"kind": "fb", "gains": {"kp_m_per_n": True}}}),
+     "application/json", 422, "not a boolean"),
+    ("true as a length", "POST", "/api/samples", orjson.dumps({"label": "bool", "length_um": True}),
+     "application/json", 422, "not a boolean"),
+    ("false as a cycle count", "POST", "/api/protocols", orjson.dumps({"name": "c", "protocol": {"kind": "dma", "cycles": False}}),
+     "application/json", 422, "not a boolean"),
+    ("true as a frequency", "POST", "/api/protocols", orjson.dumps({"name": "f", "protocol": {"kind": "dma", "frequencies_hz": [True]}}),
+     "application/json", 422, "not a boolean"),
+    ("true as a queue item's sample", "POST", "/api/queue", orjson.dumps({"items": [{"sample_id": True, "protocol": _step()}]}),
+     "application/json", 422, "not a boolean"),
+    ("1 as stop_on_failure", "POST", "/api/queue",
+     orjson.dumps({"items": [{"sample_id": 1, "protocol": _step()}], "stop_on_failure": 1}),
+     "application/json", 422, "valid boolean"),
+    ("true as K_c", "POST", "/api/calibrations",
+     orjson.dumps({"rig_name": "twin", "calibrated_on": "2026-01-01", "kc_n_per_m": True, "kc_method": "thermal",
+                   "force_sensitivity_n_per_v": 1e-6}),
+     "application/json", 422, "not a boolean"),
 ]
 
 
@@ -63,3 +100,13 @@ def test_bad_input_answers_4xx_naming_the_problem(db_app_client: Any) -> None:
         assert text in r.text, (name, r.text[:300])
     assert stored(c) == before, "nothing was stored"
     assert c.get("/api/health").json()["loop_alive"] is True
+
+
+def test_whole_numbers_stay_numbers_for_float_fields(db_app_client: Any) -> None:
+    c = db_app_client
+    r = c.post("/api/protocols", json={"name": "ints", "protocol": {"kind": "step", "preload_uN": 0, "step_uN": 1,
+                                                                     "step_at_s": 1, "duration_s": 2}})
+    assert r.status_code == 201, r.text
+    assert r.json()["protocol"]["duration_s"] == 2.0
+    r = c.post("/api/protocols", json={"name": "day", "protocol": {"kind": "creep", "preload_s": 400, "hold_s": 85999.9}})
+    assert r.status_code == 201, "a creep of just under 24 h in all is accepted"

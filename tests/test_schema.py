@@ -63,6 +63,8 @@ def _mutations(base: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
     mutate("extra top-level key", lambda d: d.update(pause_s=3))
     mutate("no runs", lambda d: d.update(runs=[]))
     mutate("rest as text", lambda d: d.update(rest_s="30 s"))
+    mutate("a boolean as a number", lambda d: d["runs"][1]["protocol"].update(hold_s=True))
+    mutate("a boolean as stop_on_failure's 1", lambda d: d.update(stop_on_failure=1))
     mutate("unknown controller", lambda d: d["runs"][4]["controller"].update(kind="pid"))
     mutate("frequency above 500 Hz", lambda d: d["runs"][4]["protocol"]["frequencies_hz"].append(600))
     mutate("cycles below 4", lambda d: d["runs"][4]["protocol"].update(cycles=3))

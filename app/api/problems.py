@@ -59,16 +59,28 @@ async def validation_error(_: Request, exc: RequestValidationError) -> JSONRespo
         ctx = e.get("ctx")
         if isinstance(ctx, dict) and isinstance(ctx.get("error"), BaseException):
             e["ctx"] = {**ctx, "error": str(ctx["error"])}
+        if e.get("type") in ("float_type", "int_type") and isinstance(e.get("input"), bool):
+            # Numbers and ids are strict: true is not 1 (a `"sample_id": true` would otherwise name sample 1).
+            e["msg"] = f"{e['msg']}, not a boolean (true and false are not numbers here)"
         errors.append(e)
     return JSONResponse({"detail": _safe(jsonable_encoder(errors))}, status.HTTP_422_UNPROCESSABLE_CONTENT)
+
+
+def _unparsable_body(cause: BaseException | None) -> str:
+    """Why FastAPI could not parse a JSON body, in words a client can act on (FastAPI chains the parser's error)."""
+    if isinstance(cause, RecursionError):
+        return ("the request body could not be parsed: its JSON is nested too deeply (arrays or objects within each "
+                "other); no request of this API nests more than a few levels")
+    if isinstance(cause, ValueError) and "digits" in str(cause):
+        return "the request body could not be parsed: its JSON has a number of more than 4300 digits"
+    return "the request body could not be parsed: send UTF-8 JSON with Content-Type application/json"
 
 
 async def http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
     """HTTP errors as `{"detail": ...}`, with a clearer word for bodies FastAPI could not parse."""
     detail: Any = exc.detail
     if exc.status_code == 400 and detail == "There was an error parsing the body":
-        detail = ("the request body could not be parsed: send UTF-8 JSON with Content-Type application/json "
-                  "(numbers of at most 4300 digits)")
+        detail = _unparsable_body(exc.__cause__)
     return JSONResponse({"detail": _safe(detail)}, exc.status_code, headers=getattr(exc, "headers", None))
 
 

@@ -23,7 +23,8 @@ def _utc(v: datetime) -> datetime:
 
 
 UtcDatetime = Annotated[datetime, AfterValidator(_utc)]
-DbId = Annotated[int, Field(ge=1, le=DB_ID_MAX)]
+DbId = Annotated[int, Field(strict=True, ge=1, le=DB_ID_MAX)]
+"""An id in a request body: a JSON integer (not a boolean, not 1.0, not "1")."""
 
 _Label = Field(min_length=1, max_length=200, description="unique label of the fibril sample")
 
@@ -34,8 +35,8 @@ class SampleBase(BaseModel):
     species: Line | None = Field(None, max_length=200, description="species, e.g. mouse")
     tissue: Line | None = Field(None, max_length=200, description="source tissue, e.g. tail tendon")
     donor_age: Line | None = Field(None, max_length=100, description="donor age as recorded, e.g. '14 months'")
-    diameter_nm: float | None = Field(None, ge=1, le=100_000, description="fibril diameter [nm] (1 nm to 100 µm)")
-    length_um: float | None = Field(None, ge=1, le=100_000, description="initial length measured under the microscope [µm] (1 µm to 10 cm)")
+    diameter_nm: float | None = Field(None, ge=1, le=100_000, strict=True, description="fibril diameter [nm] (1 nm to 100 µm)")
+    length_um: float | None = Field(None, ge=1, le=100_000, strict=True, description="initial length measured under the microscope [µm] (1 µm to 10 cm)")
     notes: FreeText | None = Field(None, max_length=20_000, description="free notes")
 
 

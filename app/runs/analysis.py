@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import ValidationError
 
 from ..analysis import ANALYSIS_VERSION, AnalysisError, analyze_creep, analyze_dma, analyze_step
 from ..analysis.step import force_step_metrics
@@ -24,7 +25,10 @@ def analyze_run(kind: str, protocol: dict[str, Any], rows: NDArray[np.float64], 
     d, length = sample.get("diameter_m"), sample.get("length_m")
     if rows.shape[0] < 10:
         return {**out, "error": "too few ticks stored to analyse"}
-    program = protocol_adapter.validate_python(protocol).program()
+    try:
+        program = protocol_adapter.validate_python(protocol).program()
+    except ValidationError as exc:  # stored before a rule was added (e.g. DMA frequencies out of order)
+        return {**out, "error": f"the run's stored protocol is no longer accepted: {exc.errors()[0]['msg']}"}
     t, f, x = rows[:, COL["t_s"]], rows[:, COL["f_n"]], rows[:, COL["x_p_m"]]
     if not d or not length:
         missing = {**out, "error": "the sample needs a diameter and a length for stress and moduli"}
