@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import errno
+import fcntl
+import os
+import socket
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import IO, TYPE_CHECKING
 
 from pydantic import ValidationError
 
@@ -49,19 +53,84 @@ def _setting_name(loc: tuple[int | str, ...]) -> str:
     return f"{str(loc[0]).lower().removeprefix('fibril_')} ({env}): "
 
 
+LOCK_NAME = "console.lock"
+"""The lock file in the data directory that one console at a time holds (its PID inside)."""
+
+_held: list[IO[str]] = []
+"""The open lock file: held, and so locked, until the process ends."""
+
+
+def lock_data_dir(data_dir: Path) -> IO[str]:
+    """Take the data directory's exclusive lock (flock on LOCK_NAME), or exit naming the console that holds it.
+
+    The lock is the kernel's: it goes with the process, however that ends (a SIGKILL too), so a stale
+    lock file never blocks the next start."""
+    data_dir.mkdir(parents=True, exist_ok=True)
+    path = data_dir / LOCK_NAME
+    f = open(path, "a+", encoding="utf-8")  # noqa: SIM115 (kept open: the lock lives as long as the file is open)
+    try:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        holder = f.read().strip()
+        f.close()
+        who = f"PID {holder}" if holder.isdigit() else "PID unknown"
+        sys.exit(f"fibril: another console ({who}) is running on the data directory {data_dir.resolve()} (it holds "
+                 f"{path.resolve()}); stop that console first, or give this one its own FIBRIL_DATA_DIR")
+    f.seek(0)
+    f.truncate()
+    f.write(f"{os.getpid()}\n")
+    f.flush()
+    _held.append(f)
+    return f
+
+
+def bind_port(host: str, port: int) -> socket.socket:
+    """A listening socket on host:port, bound before start-up does anything, or exit saying the port is taken."""
+    try:
+        family, kind, proto, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM,
+                                                             flags=socket.AI_PASSIVE)[0]
+        sock = socket.socket(family, kind, proto)
+    except OSError as exc:
+        sys.exit(f"fibril: cannot listen on {host}:{port}: {exc}")
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # a port in TIME_WAIT, never one that listens
+        sock.bind(address)
+        sock.listen(2048)
+    except OSError as exc:
+        sock.close()
+        hint = (" (another console or program is listening there); choose another with --port or FIBRIL_PORT"
+                if exc.errno == errno.EADDRINUSE else "")
+        sys.exit(f"fibril: cannot listen on {host}:{port}: {exc.strerror}{hint}")
+    return sock
+
+
 def serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from ..api import create_app
 
     settings = _settings(args)
+    # Before anything that cannot be undone (migrations, recovering interrupted runs, the loop, the rig): the
+    # data directory's lock, then the port, so a second console on either stops here and changes nothing.
+    lock_data_dir(settings.data_dir)
+    sock = bind_port(settings.host, settings.port)
     problem = _rig_setup_problem(settings)
     if problem:
         sys.exit(f"fibril: {problem}")
     app = create_app(settings)
-    print(f"fibril console on http://{settings.host}:{settings.port}/ (database {settings.resolved_database_url})", flush=True)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level="info", ws="websockets-sansio",
-                ws_per_message_deflate=False, timeout_graceful_shutdown=3)
+    port = sock.getsockname()[1]
+    print(f"fibril console on http://{settings.host}:{port}/ (database {settings.resolved_database_url}, "
+          f"PID {os.getpid()})", flush=True)
+    config = uvicorn.Config(app, host=settings.host, port=port, log_level="info", ws="websockets-sansio",
+                            ws_per_message_deflate=False, timeout_graceful_shutdown=3)
+    server = uvicorn.Server(config)
+    try:
+        server.run(sockets=[sock])
+    except KeyboardInterrupt:
+        pass
+    if not server.started:
+        sys.exit("fibril: the console did not start (see the log above)")
     return 0
 
 
