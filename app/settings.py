@@ -96,6 +96,12 @@ class Settings(BaseSettings):
                     "hosts always are",
     )
     max_body_bytes: int = Field(1 << 20, ge=1024, le=64 << 20, description="largest request body accepted [bytes]")
+    http_request_timeout_s: float = Field(
+        10.0, ge=0.5, le=300, description="a connection must deliver a whole request (headers and body) this soon after "
+                                          "it opens or after its previous response, or it is closed [s]")
+    http_keep_alive_s: int = Field(5, ge=1, le=300, description="an idle keep-alive connection is closed after this long [s]")
+    http_max_header_bytes: int = Field(16384, ge=4096, le=1 << 20, description="most bytes of a request line and "
+                                       "headers buffered while they arrive (400 beyond it) [bytes]")
     ws_frame_hz: float = Field(25.0, ge=1, le=100, description="live websocket frames per second")
     ws_client_queue: int = Field(64, ge=2, le=10_000, description="frames buffered per websocket client before it is skipped")
     writer_interval_s: float = Field(0.1, gt=0, le=0.2, description="how often ticks are flushed to the database [s]")

@@ -109,6 +109,7 @@ def serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from ..api import create_app
+    from ._server import server_config
 
     settings = _settings(args)
     # Before anything that cannot be undone (migrations, recovering interrupted runs, the loop, the rig): the
@@ -122,9 +123,7 @@ def serve(args: argparse.Namespace) -> int:
     port = sock.getsockname()[1]
     print(f"fibril console on http://{settings.host}:{port}/ (database {settings.resolved_database_url}, "
           f"PID {os.getpid()})", flush=True)
-    config = uvicorn.Config(app, host=settings.host, port=port, log_level="info", ws="websockets-sansio",
-                            ws_per_message_deflate=False, timeout_graceful_shutdown=3)
-    server = uvicorn.Server(config)
+    server = uvicorn.Server(server_config(app, settings, port))
     try:
         server.run(sockets=[sock])
     except KeyboardInterrupt:
