@@ -17,8 +17,9 @@ import httpx
 import orjson
 import pytest
 from pydantic import ValidationError
+from starlette.testclient import WebSocketDenialResponse
 from starlette.websockets import WebSocketDisconnect
-from websockets.exceptions import ConnectionClosed
+from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
 from conftest import free_port, in_process_settings, start_server
@@ -109,9 +110,13 @@ def _ws_close(c: Any, url: str, **headers: str) -> tuple[int, str]:
     return info.value.code, str(info.value.reason)
 
 
-def test_a_websocket_on_a_rebound_name_is_closed(client: Any) -> None:
-    code, reason = _ws_close(client, f"ws://{EVIL}/ws/live", origin=f"http://{EVIL}")
-    assert code == 1008 and "evil.example" in reason and "FIBRIL_ALLOWED_HOSTS" in reason, reason
+def test_a_websocket_on_a_rebound_name_is_refused(client: Any) -> None:
+    with pytest.raises(WebSocketDenialResponse) as denied:
+        with client.websocket_connect(f"ws://{EVIL}/ws/live", headers={"origin": f"http://{EVIL}"}) as ws:
+            ws.receive_text()
+    assert denied.value.status_code == 400
+    detail = denied.value.json()["detail"]
+    assert "evil.example" in detail and "FIBRIL_ALLOWED_HOSTS" in detail, detail
     code, reason = _ws_close(client, f"ws://127.0.0.1:{PORT}/ws/live", origin=f"http://{EVIL}")
     assert code == 1008 and "origin" in reason
     with client.websocket_connect(f"ws://localhost:{PORT}/ws/live", headers={"origin": f"http://127.0.0.1:{PORT}"}) as ws:
@@ -144,11 +149,14 @@ def test_a_real_server_refuses_rebound_requests_and_websocket_upgrades(tmp_path:
             assert c.get("/api/rig").json()["rig"]["state"] == "idle"
         # The browser's view of a rebinding: the URL names evil.example, the socket reaches 127.0.0.1.
         sock = socket.create_connection(("127.0.0.1", srv.port), timeout=10)
-        with connect(f"ws://{evil}/ws/live", sock=sock, origin=f"http://{evil}", open_timeout=10) as ws:  # type: ignore[arg-type]
-            with pytest.raises(ConnectionClosed) as info:
-                ws.recv(timeout=10)
-        assert info.value.rcvd is not None and info.value.rcvd.code == 1008, info.value
-        assert "FIBRIL_ALLOWED_HOSTS" in info.value.rcvd.reason
+        try:
+            with pytest.raises(InvalidStatus) as info:
+                with connect(f"ws://{evil}/ws/live", sock=sock, origin=f"http://{evil}", open_timeout=10) as ws:  # type: ignore[arg-type]
+                    ws.recv(timeout=10)
+        finally:
+            sock.close()
+        assert info.value.response.status_code == 400, info.value
+        assert b"FIBRIL_ALLOWED_HOSTS" in info.value.response.body
         with connect(srv.ws_url, origin=srv.url, open_timeout=10) as ws:  # type: ignore[arg-type]
             assert orjson.loads(ws.recv(timeout=10))["type"] == "state"
         assert httpx.get(srv.url + "/api/health", headers={"Host": f"localhost:{srv.port}"}).status_code == 200

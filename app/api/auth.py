@@ -4,8 +4,9 @@ Rules (documented in docs/api.md, "Access and bad input"):
 
 - Every HTTP request and websocket must name the console in its `Host` header: a loopback name
   (127.0.0.1, localhost, [::1]) or the configured host on the console's port, or an entry of
-  `FIBRIL_ALLOWED_HOSTS`. Others get 400 (websockets: accepted and closed with 1008 and a reason),
-  so a page whose own name was made to resolve to this machine (DNS rebinding) reaches nothing.
+  `FIBRIL_ALLOWED_HOSTS`. Others get 400, a websocket's handshake too (where the server cannot
+  answer a handshake with HTTP, it is accepted and closed with 1008 and a reason), so a page whose
+  own name was made to resolve to this machine (DNS rebinding) reaches nothing.
 - With `FIBRIL_API_TOKEN` set, every mutating request (POST, PUT, PATCH, DELETE) and every
   websocket must carry it: `Authorization: Bearer <token>`, or for websockets (browsers cannot
   set headers on them) the query `?token=<token>`. HTTP requests without it get 401 with
@@ -165,6 +166,17 @@ async def _refuse_websocket(receive: Receive, send: Send, reason: str) -> None:
     await send({"type": "websocket.close", "code": WS_POLICY_VIOLATION, "reason": reason[:120]})
 
 
+async def _deny_websocket(receive: Receive, send: Send, status: int, detail: str) -> None:
+    # Refuse the handshake itself with an HTTP answer (the ASGI websocket denial response): the socket never opens.
+    msg = await receive()
+    if msg["type"] != "websocket.connect":
+        return
+    body = orjson.dumps({"detail": detail})
+    await send({"type": "websocket.http.response.start", "status": status,
+                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+    await send({"type": "websocket.http.response.body", "body": body})
+
+
 class AccessMiddleware:
     """Token and origin checks for every HTTP request and websocket (see the module docstring)."""
 
@@ -183,11 +195,13 @@ class AccessMiddleware:
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         kind = scope["type"]
         if kind in ("http", "websocket") and not self.hosts.host_allowed(scope):
-            if kind == "websocket":
+            if kind == "http":
+                await _json(send, 400, self._host_refusal(scope))
+            elif "websocket.http.response" in scope.get("extensions", {}):
+                await _deny_websocket(receive, send, 400, self._host_refusal(scope))
+            else:
                 host = _header(scope, b"host")
                 await _refuse_websocket(receive, send, f"Host {host!r} is not allowed; add it to FIBRIL_ALLOWED_HOSTS")
-            else:
-                await _json(send, 400, self._host_refusal(scope))
             return
         if kind == "websocket":
             origin = _header(scope, b"origin")
