@@ -17,8 +17,9 @@ Rules (documented in docs/api.md, "Access and bad input"):
   stay open so a browser can load the page and ask for the token.
 - A request a browser sends from another origin (an `Origin` header that is neither http(s) on
   an allowed host nor in `FIBRIL_ALLOWED_ORIGINS`; never compared with the request's own Host)
-  is refused with 403 when it mutates or opens a websocket, token or not: a web page on the operator's machine cannot press e-stop or
-  start a run behind their back. There is no wildcard CORS.
+  is refused with 403 when it mutates or opens a websocket, token or not: a web page on the
+  operator's machine cannot press e-stop or start a run behind their back. There is no wildcard
+  CORS.
 - Request bodies larger than `max_body_bytes` get 413 before they are read in full.
 """
 
