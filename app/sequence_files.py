@@ -30,7 +30,22 @@ class SequenceFileError(ValueError):
         self.problems = problems
 
 
+_TOO_DEEP = "nested too deeply (arrays or mappings within each other); a sequence nests only a few levels"
+_TOO_LONG = "a number of more than 4300 digits"
+
+
 def _parse(text: str, name: str, yaml_syntax: bool) -> Any:
+    try:
+        return _parse_text(text, name, yaml_syntax)
+    except RecursionError:
+        raise SequenceFileError(name, [_TOO_DEEP]) from None
+    except ValueError as exc:
+        if isinstance(exc, SequenceFileError) or "digits" not in str(exc):
+            raise
+        raise SequenceFileError(name, [_TOO_LONG]) from None
+
+
+def _parse_text(text: str, name: str, yaml_syntax: bool) -> Any:
     if yaml_syntax:
         try:
             import yaml

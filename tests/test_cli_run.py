@@ -161,6 +161,8 @@ def _where(text: str, needle: str) -> tuple[int, int]:
     (json.dumps({"runs": [{"protocol": STEP}], "rest": 3}), "rest (line 1): Extra inputs are not permitted (got 3)"),
     (json.dumps({"runs": [{"protocol": {**STEP, "kind": "stretch"}}]}), "runs[0].protocol (line 1): Input tag 'stretch'"),
     ("", "line 1, column 1: Expecting value"),
+    ('{"runs": ' + "[" * 5000 + "]" * 5000 + "}", "nested too deeply"),
+    ('{"runs": [], "rest_s": ' + "9" * 5000 + "}", "a number of more than 4300 digits"),
 ])
 def test_a_malformed_file_is_rejected_before_anything_starts(srv: ServerProcess, tmp_path: Path, text: str,
                                                               expect: str, capsys: pytest.CaptureFixture[str]) -> None:
