@@ -5,7 +5,7 @@ from __future__ import annotations
 from enum import Enum
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class ControllerKind(str, Enum):
@@ -62,7 +62,7 @@ class AutoTuning(BaseModel):
     stiffness_range: tuple[Annotated[float, Field(strict=True)], Annotated[float, Field(strict=True)]] = Field(
         (0.3, 3.0), description="true/identified stiffness ratios the tuned loop must hold (toe to linear region)"
     )
-    probe: StrictBool = Field(True, description="identify the plant at the preload before the test proper")
+    probe: bool = Field(True, description="identify the plant at the preload before the test proper")
     probe_at_s: float | None = Field(None, ge=0, le=86400, strict=True, description="start of the probe from the start of the test [s] (None: the planner's choice)")
     probe_force_fraction: float = Field(0.1, gt=0, le=0.5, strict=True, description="largest force change of the probe, as a fraction of the force at the probe")
     probe_max_s: float = Field(0.2, ge=0.016, le=1.0, strict=True, description="longest the probe may take [s]")
