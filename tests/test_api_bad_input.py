@@ -49,6 +49,8 @@ CASES: list[tuple[str, str, str, bytes | None, str, int, str]] = [
      "application/json", 422, "step_at_s must be before duration_s"),
     ("unknown protocol kind", "POST", "/api/protocols", orjson.dumps({"name": "k", "protocol": {"kind": "twist"}}),
      "application/json", 422, "step"),
+    ("a label nested 800 deep", "POST", "/api/samples", b'{"label": ' + b"[" * 800 + b"]" * 800 + b"}",
+     "application/json", 422, "valid string"),
     ("JSON nested 1000 deep", "POST", "/api/samples", b'{"label": ' + b"[" * 1000 + b"]" * 1000 + b"}",
      "application/json", 400, "nested too deeply"),
     ("creep of three days", "POST", "/api/protocols",

@@ -51,11 +51,27 @@ def _safe(value: Any) -> Any:
     return value
 
 
+INPUT_DEPTH = 8
+"""How deep the `input` echoed in a 422 goes; deeper parts become "…" (a deeply nested input would exhaust the
+recursion limit of the encoders, and nobody reads an echo that deep)."""
+
+
+def _clip(value: Any, depth: int = 0) -> Any:
+    """`value` with its arrays and objects cut off below INPUT_DEPTH levels."""
+    if isinstance(value, dict):
+        return "…" if depth >= INPUT_DEPTH else {k: _clip(v, depth + 1) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return "…" if depth >= INPUT_DEPTH else [_clip(v, depth + 1) for v in value]
+    return value
+
+
 async def validation_error(_: Request, exc: RequestValidationError) -> JSONResponse:
-    """422 with pydantic's field errors, renderable whatever the client sent (NaN, inf, lone surrogates)."""
+    """422 with pydantic's field errors, renderable whatever the client sent (NaN, inf, lone surrogates, deep nesting)."""
     errors = []
     for e in exc.errors():
         e = dict(e)
+        if "input" in e:
+            e["input"] = _clip(e["input"])
         ctx = e.get("ctx")
         if isinstance(ctx, dict) and isinstance(ctx.get("error"), BaseException):
             e["ctx"] = {**ctx, "error": str(ctx["error"])}
