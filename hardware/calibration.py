@@ -233,39 +233,39 @@ class Calibration(BaseModel):
 
     rig_name: str = Field(..., min_length=1, max_length=100, description="rig the record belongs to")
     calibrated_on: _dt.date = Field(..., description="date the calibration was made")
-    kc_n_per_m: float = Field(..., ge=1e-3, le=1e4, description="cantilever spring constant K_c [N/m] (1 mN/m … 10 kN/m)")
-    kc_uncertainty_n_per_m: float = Field(0.0, ge=0, description="standard uncertainty of K_c [N/m]")
+    kc_n_per_m: float = Field(..., ge=1e-3, le=1e4, strict=True, description="cantilever spring constant K_c [N/m] (1 mN/m … 10 kN/m)")
+    kc_uncertainty_n_per_m: float = Field(0.0, ge=0, strict=True, description="standard uncertainty of K_c [N/m]")
     kc_method: str = Field(..., min_length=1, max_length=100, description="how K_c was found, e.g. 'thermal tune'")
     kc_inputs: KcInputs | None = Field(
         None, description="the measurement K_c is computed from (thermal tune, Sader, reference cantilever); "
         "without it K_c is given. K_c, its uncertainty and kc_method are then derived when left out (an explicit "
         "uncertainty may be larger than the inputs', to add the method's own, not smaller)")
     kc_measured_on: _dt.date | None = Field(None, description="date K_c was measured, when it is older than the record")
-    lever_length_m: float | None = Field(None, gt=0, le=0.1, description="lever length L, clamp to free end [m] (for the load position)")
-    lever_length_uncertainty_m: float = Field(0.0, ge=0, description="standard uncertainty of L [m]")
+    lever_length_m: float | None = Field(None, strict=True, gt=0, le=0.1, description="lever length L, clamp to free end [m] (for the load position)")
+    lever_length_uncertainty_m: float = Field(0.0, strict=True, ge=0, description="standard uncertainty of L [m]")
     load_offset_m: float | None = Field(
-        None, ge=0, description="distance ΔL of the fibril's attachment from the lever's free end [m]: K_eff = K_c (L/(L-ΔL))^3")
-    load_offset_uncertainty_m: float = Field(0.0, ge=0, description="standard uncertainty of ΔL [m]")
+        None, strict=True, ge=0, description="distance ΔL of the fibril's attachment from the lever's free end [m]: K_eff = K_c (L/(L-ΔL))^3")
+    load_offset_uncertainty_m: float = Field(0.0, strict=True, ge=0, description="standard uncertainty of ΔL [m]")
     invols_m_per_v: float | None = Field(
-        None, description="deflection sensitivity InvOLS [m/V] at the load point (its sign is the sensor's polarity)")
-    invols_uncertainty_m_per_v: float = Field(0.0, ge=0, description="standard uncertainty of InvOLS [m/V]")
+        None, strict=True, description="deflection sensitivity InvOLS [m/V] at the load point (its sign is the sensor's polarity)")
+    invols_uncertainty_m_per_v: float = Field(0.0, strict=True, ge=0, description="standard uncertainty of InvOLS [m/V]")
     invols_measured_on: _dt.date | None = Field(None, description="date InvOLS was measured (on this mount)")
     invols_method: str | None = Field(None, min_length=1, max_length=300, description="how InvOLS was measured")
     force_sensitivity_n_per_v: float = Field(
-        ..., description="force-sensor sensitivity [N/V]; derived as K_eff·InvOLS when InvOLS is given")
+        ..., strict=True, description="force-sensor sensitivity [N/V]; derived as K_eff·InvOLS when InvOLS is given")
     force_sensitivity_uncertainty_n_per_v: float | None = Field(
-        None, ge=0, description="standard uncertainty of a force sensitivity given without InvOLS [N/V]")
-    force_offset_v: float = Field(0.0, description="force-sensor output at zero force [V]")
+        None, strict=True, ge=0, description="standard uncertainty of a force sensitivity given without InvOLS [N/V]")
+    force_offset_v: float = Field(0.0, strict=True, description="force-sensor output at zero force [V]")
     piezo_command_scale_m_per_v: float | None = Field(
-        None, description="piezo amplifier input scale [m/V] (DAQ rigs; a GCS controller scales its own axis)"
+        None, strict=True, description="piezo amplifier input scale [m/V] (DAQ rigs; a GCS controller scales its own axis)"
     )
-    piezo_command_offset_v: float = Field(0.0, description="amplifier input that puts the piezo at 0 m [V]")
+    piezo_command_offset_v: float = Field(0.0, strict=True, description="amplifier input that puts the piezo at 0 m [V]")
     piezo_monitor_scale_m_per_v: float | None = Field(
-        None, description="piezo position-monitor scale [m/V] (DAQ rigs)"
+        None, strict=True, description="piezo position-monitor scale [m/V] (DAQ rigs)"
     )
-    piezo_monitor_offset_v: float = Field(0.0, description="position-monitor output at 0 m [V]")
-    travel_min_m: float = Field(0.0, description="lowest calibrated piezo position [m]")
-    travel_max_m: float = Field(100e-6, description="highest calibrated piezo position [m]")
+    piezo_monitor_offset_v: float = Field(0.0, strict=True, description="position-monitor output at 0 m [V]")
+    travel_min_m: float = Field(0.0, strict=True, description="lowest calibrated piezo position [m]")
+    travel_max_m: float = Field(100e-6, strict=True, description="highest calibrated piezo position [m]")
     notes: str = Field("", max_length=2000, description="free text: sensor serials, who calibrated")
     derived_from_record: int | None = Field(
         None, ge=1, le=2**31 - 1, description="id of the stored record this one was derived from (a fresh InvOLS)")
