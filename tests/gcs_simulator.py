@@ -146,6 +146,11 @@ class GcsSimulator:
         self.analog_target_v = 0.0
         """Voltage on the analog input an axis' 'ADC Channel for Target' names (set by `set_analog_target_volts`)."""
         self.analog_target_um_per_v = tmx_um / 10.0
+        self.channel_params: dict[int, dict[int, float]] = {
+            0x02000200: {},  # input signal channel's mechanics linearisation offset (0 unless set)
+            0x02000300: {c: 1.0 for c in range(1, self.channels + 1)},  # and its gain
+        }
+        """Parameters of the input signal channels that `SPA? <channel> <param>` reads (channel → value)."""
         """The analog control input's scale: 0..10 V over 0..TMX (PI's default input scaling)."""
         self.csv = csv
         self.idn = idn or self.model.idn
@@ -490,8 +495,12 @@ class GcsSimulator:
         if cmd == "SPA?":
             if len(args) != 2:
                 raise _Fail(1)
+            param = int(args[1], 0)
+            if param in self.channel_params:  # a parameter of an input signal channel
+                (c,) = self._channels(args[:1])
+                return f"{c} 0x{param:08X}={self._num(self.channel_params[param].get(c, 0.0))}\n"
             (a,) = self._axes(args[:1])
-            if int(args[1], 0) != ANALOG_TARGET_PARAM:
+            if param != ANALOG_TARGET_PARAM:
                 raise _Fail(54)
             return f"{a} 0x{ANALOG_TARGET_PARAM:08X}={self.axes[a].analog_target_channel}\n"
         raise _Fail(2)

@@ -67,6 +67,23 @@ def test_force_on_an_e727_analog_input_reads_and_is_described(e727: GcsSimulator
     rig.close()
 
 
+def test_the_force_channels_scaling_is_read_at_open_and_recorded_and_an_unknown_one_is_noted(e727: GcsSimulator) -> None:
+    """The offset and gain that scale TSP? on the force channel go into describe() (so into every run); a parameter
+    the controller does not know is recorded as not readable, and the rig opens all the same."""
+    e727.channel_params[0x02000200][4] = -0.012
+    e727.channel_params[0x02000300][4] = 2.5
+    rig = make(e727, force_channel=4, recorded_parameters=(0x02000200, 0x02000300, 0x0E000123))
+    rig.open()
+    try:
+        rec = rig.describe()["force_channel_parameters"]
+        assert float(rec["0x02000200"]) == pytest.approx(-0.012) and float(rec["0x02000300"]) == pytest.approx(2.5)
+        assert rec["0x0E000123"].startswith("not readable")
+        f, x = rig.read()  # the link is in step after the refused query
+        assert x > 0
+    finally:
+        rig.close()
+
+
 @pytest.mark.parametrize("target, refusal", [
     (4, r"input channel 4 \(the force sensor\) drives axis 1's target \(parameter 0x06000500 'ADC Channel for Target' = 4\)"),
     (2, r"'ADC Channel for Target' of axis 1 is 2, which is not an analog input of the controller \(analog inputs: 4–7\)"),

@@ -87,6 +87,8 @@ class GcsRig:
         """the channel layout open() checked (for describe())."""
         self.controller_travel_m: tuple[float, float] | None = None
         self.analog_target = "not checked"
+        self.force_channel_parameters: dict[str, str] = {}
+        """What `SPA? <force channel> <param>` answered at open, per recorded parameter (stored with each run)."""
         self.recoveries = 0
         self.reconnects = 0
         self.last_recovery: dict[str, Any] | None = None
@@ -158,6 +160,7 @@ class GcsRig:
             raise RigError(f"force channel {s.force_channel} does not exist: controller {self.idn!r} has {channels} input channels")
         self._check_force_channel(channels)
         self._check_analog_target()
+        self._record_parameters()
         if s.check_overflow:
             self._check_overflow_on_open()
         unit = s.position_unit_m
@@ -260,6 +263,20 @@ class GcsRig:
                 f"over GCS ({source})"
             )
         self.analog_target = f"{param} = 0 (analog control input disabled)"
+
+    def _record_parameters(self) -> None:
+        """Read the force channel's scaling parameters for the run snapshot; a parameter the model lacks is noted."""
+        s, g = self.settings, self._g
+        out: dict[str, str] = {}
+        for param in s.recorded_parameters:
+            key = f"0x{param:08X}"
+            try:
+                answer = str(g.read(f"SPA? {s.force_channel} {key}"))
+                out[key] = answer.split("=", 1)[1].strip()
+            except Exception as exc:  # noqa: BLE001 - not every model has every parameter: record it, go on
+                out[key] = f"not readable ({_why(exc)})"
+                self._drain_and_clear()
+        self.force_channel_parameters = out
 
     def _check_overflow_on_open(self) -> None:
         s = self.settings
@@ -578,6 +595,7 @@ class GcsRig:
             "controller_travel_m": list(self.controller_travel_m) if self.controller_travel_m else None,
             "limits": self.limits.model_dump(mode="json"),
             "analog_target": self.analog_target,
+            "force_channel_parameters": self.force_channel_parameters or None,
             "link_check": self.link_check.model_dump() if self.link_check else None,
             "link": stats.model_dump() if stats else None,
             "fault": self.fault,

@@ -52,6 +52,11 @@ class GcsSettings(BaseModel):
         description="parameter naming the input channel that drives the axis target (E-709/E-727 'ADC Channel for "
         "Target'); open() refuses when it is the force channel or not an analog input; None skips the check",
     )
+    recorded_parameters: tuple[int, ...] = Field(
+        (0x02000200, 0x02000300), description="parameters of the force input channel read at open and stored with "
+        "every run (default: the offset and gain that scale its TSP? value); one the controller does not know is "
+        "recorded as not readable"
+    )
     controller_model: Literal["auto", "E-709", "E-727", "E-754"] = Field(
         "auto", description="controller model whose channel layout open() checks; auto: the model *IDN? names"
     )
