@@ -51,6 +51,28 @@ def test_the_rig_reports_the_active_run_and_its_progress(app_client: Any) -> Non
     assert _wait_rig(app_client, "idle")["run"] is None
 
 
+def test_during_a_run_the_rig_reports_its_newest_reading_not_the_one_before_the_run(app_client: Any) -> None:
+    """A step from 0.1 to 0.4 µN: while it holds, GET /api/rig reads the held force, not the force at rest."""
+    s = sample(app_client, "newest", length_um=50.0)
+    at_rest = app_client.get("/api/rig").json()["rig"]["force_uN"]
+    run = app_client.post("/api/runs", json={"sample_id": s["id"], "protocol": step(duration_s=20.0, step_at_s=0.2)}).json()
+    try:
+        wait_status(app_client, run["id"], {"running"}, timeout=10)
+        deadline = time.monotonic() + 10
+        while True:
+            info = app_client.get("/api/rig").json()
+            if info["run"] and info["run"]["elapsed_s"] > 1.0:
+                break
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        readings = [app_client.get("/api/rig").json()["rig"] for _ in range(3)]
+        assert all(abs(r["force_uN"] - 0.4) < 0.05 for r in readings), (at_rest, readings)
+        assert abs(at_rest - 0.4) > 0.2
+        assert len({r["ticks"] for r in readings}) == 3
+    finally:
+        app_client.post(f"/api/runs/{run['id']}/abort")
+
+
 def test_rearm_is_409_unless_the_rig_is_estopped_and_changes_nothing(app_client: Any) -> None:
     r = app_client.post("/api/rig/rearm")
     assert r.status_code == 409 and "idle" in r.json()["detail"], r.text

@@ -259,8 +259,8 @@ class RigStatusRead(BaseModel):
     backend: str = Field(description="sim, gcs, daq or pi_daq")
     name: str | None = Field(None, description="the rig's name (FIBRIL_RIG_NAME): its selected calibration record is in use")
     state: str = Field(description="idle, running, retracting, estopped, fault; offline before the loop runs")
-    force_uN: float | None = Field(None, description="force read while no test runs [µN]")
-    x_p_um: float | None = Field(None, description="piezo position read while no test runs [µm]")
+    force_uN: float | None = Field(None, description="the force the loop read last, during a run too [µN]")
+    x_p_um: float | None = Field(None, description="the piezo position the loop read last, during a run too [µm]")
     ticks: int | None = Field(None, description="ticks the loop has done since it started")
     realtime_priority: bool | None = Field(None, description="whether the loop runs at SCHED_FIFO")
     loop_epoch_monotonic_ns: int | None = Field(

@@ -37,8 +37,8 @@ class StatusLayout(ctypes.Structure):
         ("state", ctypes.c_int64),  # index into STATES
         ("active_run_id", ctypes.c_int64),  # NO_RUN: none
         ("active_k", ctypes.c_int64),  # ticks the active run has done
-        ("idle_force_n", ctypes.c_double),  # force read while no test runs [N]
-        ("idle_x_p_m", ctypes.c_double),  # piezo position read while no test runs [m]
+        ("latest_force_n", ctypes.c_double),  # the force the loop read last, in a run or not [N]
+        ("latest_x_p_m", ctypes.c_double),  # the piezo position the loop read last [m]
         ("commands_taken", ctypes.c_int64),  # commands the loop has taken from its queue
     ]
 
@@ -59,7 +59,7 @@ class LoopStatus:
         f = self.fields
         f.heartbeat_ns = f.ticks = f.state = f.active_k = f.commands_taken = 0
         f.active_run_id = NO_RUN
-        f.idle_force_n = f.idle_x_p_m = float("nan")
+        f.latest_force_n = f.latest_x_p_m = float("nan")
 
     @property
     def heartbeat_ns(self) -> int:
@@ -84,8 +84,8 @@ class LoopStatus:
 
     @property
     def latest(self) -> tuple[float, float]:
-        """(force [N], piezo position [m]) read while no test runs."""
-        return float(self.fields.idle_force_n), float(self.fields.idle_x_p_m)
+        """(force [N], piezo position [m]) the loop read last, in a run or not."""
+        return float(self.fields.latest_force_n), float(self.fields.latest_x_p_m)
 
     @property
     def commands_taken(self) -> int:

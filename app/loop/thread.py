@@ -210,6 +210,8 @@ class LoopThread(StatusReadings, threading.Thread):
                 if active is not None:
                     code = active.tick((now - deadline) * 1e-9)
                     st.active_k = active.k
+                    st.latest_force_n = active.last_f  # GET /api/rig shows the newest reading during a run too
+                    st.latest_x_p_m = active.last_x
                     if code != OK:
                         self._stop_on_code(code, now)
                     elif active.done:
@@ -222,8 +224,8 @@ class LoopThread(StatusReadings, threading.Thread):
                         self._retract_tick()
                     rig.command(self._hold_x)
                     self._last_reading = (f, x)
-                    st.idle_force_n = f
-                    st.idle_x_p_m = x
+                    st.latest_force_n = f
+                    st.latest_x_p_m = x
             except Exception as exc:  # noqa: BLE001 — a rig fault must never end the loop
                 self._rig_fault(exc, k, now)
             k += 1
