@@ -90,8 +90,9 @@ class ServerProcess:
 
 
 def start_server(data_dir: Path, extra_env: dict[str, str] | None = None, port: int | None = None,
-                 args: tuple[str, ...] = ()) -> ServerProcess:
-    """Start `fibril serve` and wait until /api/health answers."""
+                 args: tuple[str, ...] = (), new_session: bool = False) -> ServerProcess:
+    """Start `fibril serve` and wait until /api/health answers (`new_session`: in a process group of its own,
+    whose id is its pid, as a service manager starts it)."""
     port = port or free_port()
     env = {**os.environ, "FIBRIL_DATA_DIR": str(data_dir), "FIBRIL_PORT": str(port), "FIBRIL_HOST": "127.0.0.1",
            "FIBRIL_VISER_PORT": str(free_port()),
@@ -108,7 +109,7 @@ def start_server(data_dir: Path, extra_env: dict[str, str] | None = None, port: 
     log_path = data_dir / f"server-{port}.log"
     with open(log_path, "wb") as log:
         proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", *args], cwd=ROOT, env=env,
-                                stdout=log, stderr=subprocess.STDOUT)
+                                stdout=log, stderr=subprocess.STDOUT, start_new_session=new_session)
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:

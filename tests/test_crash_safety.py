@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import signal
 import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 import websockets
 
 from tests.conftest import ServerProcess, start_server, wait_status
@@ -70,12 +72,19 @@ def test_sigkill_loses_at_most_200_ms_and_the_run_becomes_interrupted(tmp_path: 
         srv2.stop()
 
 
-def test_sigterm_ends_the_run_aborted_with_every_tick_flushed(tmp_path: Path) -> None:
+@pytest.mark.parametrize("to_group", [False, True], ids=["console", "process-group"])
+def test_sigterm_ends_the_run_aborted_with_every_tick_flushed(tmp_path: Path, to_group: bool) -> None:
+    """SIGTERM to the console alone, or to its whole process group (what systemd and `kill -- -PGID` do, so the
+    loop's own process gets it too): the run ends aborted with every tick, not failed."""
     data = tmp_path / "data"
-    srv = start_server(data)
+    srv = start_server(data, new_session=to_group)
     run_id = _start_long_run(srv)
     seen = asyncio.run(_follow(srv.ws_url, run_id, 1.5))
-    code = srv.stop(signal.SIGTERM)
+    if to_group:
+        os.killpg(srv.proc.pid, signal.SIGTERM)
+        code = srv.proc.wait(20)
+    else:
+        code = srv.stop(signal.SIGTERM)
     # uvicorn re-raises the signal once its shutdown (and so the console's) has completed.
     assert code in (0, -signal.SIGTERM), srv.log()
     assert "Application shutdown complete" in srv.log()

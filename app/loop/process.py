@@ -327,9 +327,11 @@ class LoopProcess(StatusReadings):
 # -- the child ---------------------------------------------------------------------------------
 def main(argv: list[str]) -> None:
     """Entry point of the loop's process: `python -m app.loop.process PIPE_FD MEMFD`."""
-    # Ctrl+C in the console's terminal reaches the whole process group: the console ends this
-    # process itself (or its pipe closes), so that it first ends the run cleanly.
+    # Ctrl+C in the console's terminal, and SIGTERM from a service manager or `kill -- -PGID`, reach the
+    # whole process group: the console ends this process itself (or its pipe closes), so that it first
+    # ends the run cleanly (aborted, every tick kept). SIGKILL still ends it at once.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     conn = Connection(int(argv[1]))
     fd = int(argv[2])
     start = conn.recv()
