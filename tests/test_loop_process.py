@@ -148,7 +148,13 @@ def test_a_dead_loop_process_faults_the_rig_and_fails_the_run_with_its_ticks(ser
         sample = c.get("/api/samples").json()[0]
         r = c.post("/api/runs", json={"sample_id": sample["id"], "protocol": {
             "kind": "step", "preload_uN": 0.0, "step_uN": 0.2, "step_at_s": 0.2, "duration_s": 0.5}})
-        assert r.status_code == 409 and "fault" in r.json()["detail"]
+        assert r.status_code == 409 and "restart the console" in r.json()["detail"], r.text
+        # Re-arm cannot bring a dead loop back, and says what does; health says the loop is gone.
+        r = c.post("/api/rig/rearm")
+        assert r.status_code == 409 and "restart the console" in r.json()["detail"], r.text
+        health = c.get("/api/health").json()
+        assert health["status"] == "fault" and health["loop_alive"] is False
+        assert "loop's process ended unexpectedly" in health["reason"]
 
 
 def test_the_loop_process_ends_with_the_console(tmp_path: Path) -> None:

@@ -160,6 +160,7 @@ class RunManager:
     ) -> int:
         """Create a run and start it on the rig; returns its id."""
         with self._lock:
+            self._require_loop()
             if self._estop_sent:
                 raise Conflict("the rig is e-stopped; re-arm it before starting a run")
             if self.held_by is not None and queue_id != self.held_by:
@@ -239,8 +240,15 @@ class RunManager:
                 log.exception("e-stop listener failed")
         self._until_taken()
 
+    def _require_loop(self) -> None:
+        """A loop that is gone takes nothing: say so, and what brings it back, instead of "re-arm"."""
+        if not self.loop.is_alive():
+            raise Conflict("the control loop is not running (see GET /api/health for why); restart the console "
+                           "(fibril serve) to start it again: a re-arm cannot")
+
     def rearm(self) -> None:
         """Leave the e-stopped or fault state; returns once the loop has tried (it may stay in FAULT, saying why)."""
+        self._require_loop()
         if self.loop.state not in (RigState.ESTOPPED, RigState.FAULT):
             raise Conflict(f"the rig is {self.loop.state.value}; only an e-stopped or faulted rig is re-armed")
         self._estop_sent = False
