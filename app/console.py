@@ -113,7 +113,7 @@ class Console:
         if url.startswith("sqlite"):
             self.settings.data_dir.mkdir(parents=True, exist_ok=True)
         upgrade(url)
-        self.engine = make_engine(url)
+        self.engine = make_engine(url, self.settings.db_busy_timeout_s)
         self.sessions = make_session_factory(self.engine)
 
     def start(self) -> None:

@@ -107,6 +107,9 @@ class Settings(BaseSettings):
     ws_frame_hz: float = Field(25.0, ge=1, le=100, description="live websocket frames per second")
     ws_client_queue: int = Field(64, ge=2, le=10_000, description="frames buffered per websocket client before it is skipped")
     writer_interval_s: float = Field(0.1, gt=0, le=0.2, description="how often ticks are flushed to the database [s]")
+    db_busy_timeout_s: float = Field(
+        30.0, ge=0.05, le=600, description="how long one SQLite write waits for a lock another program holds [s]; "
+        "after it the recorder keeps the run's events and ticks and tries again every writer interval")
     ring_seconds: float = Field(120.0, ge=10, le=3600, description="ring buffer length [s of ticks]")
     loop_process: bool = Field(True, description="run the control loop in a process of its own (no GIL shared with "
                                                  "the console's other threads); false keeps it a thread of the console")

@@ -20,6 +20,7 @@ from typing import Any, Callable, Protocol
 import numpy as np
 from numpy.typing import NDArray
 from sqlalchemy import select, update
+from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
 from controller import Program
@@ -103,6 +104,8 @@ class Recorder(threading.Thread):
         """How the console's threads are scheduled (stored with each run's timing)."""
         self.last_start_position_m: float | None = None
         self.last_fault: str | None = None
+        self.database_waiting_since: float | None = None
+        """When writes to the database began to fail (monotonic s), or None."""
         """why the rig went to FAULT (from the loop's events), None once re-armed."""
         self._halt = threading.Event()
 
@@ -118,6 +121,9 @@ class Recorder(threading.Thread):
             try:
                 self._drain_events()
                 self._flush()
+                self._database_ok()
+            except OperationalError as exc:  # a database locked (or gone) past its busy timeout: keep all, retry
+                self._database_busy(exc)
             except Exception:  # noqa: BLE001 — the recorder must outlive a bad cycle
                 log.exception("recorder cycle failed")
             if self.slot.active is not None:
@@ -127,19 +133,34 @@ class Recorder(threading.Thread):
         self._flush()
 
     def _drain_events(self) -> None:
+        """Handle the loop's events in order; one that cannot be stored stays first, for the next cycle."""
         events = self.loop.events
         while events:
-            self._on_event(events.popleft())
+            self._on_event(events[0])
+            events.popleft()
+
+    def _database_busy(self, exc: OperationalError) -> None:
+        if self.database_waiting_since is None:
+            self.database_waiting_since = time.monotonic()
+            log.warning("the database refuses writes (%s): the run's events and ticks wait in memory, retried every "
+                        "%.2f s", exc.orig, self.writer_interval_s)
+
+    def _database_ok(self) -> None:
+        if self.database_waiting_since is not None:
+            log.warning("the database takes writes again after %.1f s", time.monotonic() - self.database_waiting_since)
+            self.database_waiting_since = None
 
     def _on_event(self, ev: LoopEvent) -> None:
         active = self.slot.active
         if ev.kind is EventKind.STARTED and active is not None and active.run_id == ev.run_id:
-            active.ring_start = ev.ring_head
-            self.last_start_position_m = ev.data.get("x_p0_m")
+            if active.ring_start is None:  # once, even when storing the start is retried
+                active.ring_start = ev.ring_head
+                self.last_start_position_m = ev.data.get("x_p0_m")
+                # The live view learns of the run from the loop, before (and whether or not) the database does.
+                self.feed.run_started(ev.run_id, ev.ring_head)
+                self.feed.publish({"type": "run", "event": "started", "run_id": ev.run_id, "kind": active.kind,
+                                   "expected_ticks": active.expected, "ring_start": ev.ring_head})
             self._set_status(ev.run_id, RunStatus.RUNNING, event=("started", 0, "", ev.data), started=True)
-            self.feed.run_started(ev.run_id, ev.ring_head)
-            self.feed.publish({"type": "run", "event": "started", "run_id": ev.run_id, "kind": active.kind,
-                          "expected_ticks": active.expected, "ring_start": ev.ring_head})
         elif ev.kind is EventKind.ENDED and active is not None and active.run_id == ev.run_id:
             self._flush(until=ev.ring_head)
             self._finish(active, RunStatus(ev.status or "completed"), ev.reason, ev.data)
@@ -181,9 +202,15 @@ class Recorder(threading.Thread):
         active.written += n
 
     def _finish(self, active: ActiveRun, status: RunStatus, reason: str | None, data: dict[str, Any] | None = None) -> None:
-        """Store a run's end with its results; whatever happens, the rig is free for the next run afterwards."""
+        """Store a run's end with its results; whatever happens, the rig is free for the next run afterwards.
+
+        A database that refuses writes for now (OperationalError: locked past its busy timeout) is the
+        exception: the end is raised back, so the loop's event stays first in line and is stored on a later cycle.
+        """
         try:
             rows = self._store_end(active, status, reason, dict(data or {}))
+        except OperationalError:
+            raise
         except Exception as exc:  # noqa: BLE001 — a run must never stay active because its end could not be stored
             log.exception("run %s: storing its end failed", active.run_id)
             rows = None
@@ -192,8 +219,7 @@ class Recorder(threading.Thread):
                                  f"{type(exc).__name__}: {exc})")
             except Exception:  # noqa: BLE001 — the database itself is failing; a restart marks the run interrupted
                 log.exception("run %s: its status could not be stored either", active.run_id)
-        finally:
-            self.slot.clear()
+        self.slot.clear()
         self.feed.publish({"type": "run", "event": status.value, "run_id": active.run_id, "reason": reason,
                       "outcome": (data or {}).get("outcome"),
                       "stored_ticks": int(rows.shape[0]) if rows is not None else active.written})
