@@ -1,5 +1,6 @@
 """Domain errors: what the console refuses, and why. The API answers each in one place
-(`app.api.problems.domain_error`): NotFound 404, Conflict 409, Unprocessable 422 naming the field."""
+(`app.api.problems.domain_error`): NotFound 404, Conflict 409, Unprocessable 422 naming the field,
+CorruptData 500 naming what is damaged."""
 
 from __future__ import annotations
 
@@ -31,3 +32,9 @@ class Unprocessable(DomainError, ValueError):
         super().__init__(message)
         self.loc = loc
         self.message = message
+
+
+class CorruptData(DomainError, RuntimeError):
+    """Stored data that cannot be read back (a damaged chunk, a gap): the message names the run and the chunk."""
+
+    status_code = 500

@@ -292,3 +292,30 @@ def test_a_run_naming_both_a_protocol_and_a_protocol_id_is_refused(app_client: A
         r = app_client.post("/api/runs", json={"sample_id": s["id"], "protocol": step(), "protocol_id": protocol_id})
         assert r.status_code == 422 and ["body", "protocol_id"] in locs(r), r.text
     assert stored(app_client) == before
+
+
+def test_a_damaged_chunk_is_a_500_that_names_the_run_and_the_chunk_and_logs_one_line(
+        app_client: Any, caplog: pytest.LogCaptureFixture) -> None:
+    from sqlalchemy import select, update
+
+    from app.storage.models import RunChunk
+
+    s = sample(app_client, "damaged", length_um=50.0)
+    run = app_client.post("/api/runs", json={"sample_id": s["id"], "protocol": step()}).json()
+    assert wait_status(app_client, run["id"], FINISHED)["status"] == "completed"
+    sessions = app_client.app.state.console.sessions
+    with sessions() as ses:
+        first = ses.scalars(select(RunChunk.id).where(RunChunk.run_id == run["id"]).order_by(RunChunk.seq0)).first()
+        ses.execute(update(RunChunk).where(RunChunk.id == first).values(data=b"\x00 not a chunk"))
+        ses.commit()
+    caplog.set_level("ERROR", logger="app.runs.recorder")
+    for fmt in ("json", "csv"):
+        r = app_client.get(f"/api/runs/{run['id']}/data", params={"format": fmt})
+        assert r.status_code == 500, r.text
+        detail = r.json()["detail"]
+        assert f"run {run['id']}: chunk 0 (ticks 0–" in detail and "cannot be read" in detail and "backup" in detail
+    r = app_client.post(f"/api/runs/{run['id']}/analyze")
+    assert r.status_code == 500 and f"run {run['id']}: chunk 0" in r.json()["detail"]
+    lines = [rec for rec in caplog.records if "stored data damaged" in rec.message]
+    assert len(lines) == 3 and all("\n" not in rec.getMessage() for rec in lines)  # one line per request
+    assert app_client.get(f"/api/runs/{run['id']}").status_code == 200  # the run's own record still reads

@@ -14,6 +14,7 @@ import gc
 import logging
 import threading
 import time
+import zlib
 from dataclasses import dataclass
 from typing import Any, Callable, Protocol
 
@@ -25,6 +26,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from controller import Program
 
+from ..errors import CorruptData
 from ..loop import NCOL, AbortRun, EventKind, Loop, LoopEvent, Ring
 from ..storage import chunks
 from ..storage.models import Run, RunChunk, RunEvent, Sample, utcnow
@@ -303,6 +305,11 @@ def _guarded(what: str, fn: Callable[..., dict[str, Any]], *args: Any) -> dict[s
         return {"error": f"{type(exc).__name__}: {exc}"}
 
 
+def _corrupt(message: str) -> CorruptData:
+    log.error("stored data damaged: %s", message)  # one line, for whoever looks after the database
+    return CorruptData(f"{message}; the database holds damaged data for this run (restore it from a backup)")
+
+
 def read_rows(sessions: sessionmaker[Session], run_id: int) -> NDArray[np.float64]:
     """Every stored tick of a run, in order; raises if the chunks leave a gap."""
     with sessions() as s:
@@ -310,12 +317,15 @@ def read_rows(sessions: sessionmaker[Session], run_id: int) -> NDArray[np.float6
                           .order_by(RunChunk.seq0)).all()
     parts = []
     expect = 0
-    for seq0, n, data in blobs:
+    for i, (seq0, n, data) in enumerate(blobs):
         if seq0 != expect:
-            raise RuntimeError(f"run {run_id}: stored ticks jump from {expect} to {seq0}")
-        part = chunks.unpack(data, NCOL)
+            raise _corrupt(f"run {run_id}: stored ticks jump from {expect} to {seq0} (chunk {i})")
+        try:
+            part = chunks.unpack(data, NCOL)
+        except (zlib.error, ValueError, TypeError) as exc:
+            raise _corrupt(f"run {run_id}: chunk {i} (ticks {seq0}–{seq0 + n - 1}) cannot be read: {exc}") from exc
         if part.shape[0] != n:
-            raise RuntimeError(f"run {run_id}: chunk at {seq0} holds {part.shape[0]} ticks, not {n}")
+            raise _corrupt(f"run {run_id}: chunk {i} (ticks from {seq0}) holds {part.shape[0]} ticks, not {n}")
         parts.append(part)
         expect += n
     return np.concatenate(parts) if parts else np.empty((0, NCOL))
