@@ -28,6 +28,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     up = dbsub.add_parser("upgrade", help="migrate the database to the newest schema")
     up.add_argument("--data-dir", type=Path)
     up.set_defaults(func=db_upgrade)
+    init = dbsub.add_parser("init", help="create an empty database (also where this data directory had one that is "
+                            "now missing)")
+    init.add_argument("--data-dir", type=Path)
+    init.set_defaults(func=db_upgrade)
 
 
 def _settings(args: argparse.Namespace) -> Settings:
@@ -116,7 +120,7 @@ def serve(args: argparse.Namespace) -> int:
     # data directory's lock, then the port, so a second console on either stops here and changes nothing.
     lock_data_dir(settings.data_dir)
     sock = bind_port(settings.host, settings.port)
-    problem = _rig_setup_problem(settings)
+    problem = database_problem(settings) or _rig_setup_problem(settings)
     if problem:
         sys.exit(f"fibril: {problem}")
     app = create_app(settings)
@@ -131,6 +135,35 @@ def serve(args: argparse.Namespace) -> int:
     if not server.started:
         sys.exit("fibril: the console did not start (see the log above)")
     return 0
+
+
+def database_problem(settings: Settings) -> str | None:
+    """Why the SQLite database cannot be used as it is (damaged, or missing where there was one), or None.
+
+    A new data directory gets a new database; one whose marker says it had a database, but where the file is
+    gone, is refused (a wrong mount or a deleted file would otherwise start an empty database without a word)."""
+    import sqlite3
+
+    from ..storage.db import DATABASE_MARKER, sqlite_path
+
+    path = sqlite_path(settings.resolved_database_url)
+    if path is None:
+        return None
+    marker = path.parent / DATABASE_MARKER
+    if not path.exists():
+        if marker.exists():
+            return (f"the database {path} is missing, but this data directory had one ({marker.read_text().strip()}); "
+                    f"restore it from a backup, or start an empty one with `fibril db init --data-dir {settings.data_dir}`")
+        return None
+    try:
+        con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        try:
+            con.execute("PRAGMA schema_version").fetchone()  # reads the file's header page
+        finally:
+            con.close()
+    except sqlite3.DatabaseError as exc:
+        return f"cannot open the database {path}: {exc}; restore it from a backup (or move it aside and `fibril db init`)"
+    return None
 
 
 def _rig_setup_problem(settings: Settings) -> str | None:

@@ -12,6 +12,15 @@ from sqlalchemy.orm import Session, sessionmaker
 
 MIGRATIONS_DIR = Path(__file__).resolve().parents[2] / "migrations"
 
+DATABASE_MARKER = ".fibril-database"
+"""A file beside a SQLite database, written when the database is made: its data directory had one."""
+
+
+def sqlite_path(url: str) -> Path | None:
+    """The file of a SQLite URL (sqlite:///path), or None for another database."""
+    prefix = "sqlite:///"
+    return Path(url[len(prefix):]) if url.startswith(prefix) and url != prefix + ":memory:" else None
+
 
 def make_engine(url: str, busy_timeout_s: float = 30.0) -> Engine:
     """Engine for `url`; SQLite gets WAL, foreign keys and a busy timeout (how long a write waits for a lock
@@ -47,8 +56,15 @@ def alembic_config(url: str) -> Config:
 
 
 def upgrade(url: str, revision: str = "head") -> None:
-    """Migrate the database at `url` to `revision` (creating it if new)."""
+    """Migrate the database at `url` to `revision` (creating it if new); a SQLite file gets its marker beside it."""
     command.upgrade(alembic_config(url), revision)
+    path = sqlite_path(url)
+    if path is not None:
+        marker = path.parent / DATABASE_MARKER
+        if not marker.exists():
+            from datetime import datetime, timezone
+
+            marker.write_text(f"{path.name}, made {datetime.now(timezone.utc).isoformat(timespec='seconds')}\n")
 
 
 def downgrade(url: str, revision: str = "base") -> None:
