@@ -27,7 +27,7 @@ def _sample_fields(run: Run, sample: Sample) -> dict[str, Any]:
         "tissue": sample.tissue, "donor_age": sample.donor_age,
         "diameter_nm": None if sample.diameter_m is None else round(sample.diameter_m * NM_PER_M, 6),
         "length_um": None if sample.length_m is None else round(sample.length_m * UM_PER_M, 6),
-        "controller": run.controller_kind, "status": run.status, "outcome": run.outcome,
+        "rig_name": run.rig_name, "controller": run.controller_kind, "status": run.status, "outcome": run.outcome,
         "ended_at": run.ended_at.isoformat() if run.ended_at else None,
     }
 
@@ -93,6 +93,7 @@ def results(
     where: Annotated[SampleFilter, Depends(sample_filter)],
     sample_id: Annotated[int | None, Query(ge=1, le=DB_ID_MAX)] = None,
     controller: Annotated[ControllerKind | None, Query(description="only runs with this controller")] = None,
+    rig_name: Annotated[str | None, Query(min_length=1, max_length=100, description="only runs on this rig")] = None,
     format: Annotated[Literal["json", "csv"], Query()] = "json",
     status: Annotated[ResultStatus, Query(
         description="only runs that ended so (default completed: a run aborted, failed or interrupted is left out "
@@ -107,6 +108,8 @@ def results(
         q = q.where(Sample.id == sample_id)
     if controller:
         q = q.where(Run.controller_kind == controller.value)
+    if rig_name is not None:
+        q = q.where(Run.rig_name == rig_name)
     rows: list[dict[str, Any]] = []
     for run, sample in session.execute(q.order_by(Run.id)).all():
         a = (run.results or {}).get("analysis") or {}

@@ -57,6 +57,7 @@ class RunSummary(BaseModel):
     id: int
     kind: str
     status: str
+    rig_name: str | None = Field(None, description="the rig it ran on (FIBRIL_RIG_NAME of its console)")
     outcome: str | None
     controller_kind: str
     created_at: UtcDatetime
@@ -142,6 +143,7 @@ class RunRead(BaseModel):
     sample_id: int
     kind: str
     status: str
+    rig_name: str | None = Field(None, description="the rig it ran on (FIBRIL_RIG_NAME of its console)")
     outcome: str | None
     controller_kind: str
     protocol: dict[str, Any]
@@ -231,14 +233,15 @@ def key_results(run: Run) -> dict[str, Any]:
 
 
 def run_summary(run: Run) -> RunSummary:
-    return RunSummary(id=run.id, kind=run.kind, status=run.status, outcome=run.outcome, controller_kind=run.controller_kind,
+    return RunSummary(id=run.id, kind=run.kind, status=run.status, rig_name=run.rig_name, outcome=run.outcome,
+                      controller_kind=run.controller_kind,
                       created_at=run.created_at, ended_at=run.ended_at, stored_ticks=run.stored_ticks,
                       key_results=key_results(run))
 
 
 def run_read(run: Run, with_events: bool = True) -> RunRead:
     return RunRead(
-        id=run.id, sample_id=run.sample_id, kind=run.kind, status=run.status, outcome=run.outcome,
+        id=run.id, sample_id=run.sample_id, kind=run.kind, status=run.status, rig_name=run.rig_name, outcome=run.outcome,
         controller_kind=run.controller_kind, protocol=run.protocol, controller=run.controller, rig=run.rig,
         sample=run.sample_snapshot, period_s=run.period_s, expected_ticks=run.expected_ticks,
         stored_ticks=run.stored_ticks, results=run.results, key_results=key_results(run), timing=run.timing,
@@ -332,6 +335,7 @@ class QueueRead(BaseModel):
     id: int
     name: str | None
     status: str
+    rig_name: str | None = Field(None, description="the rig whose console runs the queue")
     rest_s: float
     stop_on_failure: bool
     reason: str | None
@@ -342,7 +346,7 @@ class QueueRead(BaseModel):
 
     @classmethod
     def of(cls, q: RunQueue) -> QueueRead:
-        return cls(id=q.id, name=q.name, status=q.status, rest_s=q.rest_s, stop_on_failure=q.stop_on_failure,
+        return cls(id=q.id, name=q.name, status=q.status, rig_name=q.rig_name, rest_s=q.rest_s, stop_on_failure=q.stop_on_failure,
                    reason=q.reason, created_at=q.created_at, started_at=q.started_at, ended_at=q.ended_at,
                    items=[QueueItemRead(position=i.position, sample_id=i.sample_id, protocol=i.protocol,
                                         controller=i.controller, allow_ruptured=i.allow_ruptured, status=i.status, run_id=i.run_id, error=i.error)

@@ -9,7 +9,7 @@ import os
 import socket
 import sys
 from pathlib import Path
-from typing import IO, TYPE_CHECKING
+from typing import IO, TYPE_CHECKING, Any
 
 from pydantic import ValidationError
 
@@ -60,8 +60,8 @@ def _setting_name(loc: tuple[int | str, ...]) -> str:
 LOCK_NAME = "console.lock"
 """The lock file in the data directory that one console at a time holds (its PID inside)."""
 
-_held: list[IO[str]] = []
-"""The open lock file: held, and so locked, until the process ends."""
+_held: list[Any] = []
+"""The open lock file (and, on PostgreSQL, the connection holding the rig's lock): held until the process ends."""
 
 
 def lock_data_dir(data_dir: Path) -> IO[str]:
@@ -87,6 +87,39 @@ def lock_data_dir(data_dir: Path) -> IO[str]:
     f.flush()
     _held.append(f)
     return f
+
+
+def rig_lock_key(rig_name: str) -> int:
+    """The PostgreSQL advisory lock key of a rig name (a signed 64-bit number, the same in every console)."""
+    import hashlib
+
+    return int.from_bytes(hashlib.sha256(f"fibril rig {rig_name}".encode()).digest()[:8], "big", signed=True)
+
+
+def lock_rig_on_server(settings: Settings) -> None:
+    """On a shared PostgreSQL database: hold the rig name's advisory lock for as long as this process runs, or exit
+    naming the rig another console already runs (two consoles on one rig would both drive it and recover its runs).
+    SQLite needs none: one data directory, one database, one console."""
+    url = settings.resolved_database_url
+    if not url.startswith("postgresql"):
+        return
+    from ..storage.db import make_engine
+
+    engine = make_engine(url)
+    try:
+        conn = engine.connect()
+    except Exception as exc:  # noqa: BLE001 — an unreachable server: said here in one line
+        sys.exit(f"fibril: cannot reach the database {engine.url.render_as_string(hide_password=True)}: "
+                 f"{type(exc).__name__}: {str(exc).splitlines()[0]}")
+    from sqlalchemy import text
+
+    got = conn.execute(text("SELECT pg_try_advisory_lock(:k)"), {"k": rig_lock_key(settings.rig_name)}).scalar()
+    conn.commit()
+    if not got:
+        conn.close()
+        sys.exit(f"fibril: another console on this database runs rig {settings.rig_name!r} (it holds the rig's lock on "
+                 f"the PostgreSQL server); give this console its own FIBRIL_RIG_NAME, or stop the other one first")
+    _held.append(conn)  # the lock lives as long as this connection
 
 
 def bind_port(host: str, port: int) -> socket.socket:
@@ -119,6 +152,7 @@ def serve(args: argparse.Namespace) -> int:
     # Before anything that cannot be undone (migrations, recovering interrupted runs, the loop, the rig): the
     # data directory's lock, then the port, so a second console on either stops here and changes nothing.
     lock_data_dir(settings.data_dir)
+    lock_rig_on_server(settings)
     sock = bind_port(settings.host, settings.port)
     problem = database_problem(settings) or _rig_setup_problem(settings)
     if problem:

@@ -12,7 +12,7 @@ import threading
 import time
 from typing import Any, Callable
 
-from sqlalchemy import select
+from sqlalchemy import or_, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from controller import ControllerSettings
@@ -79,9 +79,12 @@ class RunManager:
 
     # -- lifecycle -------------------------------------------------------------------------
     def recover(self) -> list[int]:
-        """Mark runs left pending or running by an earlier process as interrupted; returns their ids."""
+        """Mark this rig's runs left pending or running by an earlier process as interrupted; returns their ids.
+
+        Runs of other rigs in a shared database are theirs to recover (they may be running right now)."""
         with self.sessions() as s:
-            stale = s.scalars(select(Run).where(Run.status.in_([RunStatus.PENDING.value, RunStatus.RUNNING.value]))).all()
+            stale = s.scalars(select(Run).where(Run.status.in_([RunStatus.PENDING.value, RunStatus.RUNNING.value]),
+                                                or_(Run.rig_name == self.rig_name, Run.rig_name.is_(None)))).all()
             for run in stale:
                 stored = s.scalars(select(RunChunk.n).where(RunChunk.run_id == run.id)).all()
                 run.stored_ticks = int(sum(stored))
@@ -188,7 +191,7 @@ class RunManager:
                 n_ticks = plan.n_ticks(self.rig.period_s)
                 proto_doc = protocol.model_dump(mode="json")
                 run = Run(
-                    sample_id=sample.id, kind=protocol.kind, status=RunStatus.PENDING.value,
+                    sample_id=sample.id, kind=protocol.kind, status=RunStatus.PENDING.value, rig_name=self.rig_name,
                     controller_kind=controller.kind.value, protocol=proto_doc,
                     controller=controller.model_dump(mode="json"), rig=rig_info, sample_snapshot=sample_snapshot(sample),
                     columns=list(COLUMNS), period_s=self.rig.period_s, expected_ticks=n_ticks, stored_ticks=0,

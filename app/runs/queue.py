@@ -16,7 +16,7 @@ import time
 from enum import Enum
 from typing import Any, Callable
 
-from sqlalchemy import select
+from sqlalchemy import or_, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from controller import ControllerSettings
@@ -80,14 +80,19 @@ class QueueRunner:
         self._thread = threading.Thread(target=self._run, name="fibril-queue", daemon=True)
         manager.estop_listeners.append(self.on_estop)
 
+    def _mine(self) -> Any:
+        """The condition on queues that are this console's: its rig's (and those from before rigs were named)."""
+        return or_(RunQueue.rig_name == self.manager.rig_name, RunQueue.rig_name.is_(None))
+
     # -- lifecycle -------------------------------------------------------------------------
     def recover(self) -> None:
         """After a restart: running queues pause; items left running take their run's status."""
         with self.sessions() as s:
-            for q in s.scalars(select(RunQueue).where(RunQueue.status == QueueStatus.RUNNING.value)).all():
+            for q in s.scalars(select(RunQueue).where(RunQueue.status == QueueStatus.RUNNING.value, self._mine())).all():
                 q.status = QueueStatus.PAUSED.value
                 q.reason = "the console restarted while the queue ran; resume it to go on"
-            for item in s.scalars(select(QueueItem).where(QueueItem.status == "running")).all():
+            for item in s.scalars(select(QueueItem).join(RunQueue).where(QueueItem.status == "running",
+                                                                          self._mine())).all():
                 run = s.get(Run, item.run_id) if item.run_id else None
                 item.status = run.status if run is not None else RunStatus.INTERRUPTED.value
             s.commit()
@@ -115,7 +120,7 @@ class QueueRunner:
                                        protocol=planned.protocol.model_dump(mode="json"),
                                        controller=it.controller.model_dump(mode="json"),
                                        allow_ruptured=it.allow_ruptured, status="pending"))
-            q = RunQueue(name=body.name, status=QueueStatus.PENDING.value, rest_s=body.rest_s,
+            q = RunQueue(name=body.name, status=QueueStatus.PENDING.value, rig_name=self.manager.rig_name, rest_s=body.rest_s,
                          stop_on_failure=body.stop_on_failure, items=items)
             s.add(q)
             s.commit()
@@ -128,6 +133,9 @@ class QueueRunner:
         q = s.get(RunQueue, queue_id)
         if q is None:
             raise NotFound(f"queue {queue_id} does not exist")
+        if q.rig_name is not None and q.rig_name != self.manager.rig_name:
+            raise Conflict(f"queue {queue_id} belongs to rig {q.rig_name!r}; its own console pauses, resumes or cancels "
+                           f"it (this one runs rig {self.manager.rig_name!r})")
         return q
 
     def pause(self, queue_id: int) -> None:
@@ -151,7 +159,7 @@ class QueueRunner:
             state = self.manager.loop.state
             if state in (RigState.ESTOPPED, RigState.FAULT):
                 raise Conflict(f"the rig is {state.value}; re-arm it before resuming queue {queue_id}")
-            other = s.scalar(select(RunQueue.id).where(RunQueue.status == QueueStatus.RUNNING.value))
+            other = s.scalar(select(RunQueue.id).where(RunQueue.status == QueueStatus.RUNNING.value, self._mine()))
             if other is not None:
                 raise Conflict(f"queue {other} is running; pause or cancel it first")
             q.status = QueueStatus.RUNNING.value
@@ -172,7 +180,7 @@ class QueueRunner:
     def _halt(self, reason: str) -> None:
         with self.sessions() as s:
             halted = s.scalars(select(RunQueue).where(RunQueue.status.in_(
-                (QueueStatus.PENDING.value, QueueStatus.RUNNING.value)))).all()
+                (QueueStatus.PENDING.value, QueueStatus.RUNNING.value)), self._mine())).all()
             for q in halted:
                 q.status = QueueStatus.PAUSED.value
                 q.reason = reason
@@ -221,7 +229,7 @@ class QueueRunner:
 
     def _compute_summary(self) -> dict[str, Any] | None:
         with self.sessions() as s:
-            q = s.scalars(select(RunQueue).where(RunQueue.status.in_(_OPEN)).order_by(RunQueue.id)).first()
+            q = s.scalars(select(RunQueue).where(RunQueue.status.in_(_OPEN), self._mine()).order_by(RunQueue.id)).first()
             if q is None:
                 return None
             done = sum(1 for i in q.items if i.status not in ("pending", "running"))
@@ -249,7 +257,8 @@ class QueueRunner:
 
     def _running_items(self) -> bool:
         with self.sessions() as s:
-            return s.scalar(select(QueueItem.id).where(QueueItem.status == "running").limit(1)) is not None
+            return s.scalar(select(QueueItem.id).join(RunQueue).where(QueueItem.status == "running", self._mine())
+                            .limit(1)) is not None
 
     def wake(self) -> None:
         """Look at the queues now (after a change made through the API)."""
@@ -269,7 +278,7 @@ class QueueRunner:
     def _sync_items(self, s: Session) -> None:
         """Runs of paused or cancelled queues still end: record how (a paused queue also stops on failure)."""
         items = s.scalars(select(QueueItem).join(RunQueue).where(
-            QueueItem.status == "running", RunQueue.status != QueueStatus.RUNNING.value)).all()
+            QueueItem.status == "running", RunQueue.status != QueueStatus.RUNNING.value, self._mine())).all()
         for q in {item.queue for item in items}:
             for item in q.items:
                 run = self._finish_item(q, item, s) if item.status == "running" else None
@@ -294,9 +303,11 @@ class QueueRunner:
             self._halt(ESTOP_REASON if state is RigState.ESTOPPED else FAULT_REASON)
         with self.sessions() as s:
             self._sync_items(s)
-            q = s.scalars(select(RunQueue).where(RunQueue.status == QueueStatus.RUNNING.value).order_by(RunQueue.id)).first()
+            q = s.scalars(select(RunQueue).where(RunQueue.status == QueueStatus.RUNNING.value, self._mine())
+                          .order_by(RunQueue.id)).first()
             if q is None:
-                q = s.scalars(select(RunQueue).where(RunQueue.status == QueueStatus.PENDING.value).order_by(RunQueue.id)).first()
+                q = s.scalars(select(RunQueue).where(RunQueue.status == QueueStatus.PENDING.value, self._mine())
+                              .order_by(RunQueue.id)).first()
                 if q is None:
                     self.manager.held_by = None
                     return

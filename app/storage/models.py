@@ -75,6 +75,8 @@ class Run(Base):
     sample_id: Mapped[int] = mapped_column(ForeignKey("samples.id", ondelete="RESTRICT"), index=True)
     kind: Mapped[str] = mapped_column(String(20), index=True)
     status: Mapped[str] = mapped_column(String(20), index=True)
+    rig_name: Mapped[str | None] = mapped_column(String(100), index=True)
+    """The rig (FIBRIL_RIG_NAME) of the console that ran it; None for runs from before rigs were named."""
     outcome: Mapped[str | None] = mapped_column(String(40))
     controller_kind: Mapped[str] = mapped_column(String(20))
     protocol: Mapped[dict[str, Any]] = mapped_column(JSON)
@@ -140,6 +142,8 @@ class RunQueue(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     name: Mapped[str | None] = mapped_column(String(200))
     status: Mapped[str] = mapped_column(String(20), index=True)
+    rig_name: Mapped[str | None] = mapped_column(String(100), index=True)
+    """The rig whose console runs the queue; only that console starts, pauses or recovers it."""
     rest_s: Mapped[float] = mapped_column(Float, default=0.0)
     stop_on_failure: Mapped[bool] = mapped_column(Boolean, default=True)
     reason: Mapped[str | None] = mapped_column(Text)
