@@ -18,7 +18,8 @@ import pytest
 
 from conftest import ROOT, ServerProcess, free_port, start_server, wait_status
 
-STEP = {"kind": "step", "preload_uN": 0.1, "step_uN": 0.3, "step_at_s": 1.0, "duration_s": 6.0}
+STEP = {"kind": "step", "preload_uN": 0.1, "step_uN": 0.3, "step_at_s": 1.0, "duration_s": 60.0}
+"""Longer than a second console's whole attempt on a loaded test machine: the run is still going when it gives up."""
 
 
 @pytest.fixture(scope="module")
@@ -64,9 +65,11 @@ def test_a_second_console_on_the_same_data_dir_exits_naming_the_first(srv: Serve
         state = c.get("/api/rig").json()
         assert state["rig"]["state"] == "running" and state["run"]["id"] == run_id, state
         assert c.get("/api/health").json()["status"] == "ok"
+        assert c.post(f"/api/runs/{run_id}/abort").status_code == 200
         run = wait_status(c, run_id, {"completed", "aborted", "failed", "interrupted"})
-        assert run["status"] == "completed", run
-        assert run["stored_ticks"] == run["expected_ticks"]
+        assert run["status"] == "aborted" and run["failure_reason"] != "the console stopped during the run", run
+        seq = c.get(f"/api/runs/{run_id}/data", params={"format": "json"}).json()["data"]["seq"]
+        assert seq == list(range(run["stored_ticks"])) and len(seq) > 1000  # every tick, none lost to the second
 
 
 def test_a_taken_port_stops_a_console_before_it_creates_anything(srv: ServerProcess, tmp_path: Path) -> None:

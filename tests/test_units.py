@@ -42,6 +42,7 @@ FACTORS = [
     ("MS_PER_S", 1 / MILLI, 1e3),
     ("US_PER_S", 1 / MICRO, 1e6),
     ("PCT_PER_FRACTION", 100.0, 100.0),
+    ("MJ_PER_M3_PER_J_PER_M3", 1 / MEGA, 1e-6),
 ]
 
 
