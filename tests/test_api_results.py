@@ -8,6 +8,7 @@ keeps which, the sample's fields on each row, CSV holding the JSON's values, and
 from __future__ import annotations
 
 import csv
+import math
 import io
 import time
 from collections.abc import Iterator
@@ -196,3 +197,39 @@ def test_ramp_rows_are_the_ramps_figures_and_aborted_runs_only_when_asked(realis
     for key in ("modulus_pa", "yield_stress_pa", "ultimate_stress_pa", "strain_at_break", "toughness_j_per_m3"):
         assert again[key] == a[key], key
     assert again["rupture"] == a["rupture"]
+
+
+def test_a_runs_stress_and_modulus_carry_the_diameter_and_calibration_uncertainty(app_client: Any) -> None:
+    """The sample's diameter ± and the selected record's K_c and force-sensitivity ± reach the results' `*_u` columns."""
+    c = app_client
+    record = {"rig_name": "twin", "calibrated_on": "2026-11-02", "kc_n_per_m": 5.0, "kc_uncertainty_n_per_m": 0.4,
+              "kc_method": "thermal tune", "force_sensitivity_n_per_v": 1e-6,
+              "force_sensitivity_uncertainty_n_per_v": 0.05e-6}
+    assert c.post("/api/calibrations", json=record, params={"select": True}).status_code == 201
+    s = sample(c, "U-1", diameter_nm=200, diameter_u_nm=20, diameter_method="AFM", length_um=50)
+    assert (s["diameter_u_nm"], s["diameter_method"]) == (20, "AFM")
+    run = _run(c, s["id"], step(step_uN=0.4))
+    u = run["results"]["analysis"]["uncertainty"]
+    assert u["inputs"]["stated"] == ["diameter", "kc", "force_sensitivity"]
+    row = c.get("/api/results", params={"kind": "step"}).json()["rows"][0]
+    assert (row["diameter_u_nm"], row["diameter_method"]) == (20, "AFM")
+    # A force sensitivity given as it is: u(F)/F is its own 5 %; σ = F/A adds twice the diameter's 10 %.
+    assert row["force_u_pct"] == pytest.approx(5.0)
+    assert row["stress_step_u_MPa"] / row["stress_step_MPa"] == pytest.approx(math.hypot(0.05, 0.2), rel=1e-9)
+    # The modulus adds the deflection's share through K_c: more than the stress's, by a term in u(K_c).
+    rel_e = row["secant_modulus_u_MPa"] / row["secant_modulus_MPa"]
+    assert rel_e > math.hypot(0.05, 0.2)
+    assert row["strain_step_u_pct"] > 0
+
+
+@pytest.mark.parametrize("body, message", [
+    ({"diameter_nm": 200, "diameter_u_nm": 200}, "less than the diameter"),
+    ({"diameter_u_nm": 5}, "needs a diameter"),
+    ({"diameter_nm": 200, "diameter_method": "caliper"}, "AFM"),
+])
+def test_a_diameter_uncertainty_that_cannot_be_is_422_saying_why(app_client: Any, body: dict[str, Any], message: str) -> None:
+    r = app_client.post("/api/samples", json={"label": "bad-u", "length_um": 50, **body})
+    assert r.status_code == 422 and message in r.text, r.text
+    ok = sample(app_client, "good-u", diameter_nm=200, length_um=50)
+    r = app_client.patch(f"/api/samples/{ok['id']}", json={"diameter_u_nm": 250})
+    assert r.status_code == 422 and "less than the diameter" in r.text, r.text

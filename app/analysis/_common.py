@@ -9,9 +9,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-ANALYSIS_VERSION = "3"
+ANALYSIS_VERSION = "4"
 """Version of the analysis definitions; bump when a stored result would come out differently.
 
+4: every stress, modulus and compliance carries its first-order standard uncertainty (`uncertainty`).
 3: ramp runs are analysed (stress–strain, `tensile`); a ruptured run's analysis carries its rupture point.
 """
 

@@ -17,7 +17,7 @@ from ..units import MPA_PER_PA, NM_PER_M, PA_PER_MPA, PCT_PER_FRACTION, UM_PER_M
 from .deps import SessionDep
 from .filters import SampleFilter, sample_filter
 from .problems import DB_ID_MAX
-from .schemas import ramp_key_results, step_key_results
+from .schemas import ramp_key_results, step_key_results, uncertainty_of
 
 router = APIRouter(prefix="/api/results", tags=["results"])
 
@@ -26,44 +26,70 @@ def _sample_fields(run: Run, sample: Sample) -> dict[str, Any]:
         "run_id": run.id, "sample_id": sample.id, "label": sample.label, "species": sample.species,
         "tissue": sample.tissue, "donor_age": sample.donor_age,
         "diameter_nm": None if sample.diameter_m is None else round(sample.diameter_m * NM_PER_M, 6),
+        "diameter_u_nm": None if sample.diameter_uncertainty_m is None else round(sample.diameter_uncertainty_m * NM_PER_M, 6),
+        "diameter_method": sample.diameter_method,
         "length_um": None if sample.length_m is None else round(sample.length_m * UM_PER_M, 6),
         "controller": run.controller_kind, "status": run.status, "outcome": run.outcome,
         "ended_at": run.ended_at.isoformat() if run.ended_at else None,
     }
 
 
+def _force_u_pct(a: dict[str, Any]) -> float | None:
+    """The calibration's relative force uncertainty [%] the analysis used."""
+    return scaled(uncertainty_of(a, "force_rel"), PCT_PER_FRACTION)
+
+
 def _dma_rows(a: dict[str, Any]) -> list[dict[str, Any]]:
-    return [{
-        "frequency_hz": p["frequency_hz"],
-        "storage_modulus_MPa": scaled(p["storage_modulus_pa"], MPA_PER_PA),
-        "loss_modulus_MPa": scaled(p["loss_modulus_pa"], MPA_PER_PA),
-        "tan_delta": p["tan_delta"],
-        "modulus_abs_MPa": scaled(p["modulus_abs_pa"], MPA_PER_PA),
-        "stress_mean_MPa": scaled(p["stress_mean_pa"], MPA_PER_PA),
-        "stress_amplitude_MPa": scaled(p["stress_amplitude_pa"], MPA_PER_PA),
-        "strain_amplitude_pct": scaled(p["strain_amplitude"], PCT_PER_FRACTION),
-        "force_harmonic2_ratio": p["force_harmonic2_ratio"],
-        "cycles_analysed": p["cycles_analysed"],
-    } for p in a.get("points", [])]
+    u = a.get("uncertainty") or {}
+    u_points = u.get("points") if isinstance(u.get("points"), list) else []
+    rows = []
+    for i, p in enumerate(a.get("points", [])):
+        pu = {"uncertainty": u_points[i] if i < len(u_points) else {}}
+        rows.append({
+            "frequency_hz": p["frequency_hz"],
+            "storage_modulus_MPa": scaled(p["storage_modulus_pa"], MPA_PER_PA),
+            "storage_modulus_u_MPa": scaled(uncertainty_of(pu, "storage_modulus_u_pa"), MPA_PER_PA),
+            "loss_modulus_MPa": scaled(p["loss_modulus_pa"], MPA_PER_PA),
+            "loss_modulus_u_MPa": scaled(uncertainty_of(pu, "loss_modulus_u_pa"), MPA_PER_PA),
+            "tan_delta": p["tan_delta"],
+            "tan_delta_u": uncertainty_of(pu, "tan_delta_u"),
+            "modulus_abs_MPa": scaled(p["modulus_abs_pa"], MPA_PER_PA),
+            "modulus_abs_u_MPa": scaled(uncertainty_of(pu, "modulus_abs_u_pa"), MPA_PER_PA),
+            "stress_mean_MPa": scaled(p["stress_mean_pa"], MPA_PER_PA),
+            "stress_amplitude_MPa": scaled(p["stress_amplitude_pa"], MPA_PER_PA),
+            "stress_amplitude_u_MPa": scaled(uncertainty_of(pu, "stress_amplitude_u_pa"), MPA_PER_PA),
+            "strain_amplitude_pct": scaled(p["strain_amplitude"], PCT_PER_FRACTION),
+            "strain_amplitude_u_pct": scaled(uncertainty_of(pu, "strain_amplitude_u"), PCT_PER_FRACTION),
+            "force_harmonic2_ratio": p["force_harmonic2_ratio"],
+            "cycles_analysed": p["cycles_analysed"],
+            "force_u_pct": _force_u_pct(a),
+        })
+    return rows
 
 
 def _creep_row(a: dict[str, Any]) -> dict[str, Any]:
+    u_at = (a.get("uncertainty") or {}).get("compliance_u_at") or {}
     row: dict[str, Any] = {
         "hold_force_mean_uN": scaled(a.get("hold_force_mean_n"), UN_PER_N),
         "stress_MPa": scaled(a.get("stress_pa"), MPA_PER_PA),
+        "stress_u_MPa": scaled(uncertainty_of(a, "stress_u_pa"), MPA_PER_PA),
         "hold_s": a.get("hold_s"),
         "instantaneous_compliance_per_MPa": scaled(a.get("instantaneous_compliance_per_pa"), PA_PER_MPA),
+        "instantaneous_compliance_u_per_MPa": scaled(uncertainty_of(a, "instantaneous_compliance_u_per_pa"), PA_PER_MPA),
     }
     for t, j in (a.get("compliance_at") or {}).items():
         row[f"compliance_{t}s_per_MPa"] = scaled(j, PA_PER_MPA)
+        row[f"compliance_{t}s_u_per_MPa"] = scaled(u_at.get(t), PA_PER_MPA)
     row["creep_rate_pct_per_min"] = scaled(a.get("creep_rate_per_s"), PCT_PER_FRACTION * 60)
     row["strain_at_hold_end_pct"] = scaled(a.get("strain_at_hold_end"), PCT_PER_FRACTION)
+    row["strain_at_hold_end_u_pct"] = scaled(uncertainty_of(a, "strain_at_hold_end_u"), PCT_PER_FRACTION)
     for name in ("sls", "burgers", "prony"):
         fit = a.get(name) or {}
         row[f"{name}_r2"] = fit.get("r2")
     rec = a.get("recovery") or {}
     row["recovered_fraction"] = rec.get("recovered_fraction")
     row["permanent_strain_pct"] = scaled(rec.get("permanent_strain"), PCT_PER_FRACTION)
+    row["force_u_pct"] = _force_u_pct(a)
     return row
 
 
@@ -73,14 +99,20 @@ def _step_row(a: dict[str, Any]) -> dict[str, Any]:
     return {
         "step_uN": scaled(m.get("step_n"), UN_PER_N),
         **step_key_results(m),
+        "stress_step_MPa": scaled(a.get("stress_step_pa"), MPA_PER_PA),
+        "stress_step_u_MPa": scaled(uncertainty_of(a, "stress_step_u_pa"), MPA_PER_PA),
         "strain_step_pct": scaled(a.get("strain_step"), PCT_PER_FRACTION),
+        "strain_step_u_pct": scaled(uncertainty_of(a, "strain_step_u"), PCT_PER_FRACTION),
         "secant_modulus_MPa": scaled(a.get("secant_modulus_pa"), MPA_PER_PA),
+        "secant_modulus_u_MPa": scaled(uncertainty_of(a, "secant_modulus_u_pa"), MPA_PER_PA),
+        "force_u_pct": _force_u_pct(a),
     }
 
 
 def _ramp_row(a: dict[str, Any], protocol: dict[str, Any]) -> dict[str, Any]:
     """A ramp's figures under the names of its key results, after the loading rate and whether it broke."""
-    return {"rate_uN_per_s": protocol.get("rate_uN_per_s"), "ruptured": a.get("ruptured"), **ramp_key_results(a)}
+    return {"rate_uN_per_s": protocol.get("rate_uN_per_s"), "ruptured": a.get("ruptured"), **ramp_key_results(a),
+            "force_u_pct": _force_u_pct(a)}
 
 
 ResultStatus = Literal["completed", "aborted", "failed", "interrupted", "any"]

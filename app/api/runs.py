@@ -101,7 +101,8 @@ def analyze(run_id: RunId, console: ConsoleDep, session: SessionDep) -> RunRead:
     if run.outcome == "ruptured":
         seqs = [e.seq for e in run.events if e.kind == "ruptured" and e.seq is not None]
         rupture_seq = seqs[0] if seqs else rows.shape[0] - 1
-    results["analysis"] = analyze_run(run.kind, run.protocol, rows, run.sample_snapshot, kc, rupture_seq)
+    results["analysis"] = analyze_run(run.kind, run.protocol, rows, run.sample_snapshot, kc, rupture_seq,
+                                      used or None)
     run.results = results
     session.add(RunEvent(run_id=run.id, seq=None, kind="analyzed", message=f"analysis version {results['analysis']['version']}"))
     session.commit()

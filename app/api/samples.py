@@ -34,10 +34,27 @@ def _to_columns(data: dict[str, object]) -> dict[str, object]:
     if "diameter_nm" in out:
         v = out.pop("diameter_nm")
         out["diameter_m"] = None if v is None else float(v) * M_PER_NM  # type: ignore[arg-type]
+    if "diameter_u_nm" in out:
+        v = out.pop("diameter_u_nm")
+        out["diameter_uncertainty_m"] = None if v is None else float(v) * M_PER_NM  # type: ignore[arg-type]
+    if "diameter_method" in out:
+        v = out["diameter_method"]
+        out["diameter_method"] = None if v is None else getattr(v, "value", v)
     if "length_um" in out:
         v = out.pop("length_um")
         out["length_m"] = None if v is None else float(v) * M_PER_UM  # type: ignore[arg-type]
     return out
+
+
+def _check_diameter_uncertainty(diameter_m: float | None, u_m: float | None, field: str) -> None:
+    """A diameter's uncertainty is below the diameter itself, and needs a diameter to belong to."""
+    if u_m is None:
+        return
+    if diameter_m is None:
+        raise Unprocessable(("body", field), "diameter_u_nm needs a diameter: give diameter_nm too")
+    if not u_m < diameter_m:
+        raise Unprocessable(("body", field), f"diameter_u_nm ({u_m / M_PER_NM:g} nm) must be less than the diameter "
+                                             f"({diameter_m / M_PER_NM:g} nm): it is one standard deviation")
 
 
 @router.get("", response_model=list[SampleRead])
@@ -63,7 +80,10 @@ def create_sample(body: SampleCreate, session: SessionDep) -> SampleRead:
     """Register a sample (the label must be new)."""
     if session.scalar(select(Sample.id).where(Sample.label == body.label)) is not None:
         raise Conflict(f"a sample labelled {body.label!r} exists already")
-    s = Sample(**_to_columns(body.model_dump()))
+    columns = _to_columns(body.model_dump())
+    _check_diameter_uncertainty(columns.get("diameter_m"), columns.get("diameter_uncertainty_m"),  # type: ignore[arg-type]
+                                "diameter_u_nm")
+    s = Sample(**columns)
     session.add(s)
     try:
         session.commit()
@@ -101,6 +121,10 @@ def update_sample(sample_id: SampleId, body: SampleUpdate, session: SessionDep) 
         raise Unprocessable(("body", "label"), "label cannot be removed; give a new label or leave it out")
     if changes.get("label") not in (None, s.label) and session.scalar(select(Sample.id).where(Sample.label == changes["label"])):
         raise Conflict(f"a sample labelled {changes['label']!r} exists already")
+    if "diameter_m" in changes or "diameter_uncertainty_m" in changes:
+        _check_diameter_uncertainty(changes.get("diameter_m", s.diameter_m),  # type: ignore[arg-type]
+                                    changes.get("diameter_uncertainty_m", s.diameter_uncertainty_m),  # type: ignore[arg-type]
+                                    "diameter_u_nm" if "diameter_uncertainty_m" in changes else "diameter_nm")
     for k, v in changes.items():
         setattr(s, k, v)
     try:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from datetime import date, datetime, timezone
+from enum import Enum
 from typing import Annotated, Any
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictBool
@@ -28,6 +29,16 @@ def _utc(v: datetime) -> datetime:
 UtcDatetime = Annotated[datetime, AfterValidator(_utc)]
 DbId = Annotated[int, Field(ge=1, le=DB_ID_MAX)]
 
+class DiameterMethod(str, Enum):
+    """How a fibril's diameter was measured."""
+
+    afm = "AFM"
+    sem = "SEM"
+    tem = "TEM"
+    optical = "optical"
+    other = "other"
+
+
 _Label = Field(min_length=1, max_length=200, description="unique label of the fibril sample")
 
 
@@ -38,6 +49,10 @@ class SampleBase(BaseModel):
     tissue: Line | None = Field(None, max_length=200, description="source tissue, e.g. tail tendon")
     donor_age: Line | None = Field(None, max_length=100, description="donor age as recorded, e.g. '14 months'")
     diameter_nm: float | None = Field(None, ge=1, le=100_000, description="fibril diameter [nm] (1 nm to 100 µm)")
+    diameter_u_nm: float | None = Field(None, ge=0, le=100_000, description="standard uncertainty of the diameter [nm] "
+                                        "(one standard deviation; it must be less than the diameter)")
+    diameter_method: DiameterMethod | None = Field(None, description="how the diameter was measured (AFM, SEM, TEM, "
+                                                   "optical, other)")
     length_um: float | None = Field(None, ge=1, le=100_000, description="initial length measured under the microscope [µm] (1 µm to 10 cm)")
     notes: FreeText | None = Field(None, max_length=20_000, description="free notes")
 
@@ -73,6 +88,8 @@ class SampleRead(BaseModel):
     tissue: str | None = Field(None, description="source tissue, e.g. tail tendon")
     donor_age: str | None = Field(None, description="donor age as recorded")
     diameter_nm: float | None = Field(None, description="fibril diameter [nm]")
+    diameter_u_nm: float | None = Field(None, description="standard uncertainty of the diameter [nm] (null: not stated)")
+    diameter_method: str | None = Field(None, description="how the diameter was measured (AFM, SEM, TEM, optical, other)")
     length_um: float | None = Field(None, description="initial length measured under the microscope [µm]")
     notes: str | None = Field(None, description="free notes")
     ruptured: bool = Field(False, description="the fibril is marked ruptured: runs on it are refused unless they say "
@@ -87,8 +104,8 @@ class SampleRead(BaseModel):
     def of(cls, s: Sample, run_count: int = 0) -> SampleRead:
         return cls(
             id=s.id, label=s.label, species=s.species, tissue=s.tissue, donor_age=s.donor_age,
-            diameter_nm=display(s.diameter_m, NM_PER_M), length_um=display(s.length_m, UM_PER_M),
-            notes=s.notes, ruptured=s.ruptured_at is not None, ruptured_at=s.ruptured_at,
+            diameter_nm=display(s.diameter_m, NM_PER_M), diameter_u_nm=display(s.diameter_uncertainty_m, NM_PER_M),
+            diameter_method=s.diameter_method, length_um=display(s.length_m, UM_PER_M), notes=s.notes, ruptured=s.ruptured_at is not None, ruptured_at=s.ruptured_at,
             ruptured_run_id=s.ruptured_run_id, created_at=s.created_at, updated_at=s.updated_at, run_count=run_count,
         )
 
@@ -193,16 +210,29 @@ def rupture_key_results(point: dict[str, Any] | None) -> dict[str, Any]:
             "rupture_strain_pct": scaled(p.get("strain"), PCT_PER_FRACTION)}
 
 
+def uncertainty_of(a: dict[str, Any], name: str) -> float | None:
+    """The standard uncertainty the analysis gives figure `name` (its `*_u` SI name), None when it has none."""
+    u = a.get("uncertainty")
+    v = u.get(name) if isinstance(u, dict) else None
+    return float(v) if isinstance(v, (int, float)) else None
+
+
 def ramp_key_results(a: dict[str, Any]) -> dict[str, Any]:
-    """Headline figures of a ramp's analysis in display units (None where the run has none: no yield, no break)."""
+    """Headline figures of a ramp's analysis in display units (None where the run has none: no yield, no break);
+    each stress, modulus, strain and work is followed by its standard uncertainty (`*_u_*`, same unit)."""
     return {
-        "modulus_MPa": scaled(a.get("modulus_pa"), MPA_PER_PA), "modulus_r2": a.get("modulus_r2"),
+        "modulus_MPa": scaled(a.get("modulus_pa"), MPA_PER_PA),
+        "modulus_u_MPa": scaled(uncertainty_of(a, "modulus_u_pa"), MPA_PER_PA), "modulus_r2": a.get("modulus_r2"),
         "toe_strain_pct": scaled(a.get("toe_strain"), PCT_PER_FRACTION),
         "yield_stress_MPa": scaled(a.get("yield_stress_pa"), MPA_PER_PA),
+        "yield_stress_u_MPa": scaled(uncertainty_of(a, "yield_stress_u_pa"), MPA_PER_PA),
         "yield_strain_pct": scaled(a.get("yield_strain"), PCT_PER_FRACTION),
         "ultimate_stress_MPa": scaled(a.get("ultimate_stress_pa"), MPA_PER_PA),
+        "ultimate_stress_u_MPa": scaled(uncertainty_of(a, "ultimate_stress_u_pa"), MPA_PER_PA),
         "strain_at_break_pct": scaled(a.get("strain_at_break"), PCT_PER_FRACTION),
+        "strain_at_break_u_pct": scaled(uncertainty_of(a, "strain_at_break_u"), PCT_PER_FRACTION),
         "toughness_MJ_per_m3": scaled(a.get("toughness_j_per_m3"), MJ_PER_M3_PER_J_PER_M3),
+        "toughness_u_MJ_per_m3": scaled(uncertainty_of(a, "toughness_u_j_per_m3"), MJ_PER_M3_PER_J_PER_M3),
         **rupture_key_results(a.get("rupture")),
     }
 

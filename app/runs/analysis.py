@@ -14,14 +14,54 @@ from numpy.typing import NDArray
 
 from ..analysis import ANALYSIS_VERSION, AnalysisError, analyze_creep, analyze_dma, analyze_step, analyze_tensile
 from ..analysis._common import to_jsonable
+from ..analysis.uncertainty import UncertaintyInputs, propagate
 from ..analysis.step import force_step_metrics
 from ..analysis.tensile import record_strain, rupture_point
 from ..loop import COL
 from ..protocols import protocol_adapter
+from hardware import Calibration
+
+
+def uncertainty_inputs(sample: dict[str, Any], calibration: dict[str, Any] | None) -> UncertaintyInputs:
+    """The relative uncertainties of a run's diameter and calibration, from its sample and calibration snapshots.
+
+    A calibration record gives u(K_eff)/K_eff and the InvOLS's (or a force sensitivity's given as it is); a rig
+    model's K_c (a twin without a record) and a sample without `diameter_uncertainty_m` state none (counted exact,
+    and left out of `stated`).
+    """
+    stated: list[str] = []
+    d, ud = sample.get("diameter_m"), sample.get("diameter_uncertainty_m")
+    d_rel = 0.0
+    if d and ud is not None:
+        d_rel = float(ud) / float(d)
+        stated.append("diameter")
+    kc_rel = sens_rel = 0.0
+    from_invols = True
+    if calibration and calibration.get("source") == "record":
+        fields = {k: v for k, v in calibration.items() if k in Calibration.model_fields}
+        try:
+            cal = Calibration.model_validate(fields)
+        except ValueError:
+            cal = None
+        if cal is not None:
+            kc_rel = cal.kc_effective_relative_uncertainty()
+            stated.append("kc")
+            inv = cal.invols_relative_uncertainty()
+            if inv is not None:
+                sens_rel = inv
+                stated.append("invols")
+            else:
+                from_invols = False
+                if cal.force_sensitivity_uncertainty_n_per_v is not None:
+                    sens_rel = cal.force_sensitivity_uncertainty_n_per_v / abs(cal.force_sensitivity_n_per_v)
+                    stated.append("force_sensitivity")
+    return UncertaintyInputs(diameter_rel=d_rel, kc_rel=kc_rel, sensitivity_rel=sens_rel,
+                             force_from_invols=from_invols, stated=tuple(stated))
 
 
 def analyze_run(kind: str, protocol: dict[str, Any], rows: NDArray[np.float64], sample: dict[str, Any],
-                kc_n_per_m: float, rupture_seq: int | None = None) -> dict[str, Any]:
+                kc_n_per_m: float, rupture_seq: int | None = None,
+                calibration: dict[str, Any] | None = None) -> dict[str, Any]:
     """The analysis of a run's rows, or {"error": ...} saying why there is none.
 
     `rupture_seq` is the tick at which the rupture detector fired (a run that ended ruptured): the
@@ -57,4 +97,7 @@ def analyze_run(kind: str, protocol: dict[str, Any], rows: NDArray[np.float64], 
             return {**out, "error": f"no analysis for {kind} runs"}
     except (AnalysisError, ValueError, np.linalg.LinAlgError) as exc:
         return {**out, "error": str(exc)}
-    return {**out, **result.as_dict()}
+    doc = {**out, **result.as_dict()}
+    inputs = uncertainty_inputs(sample, calibration)
+    doc["uncertainty"] = to_jsonable(propagate(kind, doc, inputs, reference_stress_pa=float(f[0]) / result.area_m2))
+    return doc

@@ -201,7 +201,7 @@ class RunManager:
                 s.commit()
                 run_id = run.id
             self.slot.active = ActiveRun(run_id, protocol.kind, proto_doc, n_ticks, sample_snapshot(sample), kc,
-                                   program, self.rig.period_s)
+                                   program, self.rig.period_s, calibration=planned.calibration)
             self.loop.submit(StartRun(run_id, plan, protocol.on_limit, self.safety.retract_m_per_s))
         return run_id
 

@@ -77,7 +77,8 @@ def sample_snapshot(s: Sample) -> dict[str, Any]:
     """What a run keeps of its sample (SI)."""
     return {
         "id": s.id, "label": s.label, "species": s.species, "tissue": s.tissue, "donor_age": s.donor_age,
-        "diameter_m": s.diameter_m, "length_m": s.length_m, "notes": s.notes,
+        "diameter_m": s.diameter_m, "diameter_uncertainty_m": s.diameter_uncertainty_m,
+        "diameter_method": s.diameter_method, "length_m": s.length_m, "notes": s.notes,
         "ruptured_at": s.ruptured_at.isoformat() if s.ruptured_at else None, "ruptured_run_id": s.ruptured_run_id,
     }
 

@@ -48,6 +48,8 @@ class ActiveRun:
     period_s: float
     ring_start: int | None = None
     written: int = 0
+    calibration: dict[str, Any] | None = None
+    """The calibration snapshot the run stores (`app.calibrations.snapshot`): its uncertainties reach the analysis."""
 
 
 
@@ -206,7 +208,8 @@ class Recorder(threading.Thread):
         results = _guarded(f"run {active.run_id}: results", run_results, rows)
         rupture_seq = int(data.get("seq", rows.shape[0] - 1)) if outcome == "ruptured" else None
         results["analysis"] = _guarded(f"run {active.run_id}: analysis", analyze_run, active.kind, active.protocol,
-                                       rows, active.sample, active.kc_n_per_m, rupture_seq)
+                                       rows, active.sample, active.kc_n_per_m, rupture_seq,
+                                       active.calibration)
         if outcome in ("limit", "estop", "fault"):
             results["stop"] = data
         if controller_report is not None:

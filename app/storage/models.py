@@ -41,6 +41,10 @@ class Sample(Base):
     tissue: Mapped[str | None] = mapped_column(String(200), index=True)
     donor_age: Mapped[str | None] = mapped_column(String(100))
     diameter_m: Mapped[float | None] = mapped_column(Float)
+    diameter_uncertainty_m: Mapped[float | None] = mapped_column(Float)
+    """Standard uncertainty of the diameter [m] (None: not stated)."""
+    diameter_method: Mapped[str | None] = mapped_column(String(20))
+    """How the diameter was measured: AFM, SEM, TEM, optical or other (`app.api.schemas.DiameterMethod`)."""
     length_m: Mapped[float | None] = mapped_column(Float)
     notes: Mapped[str | None] = mapped_column(Text)
     ruptured_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
