@@ -41,7 +41,8 @@ def _force_u_pct(a: dict[str, Any]) -> float | None:
 
 def _dma_rows(a: dict[str, Any]) -> list[dict[str, Any]]:
     u = a.get("uncertainty") or {}
-    u_points = u.get("points") if isinstance(u.get("points"), list) else []
+    points_u = u.get("points")
+    u_points: list[Any] = points_u if isinstance(points_u, list) else []
     rows = []
     for i, p in enumerate(a.get("points", [])):
         pu = {"uncertainty": u_points[i] if i < len(u_points) else {}}
