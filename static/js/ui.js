@@ -53,6 +53,12 @@ function inMs(s) {
  * the raw force against the command first (settling in ± the band; "never" if still outside it at
  * the end), then the paper's figures on the moving average, labelled with its window.
  */
+/** "v ± u unit" when the figure has a standard uncertainty u (same display unit), "v unit" without one. */
+export function fmtPm(v, u, unit = "", sig = 4) {
+  if (typeof u !== "number" || !(u > 0) || typeof v !== "number") return fmt(v, unit, sig);
+  return `${fmt(v, "", sig)} ± ${fmt(u, unit, 2)}`;
+}
+
 export function keyResultRows(k) {
   const step = k.overshoot_uN !== undefined;
   const band = typeof k.settling_band_uN === "number" ? k.settling_band_uN : null;
@@ -69,11 +75,11 @@ export function keyResultRows(k) {
     [`settling 2 % (smoothed, ${win})`, k.smoothed_settling_time_2pct_s !== undefined ? inMs(k.smoothed_settling_time_2pct_s) : undefined],
     ["creep strain at hold end", k.creep_strain_end_pct !== undefined ? fmt(k.creep_strain_end_pct, "%") : undefined],
     ["mean hold force", k.hold_force_mean_uN !== undefined ? fmt(k.hold_force_mean_uN, "µN") : undefined],
-    ["modulus E", k.modulus_MPa !== undefined ? `${fmt(k.modulus_MPa, "MPa")} (R² ${fmt(k.modulus_r2, "", 5)})` : undefined],
-    ["yield (0.2 % offset)", k.yield_stress_MPa !== undefined ? (k.yield_stress_MPa === null ? "none" : `${fmt(k.yield_stress_MPa, "MPa")} at ${fmt(k.yield_strain_pct, "%")}`) : undefined],
-    ["ultimate tensile strength", k.ultimate_stress_MPa !== undefined ? fmt(k.ultimate_stress_MPa, "MPa") : undefined],
-    ["strain at break", k.strain_at_break_pct !== undefined ? fmt(k.strain_at_break_pct, "%") : undefined],
-    ["toughness", k.toughness_MJ_per_m3 !== undefined ? fmt(k.toughness_MJ_per_m3, "MJ/m³") : undefined],
+    ["modulus E", k.modulus_MPa !== undefined ? `${fmtPm(k.modulus_MPa, k.modulus_u_MPa, "MPa")} (R² ${fmt(k.modulus_r2, "", 5)})` : undefined],
+    ["yield (0.2 % offset)", k.yield_stress_MPa !== undefined ? (k.yield_stress_MPa === null ? "none" : `${fmtPm(k.yield_stress_MPa, k.yield_stress_u_MPa, "MPa")} at ${fmt(k.yield_strain_pct, "%")}`) : undefined],
+    ["ultimate tensile strength", k.ultimate_stress_MPa !== undefined ? fmtPm(k.ultimate_stress_MPa, k.ultimate_stress_u_MPa, "MPa") : undefined],
+    ["strain at break", k.strain_at_break_pct !== undefined ? fmtPm(k.strain_at_break_pct, k.strain_at_break_u_pct, "%") : undefined],
+    ["toughness", k.toughness_MJ_per_m3 !== undefined ? fmtPm(k.toughness_MJ_per_m3, k.toughness_u_MJ_per_m3, "MJ/m³") : undefined],
     ["rupture force", k.rupture_force_uN !== undefined ? fmt(k.rupture_force_uN, "µN") : undefined],
     ["rupture strain", k.rupture_strain_pct !== undefined ? fmt(k.rupture_strain_pct, "%") : undefined],
   ];

@@ -21,6 +21,18 @@ function sc(v, k) {
   return v === null || v === undefined ? null : v * k;
 }
 
+/** "v ± u unit" in display units (k: SI → display) when the analysis gives the figure's standard uncertainty u
+ * (`analysis.uncertainty`, docs/analysis.md "Uncertainty"); "v unit" without one. */
+function pm(v, u, k, unit, sig = 4) {
+  if (typeof u !== "number" || !(u > 0) || v === null || v === undefined) return fmt(sc(v, k), unit, sig);
+  return `${fmt(sc(v, k), "", sig)} ± ${fmt(sc(u, k), unit, 2)}`;
+}
+
+/** The analysis's uncertainty document ({} for one stored before it had any). */
+function unc(a) {
+  return a.uncertainty || {};
+}
+
 /** A table with a header row; rows are arrays of cells (text, or [text, key] to tag the cell). */
 function grid(id, head, rows) {
   return el("table", { class: "list analysis-table", id },
@@ -51,16 +63,17 @@ function kcOf(run, a) {
 function creepFitRows(a) {
   const rows = [];
   const gpas = (v) => fmt(sc(v, 1e-9), "GPa·s");
-  const mpa = (v) => fmt(sc(v, MPA), "MPa");
   const perMpa = (v) => fmt(sc(v, 1e6), "1/MPa");
   for (const model of ["sls", "burgers", "prony"]) {
     const fit = a[model];
     if (!fit) continue;
     const p = fit.parameters;
+    const pu = unc(a)[`${model}_parameters_u`] || {};
+    const mpa = (name) => pm(p[name], pu[name], MPA, "MPa");
     let params;
-    if (model === "sls") params = `E1 ${mpa(p.e1_pa)} · E2 ${mpa(p.e2_pa)} · τ ${fmt(p.tau_s, "s")} · η2 ${gpas(p.eta2_pa_s)}`;
+    if (model === "sls") params = `E1 ${mpa("e1_pa")} · E2 ${mpa("e2_pa")} · τ ${fmt(p.tau_s, "s")} · η2 ${gpas(p.eta2_pa_s)}`;
     else if (model === "burgers") {
-      params = `E1 ${mpa(p.e1_pa)} · η1 ${gpas(p.eta1_pa_s)} · E2 ${mpa(p.e2_pa)} · τ2 ${fmt(p.tau2_s, "s")} · η2 ${gpas(p.eta2_pa_s)}`;
+      params = `E1 ${mpa("e1_pa")} · η1 ${gpas(p.eta1_pa_s)} · E2 ${mpa("e2_pa")} · τ2 ${fmt(p.tau2_s, "s")} · η2 ${gpas(p.eta2_pa_s)}`;
     } else {
       const units = fit.tau_s.map((tau, i) => `J_i at τ = ${fmt(tau, "s")} ${perMpa(fit.compliance_per_pa[i])}`);
       params = [`J0 ${perMpa(fit.j0_per_pa)}`, ...units, `η ${gpas(fit.flow_viscosity_pa_s)}`].join(" · ");
@@ -86,17 +99,18 @@ function creepSection(run, a, charts) {
       series.push({ label: FIT_STYLE[model].label, unit: "1/MPa", color: FIT_STYLE[model].color, dash: FIT_STYLE[model].dash });
     }
   }
+  const u = unc(a);
   const compliance = Object.entries(a.compliance_at || {}).map(([ts, v]) =>
-    [`J(${ts} s)`, fmt(sc(v, 1e6), "1/MPa"), `compliance_${ts}s`]);
+    [`J(${ts} s)`, pm(v, (u.compliance_u_at || {})[ts], 1e6, "1/MPa"), `compliance_${ts}s`]);
   const rec = a.recovery;
   const summary = kv("analysis-creep-summary", [
     ["hold force (mean ± sd)", `${fmt(sc(a.hold_force_mean_n, 1e6), "")} ± ${fmt(sc(a.hold_force_std_n, 1e6), "µN", 2)}`, "hold_force"],
-    ["stress σ0 (above the preload)", fmt(sc(a.stress_pa, MPA), "MPa"), "stress"],
+    ["stress σ0 (above the preload)", pm(a.stress_pa, u.stress_u_pa, MPA, "MPa"), "stress"],
     ["hold", fmt(a.hold_s, "s"), "hold_s"],
-    ["J0 (instantaneous)", fmt(sc(a.instantaneous_compliance_per_pa, 1e6), "1/MPa"), "j0"],
+    ["J0 (instantaneous)", pm(a.instantaneous_compliance_per_pa, u.instantaneous_compliance_u_per_pa, 1e6, "1/MPa"), "j0"],
     ...compliance,
     ["creep rate (last part of the hold)", `${fmt(sc(a.creep_rate_per_s, 6000), "%/min")} (${fmt(a.creep_rate_window_s[0], "")}–${fmt(a.creep_rate_window_s[1], "s")})`, "creep_rate"],
-    ["strain at hold end", fmt(sc(a.strain_at_hold_end, 100), "%"), "strain_hold_end"],
+    ["strain at hold end", pm(a.strain_at_hold_end, u.strain_at_hold_end_u, 100, "%"), "strain_hold_end"],
     rec ? ["recovered strain", `${fmt(sc(rec.recovered_strain, 100), "%")} (${fmt(sc(rec.recovered_fraction, 100), "%", 3)} of the strain at hold end) in ${fmt(rec.recovery_s, "s")}`, "recovered"] : null,
     rec ? ["permanent strain", fmt(sc(rec.permanent_strain, 100), "%"), "permanent"] : null,
     ["time origin (load midpoint)", fmt(a.time_origin_s, "s"), "t0"],
@@ -120,13 +134,13 @@ function creepSection(run, a, charts) {
 
 // -- DMA --------------------------------------------------------------------------------------
 
-function dmaRows(points) {
-  return points.map((p) => [
+function dmaRows(points, uPoints = []) {
+  return points.map((p, i) => [uPoints[i] || {}, p]).map(([u, p]) => [
     [fmt(p.frequency_hz, "Hz"), "frequency"],
-    [fmt(sc(p.storage_modulus_pa, MPA), "MPa"), "storage"],
-    [fmt(sc(p.loss_modulus_pa, MPA), "MPa"), "loss"],
-    [fmt(p.tan_delta, ""), "tan_delta"],
-    [fmt(sc(p.modulus_abs_pa, MPA), "MPa"), "abs"],
+    [pm(p.storage_modulus_pa, u.storage_modulus_u_pa, MPA, "MPa"), "storage"],
+    [pm(p.loss_modulus_pa, u.loss_modulus_u_pa, MPA, "MPa"), "loss"],
+    [pm(p.tan_delta, u.tan_delta_u, 1, ""), "tan_delta"],
+    [pm(p.modulus_abs_pa, u.modulus_abs_u_pa, MPA, "MPa"), "abs"],
     [fmt((p.phase_rad * 180) / Math.PI, "°", 3), "phase"],
     [`${fmt(sc(p.stress_mean_pa, MPA), "")} ± ${fmt(sc(p.stress_amplitude_pa, MPA), "MPa")}`, "stress"],
     [fmt(sc(p.strain_amplitude, 100), "%"), "strain_amplitude"],
@@ -145,7 +159,7 @@ function dmaSection(run, a, data, charts) {
   const loopBoxes = (a.points || []).map((p, i) => box(`analysis-loop-${i}`, "chart-box loop-chart"));
   const table = grid("analysis-dma-table",
     ["f", "E′", "E″", "tan δ", "|E*|", "δ", "σ mean ± ampl.", "ε ampl.", "F̂ / X̂", "2nd harm. F / X",
-      "W / loop area", "cycles", "fitted"], dmaRows(points));
+      "W / loop area", "cycles", "fitted"], dmaRows(points, unc(a).points || []));
   const kc = kcOf(run, a);
   const root = el("div", { class: "analysis-body" },
     el("div", { class: "analysis-charts" }, moduliBox, tanBox),
@@ -221,10 +235,10 @@ function stepSection(run, a, data, charts) {
     ["IAE", fmt(sc(m.iae_n_s, 1e6), "µN·s"), "iae"],
   ]);
   const strain = kv("analysis-step-strain-table", [
-    ["stress step Δσ", fmt(sc(a.stress_step_pa, MPA), "MPa"), "stress_step"],
+    ["stress step Δσ", pm(a.stress_step_pa, unc(a).stress_step_u_pa, MPA, "MPa"), "stress_step"],
     ["strain before / after", `${fmt(sc(a.strain_init, 100), "")} / ${fmt(sc(a.strain_final, 100), "%")}`, "strain_levels"],
-    ["strain step Δε", fmt(sc(a.strain_step, 100), "%"), "strain_step"],
-    ["secant modulus Δσ/Δε", fmt(sc(a.secant_modulus_pa, MPA), "MPa"), "secant"],
+    ["strain step Δε", pm(a.strain_step, unc(a).strain_step_u, 100, "%"), "strain_step"],
+    ["secant modulus Δσ/Δε", pm(a.secant_modulus_pa, unc(a).secant_modulus_u_pa, MPA, "MPa"), "secant"],
     ["strain: time to 90 % of Δε", ms(a.strain_time_to_90pct_s), "strain_t90"],
     ["strain rate at the end", fmt(sc(a.strain_rate_end_per_s, 6000), "%/min"), "strain_rate"],
   ]);
@@ -269,15 +283,16 @@ function rampSection(run, a, data, charts) {
   const mpa = (v) => fmt(sc(v, MPA), "MPa");
   const pct = (v) => fmt(sc(v, 100), "%");
   const r = a.rupture;
+  const u = unc(a);
   const summary = kv("analysis-ramp-summary", [
-    ["modulus E (steepest window)", mpa(a.modulus_pa), "modulus"],
+    ["modulus E (steepest window)", pm(a.modulus_pa, u.modulus_u_pa, MPA, "MPa"), "modulus"],
     ["R² of the E fit", fmt(a.modulus_r2, "", 5), "modulus_r2"],
     ["E fitted over strain", `${fmt(sc(a.modulus_fit_strain[0], 100), "")}–${pct(a.modulus_fit_strain[1])} (${a.modulus_fit_points} ticks, width ${pct(a.fit_width_strain)})`, "fit_range"],
     ["toe region (to where the E line meets σ = 0)", `0–${pct(a.toe_strain)}`, "toe"],
-    ["yield (0.2 % offset)", a.yield_stress_pa === null ? "none before the break" : `${mpa(a.yield_stress_pa)} at ${pct(a.yield_strain)}`, "yield"],
-    ["ultimate tensile strength", `${mpa(a.ultimate_stress_pa)} at ${pct(a.ultimate_strain)}`, "uts"],
-    ["strain at break", a.ruptured ? pct(a.strain_at_break) : "no break", "strain_at_break"],
-    ["toughness (∫σ dε to the break)", a.ruptured ? fmt(sc(a.toughness_j_per_m3, 1e-6), "MJ/m³") : "–", "toughness"],
+    ["yield (0.2 % offset)", a.yield_stress_pa === null ? "none before the break" : `${pm(a.yield_stress_pa, u.yield_stress_u_pa, MPA, "MPa")} at ${pct(a.yield_strain)}`, "yield"],
+    ["ultimate tensile strength", `${pm(a.ultimate_stress_pa, u.ultimate_stress_u_pa, MPA, "MPa")} at ${pm(a.ultimate_strain, u.ultimate_strain_u, 100, "%")}`, "uts"],
+    ["strain at break", a.ruptured ? pm(a.strain_at_break, u.strain_at_break_u, 100, "%") : "no break", "strain_at_break"],
+    ["toughness (∫σ dε to the break)", a.ruptured ? pm(a.toughness_j_per_m3, u.toughness_u_j_per_m3, 1e-6, "MJ/m³") : "–", "toughness"],
     r ? ["rupture force", fmt(sc(r.force_n, 1e6), "µN"), "rupture_force"] : null,
     r ? ["rupture strain", pct(r.strain), "rupture_strain"] : null,
     r ? ["break / detected at", `tick ${r.break_seq} (${fmt(r.t_s, "s")}) / tick ${r.seq}`, "rupture_ticks"] : null,

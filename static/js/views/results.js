@@ -3,7 +3,7 @@
 
 import { api, download } from "../api.js";
 import { logXChart, mergeOnX } from "../plots.js";
-import { CONTROLLER_LABELS, el, fmt, fmtTime } from "../ui.js";
+import { CONTROLLER_LABELS, el, fmt, fmtPm, fmtTime } from "../ui.js";
 
 const KINDS = { dma: "DMA", creep: "Creep", step: "Step", ramp: "Ramp" };
 const STATUSES = { completed: "completed", aborted: "aborted", failed: "failed", interrupted: "interrupted", any: "any" };
@@ -21,6 +21,15 @@ export function header(key) {
     if (re.test(key)) return `${key.replace(re, "").replace(/_/g, " ")} [${unit}]`;
   }
   return key.replace(/_/g, " ");
+}
+
+/** The API's name of a figure's standard uncertainty: "modulus_MPa" → "modulus_u_MPa", "tan_delta" → "tan_delta_u". */
+export function uncertaintyKey(key) {
+  for (const [re] of UNITS) {
+    const m = key.match(re);
+    if (m) return `${key.slice(0, m.index)}_u${m[0]}`;
+  }
+  return `${key}_u`;
 }
 
 function cell(key, v) {
@@ -98,12 +107,17 @@ export function resultsView(query = "") {
     const rows = doc.rows;
     const keys = [];
     for (const r of rows) for (const k of Object.keys(r)) if (!HIDDEN.has(k) && !keys.includes(k)) keys.push(k);
-    thead.replaceChildren(el("tr", {}, el("th", { text: "run" }), el("th", { text: "sample" }), ...keys.map((k) => el("th", { text: header(k), title: k }))));
+    // A figure's uncertainty is shown with it ("v ± u"), not in a column of its own (the CSV keeps both).
+    const uOf = new Map(keys.filter((k) => keys.includes(uncertaintyKey(k))).map((k) => [k, uncertaintyKey(k)]));
+    const shown = keys.filter((k) => ![...uOf.values()].includes(k));
+    const text = (r, k) => (uOf.has(k) && typeof r[k] === "number" ? fmtPm(r[k], r[uOf.get(k)]) : cell(k, r[k]));
+    thead.replaceChildren(el("tr", {}, el("th", { text: "run" }), el("th", { text: "sample" }),
+      ...shown.map((k) => el("th", { text: uOf.has(k) ? header(k).replace(" [", " ± u [") : header(k), title: k }))));
     tbody.replaceChildren(...(rows.length ? rows.map((r) => el("tr", { "data-run-id": r.run_id },
       el("td", {}, el("a", { href: `#/runs/${r.run_id}`, text: `run ${r.run_id}` })),
       el("td", {}, el("a", { href: `#/samples/${r.sample_id}`, text: r.label })),
-      ...keys.map((k) => el("td", { text: cell(k, r[k]), "data-key": k, class: typeof r[k] === "number" ? "num" : null }))))
-      : [el("tr", {}, el("td", { colspan: keys.length + 2, class: "muted", text: "no analysed runs match" }))]));
+      ...shown.map((k) => el("td", { text: text(r, k), "data-key": k, class: typeof r[k] === "number" ? "num" : null }))))
+      : [el("tr", {}, el("td", { colspan: shown.length + 2, class: "muted", text: "no analysed runs match" }))]));
     const runs = new Set(rows.map((r) => r.run_id)).size;
     count.textContent = f.kind.value === "dma" ? `${rows.length} rows (${runs} runs × their frequencies)` : `${rows.length} runs`;
     count.dataset.n = String(rows.length);

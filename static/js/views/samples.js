@@ -2,7 +2,7 @@
 
 import { api, ApiError, schema } from "../api.js";
 import { SchemaForm, locWithin } from "../schemaform.js";
-import { CONTROLLER_LABELS, KIND_LABELS, el, fmt, fmtTime, keyResultRows, runBadge } from "../ui.js";
+import { CONTROLLER_LABELS, el, fmt, fmtPm, fmtTime, keyResultRows, KIND_LABELS, runBadge } from "../ui.js";
 
 const SAMPLE_KEY = "fibril.sample";
 
@@ -22,7 +22,7 @@ function sampleRow(s) {
     el("td", {}, el("a", { href: `#/samples/${s.id}`, text: s.label })),
     el("td", { text: s.species || "–" }),
     el("td", { text: s.tissue || "–" }),
-    el("td", { class: "num", text: fmt(s.diameter_nm, "nm") }),
+    el("td", { class: "num", text: `${fmtPm(s.diameter_nm, s.diameter_u_nm, "nm")}${s.diameter_method ? ` (${s.diameter_method})` : ""}` }),
     el("td", { class: "num", text: fmt(s.length_um, "µm") }),
     el("td", { class: "num", text: String(s.run_count) }),
   );
