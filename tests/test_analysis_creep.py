@@ -10,9 +10,11 @@ import pytest
 
 from app.analysis import ANALYSIS_VERSION, AnalysisError, CreepTiming, analyze_creep
 from app.analysis.creep import burgers_compliance, prony_compliance, sls_compliance
-from controller import creep, step
+from app.loop import Ring
+from app.loop.tick import ClosedLoop, StrainReference, column, run_offline
+from controller import ControllerKind, ControllerSettings, PIGains, build_controller, creep, step
 from fibril_runs import NO_NOISE, Run, run_program
-from hardware.sim import RealisticFibrilParams, SensorParams
+from hardware.sim import LinearFibrilParams, RealisticFibrilParams, SensorParams, SimulatedRig, TwinParams
 from hardware.sim.fibril_analytic import creep_compliance_per_pa
 
 D, L0, KC = 200e-9, 50e-6, 5.0
@@ -203,3 +205,79 @@ def test_recovery_at_zero_force_is_not_reported() -> None:
     x = 10e-6 + f / AREA / 3e8 * L0 + f / KC
     res = analyze_creep(t, f, x, program, diameter_m=D, length_m=L0, kc_n_per_m=KC)
     assert res.recovery is None and any("zero force" in w for w in res.warnings)
+
+
+# -- after a preload: the increment's J(t), the preload's continuing creep subtracted -------------------------
+
+PRELOAD_N, LOAD_N = 0.1e-6, 1.0e-6
+
+
+def _paper_increment_compliance(t: np.ndarray) -> np.ndarray:
+    """J(t) [1/Pa] of the paper's fibril (M x'' + D x' + K x = F, plastic x_ext' = K_e F) for a force step at 0.
+
+    Elongation per force: (1/K)(1 − (s₂e^{s₁t} − s₁e^{s₂t})/(s₂ − s₁)) + K_e t, s₁,₂ the roots of M s² + D s + K
+    (both real for Table 1's values); J = that × A/L0.
+    """
+    fib = LinearFibrilParams()
+    m, d, k, ke = fib.mf_kg, fib.df_ns_per_m, fib.kf_n_per_m, fib.ke_m_per_n_s
+    root = math.sqrt(d * d - 4 * m * k)
+    s1, s2 = (-d + root) / (2 * m), (-d - root) / (2 * m)
+    per_n = (1 - (s2 * np.exp(s1 * t) - s1 * np.exp(s2 * t)) / (s2 - s1)) / k + ke * t
+    return per_n * AREA / L0
+
+
+@pytest.fixture(scope="module")
+def paper_preloaded() -> tuple[np.ndarray, np.ndarray, np.ndarray, object]:
+    """0.1 µN for 1 s, then 1.0 µN for 30 s on the paper twin, held by 2-DOF with a stiff integral (the paper's
+    K_i = 4 m/(N·s) lets the plastic flow pull the force 8 % low over the hold; 200 keeps it within 0.2 %)."""
+    program = creep(PRELOAD_N, 1.0, LOAD_N, 0.005, 30.0)
+    rig = SimulatedRig(TwinParams(sensors=NO_NOISE))
+    rig.open()
+    settings = ControllerSettings(kind=ControllerKind.TWO_DOF, gains=PIGains(kp_m_per_n=0.1, ki_m_per_n_s=200.0))
+    ctrl = build_controller(settings, rig.period_s, rig.limits.x_min_m, rig.limits.x_max_m)
+    n = int(round(program.duration_s / rig.period_s))
+    rows = run_offline(ClosedLoop(rig, ctrl, program, Ring(n + 1), StrainReference(L0, KC)))
+    return column(rows, "t_s"), column(rows, "f_n"), column(rows, "x_p_m"), program
+
+
+def _worst(res, truth) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+    t = np.asarray(res.resampled_t_s)
+    err = np.asarray(res.resampled_compliance_per_pa) / truth(t) - 1
+    k = int(np.argmax(np.abs(err)))
+    return float(err[k]), float(t[k])
+
+
+def test_paper_twin_increment_compliance_after_a_preload_is_the_closed_form(paper_preloaded) -> None:  # type: ignore[no-untyped-def]
+    t, f, x, program = paper_preloaded
+    res = analyze_creep(t, f, x, program, diameter_m=D, length_m=L0, kc_n_per_m=KC, fit_from_s=0.1)
+    assert res.preload is not None and res.preload.stress_ratio == pytest.approx(1 / 9, rel=0.05)
+    assert res.resampled_t_s[0] < 0.11 and res.resampled_t_s[-1] > 25
+    err, at = _worst(res, _paper_increment_compliance)
+    assert abs(err) < 0.01, f"J(t) off the closed form by {err:+.2%} at {at:.3g} s"
+    for key in ("0.1", "1", "10"):
+        assert res.compliance_at[key] == pytest.approx(float(_paper_increment_compliance(np.array(float(key)))), rel=0.01)
+    # The flow dashpot: η1 = L0/(A K_e), no longer low by the preload's share.
+    eta1 = L0 / (AREA * LinearFibrilParams().ke_m_per_n_s)
+    assert res.burgers is not None and res.burgers.parameters["eta1_pa_s"] == pytest.approx(eta1, rel=0.01)
+
+    # Without the subtraction the preload's own creep is in J: +6 % at 10 s, η1 about 10 % low.
+    raw = analyze_creep(t, f, x, program, diameter_m=D, length_m=L0, kc_n_per_m=KC, fit_from_s=0.1,
+                        subtract_preload=False)
+    assert raw.preload is None
+    assert raw.compliance_at["10"] / float(_paper_increment_compliance(np.array(10.0))) - 1 > 0.05
+    assert raw.burgers is not None and raw.burgers.parameters["eta1_pa_s"] < 0.92 * eta1
+
+
+def test_realistic_twin_increment_compliance_after_a_preload_is_the_closed_form() -> None:
+    program = creep(PRELOAD_N, 1.0, LOAD_N, 0.005, 30.0)
+    run = run_program(program, FIBRIL)
+    res = analyze_creep(run.t_s, run.f_n, run.x_p_m, program, diameter_m=D, length_m=L0, kc_n_per_m=KC, fit_from_s=0.1)
+    err, at = _worst(res, lambda tt: creep_compliance_per_pa(FIBRIL, tt))
+    assert abs(err) < 0.01, f"J(t) off the closed form by {err:+.2%} at {at:.3g} s"
+    raw = analyze_creep(run.t_s, run.f_n, run.x_p_m, program, diameter_m=D, length_m=L0, kc_n_per_m=KC,
+                        fit_from_s=0.1, subtract_preload=False)
+    raw_err, _ = _worst(raw, lambda tt: creep_compliance_per_pa(FIBRIL, tt))
+    assert raw_err > 0.01, "the preload's continuing creep shows without the subtraction"
+    # What was subtracted grows with the time under the preload (its units still retard, its dashpot flows).
+    sub = res.preload.subtracted_at if res.preload else {}
+    assert 0 < sub["0.1"] < sub["1"] < sub["10"]

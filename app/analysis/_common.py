@@ -12,7 +12,8 @@ from numpy.typing import ArrayLike, NDArray
 ANALYSIS_VERSION = "4"
 """Version of the analysis definitions; bump when a stored result would come out differently.
 
-4: every stress, modulus and compliance carries its first-order standard uncertainty (`uncertainty`).
+4: every stress, modulus and compliance carries its first-order standard uncertainty (`uncertainty`); a creep
+after a preload gives the force increment's J(t), the preload's continuing response subtracted (`preload`).
 3: ramp runs are analysed (stress–strain, `tensile`); a ruptured run's analysis carries its rupture point.
 """
 

@@ -8,6 +8,14 @@ Definitions (docs/analysis.md, Creep):
   the setpoint); with a zero preload this is ASTM D2990's creep compliance, otherwise the
   incremental one;
 - time t from the midpoint of the loading ramp (Zapas–Phillips), J(t) = ε(t)/σ0;
+- after a preload σ_p = F_ref/A > 0 the strain still holds the preload's own continuing response
+  (Boltzmann superposition: ε = σ_p J(s) + σ0 J(t) + const, s the time since the preload was
+  applied at the program's start, s = t + T). It is subtracted: the increment's
+  J(t) = ε(t)/σ0 − (σ_p/σ0)·[J(t + T) − J̄_ref], with J(t + T) − J̄_ref = [J(t + T) − J(T)] +
+  P(T): the first part from the increment's own J (its Prony fit past the end of the hold), the
+  second P(T) = (ε/σ_p extrapolated to the load midpoint) from a straight-line fit of the
+  preload segment's reference window; solved by fixed-point iteration (`PRELOAD_ITERATIONS`,
+  each contracting by σ_p/σ0);
 - J at log-spaced times 0.1, 1, 10, 100, 1000 s (those inside the fitted part of the hold),
   each from a straight-line fit over ±5 % of the time;
 - fits on J(t) resampled to `points_per_decade` log-spaced bins (bin means), so that the long
@@ -38,6 +46,8 @@ from controller import Hold, Program, Ramp
 from ._common import ANALYSIS_VERSION, AnalysisError, as_arrays, check_geometry, elongation_m, local_value, to_jsonable
 
 DECADE_TIMES_S = (0.1, 1.0, 10.0, 100.0, 1000.0)
+PRELOAD_ITERATIONS = 6
+"""Fixed-point iterations of the preload subtraction (the error shrinks by σ_p/σ0 each)."""
 
 
 @dataclass(frozen=True)
@@ -133,6 +143,22 @@ class Recovery:
 
 
 @dataclass(frozen=True)
+class PreloadResponse:
+    """What the preload's own continuing creep added to ε(t)/σ0, subtracted to give the increment's J(t)."""
+
+    preload_stress_pa: float
+    """σ_p = F_ref/A, the preload taken as applied at the program's start"""
+    stress_ratio: float
+    """σ_p/σ0"""
+    preload_age_s: float
+    """T: time from the program's start to the load midpoint [s]"""
+    reference_drift_per_pa: float
+    """P(T): ε/σ_p of the preload's reference-window line at the load midpoint [1/Pa]"""
+    subtracted_at: dict[str, float]
+    """(σ_p/σ0)·[J(t + T) − J̄_ref] [1/Pa] at the decade times of `compliance_at`"""
+
+
+@dataclass(frozen=True)
 class CreepResult:
     """Creep of one run (SI units)."""
 
@@ -161,6 +187,8 @@ class CreepResult:
     resampled_t_s: tuple[float, ...]
     resampled_compliance_per_pa: tuple[float, ...]
     warnings: tuple[str, ...] = field(default=())
+    preload: PreloadResponse | None = None
+    """The preload's continuing response subtracted from J(t) (None: no preload, nothing subtracted)."""
 
     def as_dict(self) -> dict[str, object]:
         out: dict[str, object] = to_jsonable(self)
@@ -315,6 +343,38 @@ def _settled_s(tau: NDArray[np.float64], f: NDArray[np.float64], f_mean: float, 
     return float(tau[outside[-1] + 1]) if outside.size else float(tau[0])
 
 
+def _subtract_preload(
+    tau: NDArray[np.float64], j_measured: NDArray[np.float64], ratio: float, age_s: float, drift_per_pa: float,
+    start: float, end: float, points_per_decade: int, prony_tau_s: tuple[float, ...] | None, dt: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(the increment's J at `tau`, what was subtracted) from ε/σ0 = J(t) + ratio·([J(t + T) − J(T)] + P(T)).
+
+    J(t + T) inside the hold is the increment's own J (a 5-tick moving mean); past the hold's end its
+    Prony fit, joined to the data at the end.
+    """
+    n = max(1, int(round(0.005 / dt))) | 1
+    j = j_measured.copy()
+    subtracted = np.zeros_like(j)
+    taus = decade_taus(start, end) if prony_tau_s is None else prony_tau_s
+    for _ in range(PRELOAD_ITERATIONS):
+        smooth = np.convolve(j, np.ones(n) / n, mode="same") if j.size > n else j
+        t_log, j_log = log_resample(tau, j, start, end, points_per_decade)
+        if t_log.size < 3:
+            raise AnalysisError("the hold is too short to subtract the preload's response")
+        fit = fit_prony(t_log, j_log, taus)
+        j_end = local_value(tau, j, end, max(0.02 * end, 2 * dt))
+        offset = (j_end if j_end is not None else float(smooth[-1])) - float(fit.compliance(np.array([end]))[0])
+
+        def j_at(tt: NDArray[np.float64]) -> NDArray[np.float64]:
+            inside = np.interp(tt, tau, smooth)
+            past = fit.compliance(tt) + offset
+            return np.where(tt <= end, inside, past)
+
+        subtracted = ratio * (j_at(tau + age_s) - j_at(np.array([age_s]))[0] + drift_per_pa)
+        j = j_measured - subtracted
+    return j, subtracted
+
+
 def _window_mean(t: NDArray[np.float64], y: NDArray[np.float64], a: float, b: float) -> float:
     sel = (t >= a) & (t < b)
     if not np.any(sel):
@@ -335,6 +395,7 @@ def analyze_creep(
     points_per_decade: int = 20,
     rate_fraction: float = 0.3,
     prony_tau_s: tuple[float, ...] | None = None,
+    subtract_preload: bool = True,
 ) -> CreepResult:
     """Creep compliance, fits, creep rate and recovery from a creep run's record.
 
@@ -342,6 +403,8 @@ def analyze_creep(
     measured piezo position [m]. `fit_from_s` (time after the load midpoint) defaults to the
     later of five loading times and the time the force settles within ±1 % of its hold mean
     (at most a tenth of the hold): earlier data show the ramp and the controller, not the fibril.
+    After a preload above zero, J(t) is the force increment's, the preload's continuing response
+    subtracted (`subtract_preload`, module docstring).
     """
     t, f, x = as_arrays(t_s, f_n, x_p_m)
     area = check_geometry(diameter_m, length_m, kc_n_per_m)
@@ -376,6 +439,8 @@ def analyze_creep(
     j = strain[hold] / stress
 
     ramp_s = timing.load_end_s - timing.load_start_s
+    preload: PreloadResponse | None = None
+    subtract = subtract_preload and pre_len > 2 * dt and timing.preload_n > 0 and f_ref > 0
     if fit_from_s is None:
         settled = _settled_s(tau, f[hold], f_hold, dt)
         start = max(5.0 * ramp_s, 10.0 * dt, float(tau[0]), min(settled, 0.1 * hold_s))
@@ -384,12 +449,29 @@ def analyze_creep(
     end = float(tau[-1])
     if not end > 1.5 * start:
         raise AnalysisError("the hold is too short for a creep analysis")
+    if subtract:
+        a_ref = timing.load_start_s - min(0.5 * pre_len, 1.0)
+        ref = (t >= a_ref) & (t < timing.load_start_s)
+        sigma_p = f_ref / area
+        drift = 0.0
+        if np.count_nonzero(ref) >= 2:
+            slope, icpt = np.polyfit(t[ref] - t0, strain[ref], 1)
+            drift = float(icpt) / sigma_p  # ε/σ_p of the preload's line at the load midpoint
+        j, subtracted = _subtract_preload(tau, j, sigma_p / stress, t0 - timing.preload_start_s, drift, start, end,
+                                          points_per_decade, prony_tau_s, dt)
+        preload = PreloadResponse(
+            preload_stress_pa=sigma_p, stress_ratio=sigma_p / stress, preload_age_s=t0 - timing.preload_start_s,
+            reference_drift_per_pa=drift, subtracted_at={})
     j_at: dict[str, float] = {}
     for tk in DECADE_TIMES_S:
         if start <= tk <= end * (1 - 0.05):
             v = local_value(tau, j, tk, max(0.05 * tk, 1.5 * dt))
             if v is not None:
                 j_at[f"{tk:g}"] = v
+    if preload is not None:
+        at = {k: v for k, v in ((f"{tk:g}", local_value(tau, subtracted, tk, max(0.05 * tk, 1.5 * dt)))
+                                for tk in DECADE_TIMES_S if f"{tk:g}" in j_at) if v is not None}
+        preload = PreloadResponse(**{**preload.__dict__, "subtracted_at": at})
     t_log, j_log = log_resample(tau, j, start, end, points_per_decade)
     sls = burgers = prony = None
     if t_log.size >= 6:
@@ -437,5 +519,5 @@ def analyze_creep(
         creep_rate_per_s=rate, creep_rate_window_s=(rate_from, timing.hold_end_s),
         strain_at_hold_end=eps_hold_end, sls=sls, burgers=burgers, prony=prony, recovery=recovery,
         resampled_t_s=tuple(float(v) for v in t_log), resampled_compliance_per_pa=tuple(float(v) for v in j_log),
-        warnings=tuple(warnings),
+        warnings=tuple(warnings), preload=preload,
     )
