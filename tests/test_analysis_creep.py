@@ -190,7 +190,7 @@ def test_twin_recovery_splits_recovered_and_permanent_strain() -> None:
     ref = float(np.mean([strain(tt) for tt in np.arange(1.0, 2.0, 1e-3)]))
     hold_end, rec_end = 2.0 + ramp_s + hold_s, program.duration_s
     scale = d_s * j(hold_s)
-    assert res.recovery.strain_at_hold_end == pytest.approx(strain(hold_end) - ref, abs=0.01 * scale)
+    assert res.strain_at_hold_end == pytest.approx(strain(hold_end) - ref, abs=0.01 * scale)
     assert res.recovery.permanent_strain == pytest.approx(strain(rec_end) - ref, abs=0.01 * scale)
     assert res.recovery.recovered_strain == pytest.approx(strain(hold_end) - strain(rec_end), abs=0.01 * scale)
     # Most of it comes back; flow and the 100 s unit leave a residue.
@@ -281,3 +281,13 @@ def test_realistic_twin_increment_compliance_after_a_preload_is_the_closed_form(
     # What was subtracted grows with the time under the preload (its units still retard, its dashpot flows).
     sub = res.preload.subtracted_at if res.preload else {}
     assert 0 < sub["0.1"] < sub["1"] < sub["10"]
+
+
+def test_each_creep_strain_figure_is_stored_once() -> None:
+    # The strain at the hold's end lives at the top; the recovery gives what came back and what stayed.
+    pre_n, ramp_s = 0.0314e-6, 0.01
+    program = creep(pre_n, 1.0, HOLD_N, ramp_s, 3.0, recovery_s=3.0, release_s=ramp_s)
+    res = _analyze(run_program(program, FIBRIL), program).as_dict()
+    rec = res["recovery"]
+    assert set(rec) == {"recovered_strain", "permanent_strain", "recovered_fraction", "recovery_s"}
+    assert rec["recovered_strain"] == pytest.approx(res["strain_at_hold_end"] - rec["permanent_strain"], rel=1e-12)

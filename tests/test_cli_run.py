@@ -127,7 +127,7 @@ def test_sequence_runs_in_order_with_rests_and_exits_0(srv: ServerProcess, tmp_p
     assert len(heads) == 3 and heads == sorted(heads), out
     for run in runs:
         assert f"max force {run['key_results']['max_force_uN']:.4g} µN" in out
-    assert f"creep strain at end of hold {runs[1]['key_results']['creep_strain_end_pct']:.3g} %" in out
+    assert f"creep strain at hold end (above the preload) {runs[1]['key_results']['creep_strain_end_pct']:.3g} %" in out
     assert "3 completed" in out
 
 
@@ -332,3 +332,14 @@ def test_the_result_line_names_a_ramps_tensile_figures() -> None:
     line = results_line({"max_force_uN": 3.14, "modulus_MPa": 300.07, "modulus_r2": 0.99977, "yield_stress_MPa": None,
                          "ultimate_stress_MPa": 99.93, "toughness_MJ_per_m3": 18.77})
     assert line == "max force 3.14 µN, modulus E 300.1 MPa, R² of E 0.99977, ultimate strength 99.93 MPa, toughness 18.8 MJ/m³"
+
+
+def test_the_result_line_gives_each_figure_once_with_its_uncertainty() -> None:
+    from app.cli._progress import results_line
+
+    line = results_line({"modulus_MPa": 300.07, "modulus_u_MPa": 31.4, "strain_at_break_pct": 35.0,
+                         "strain_at_break_u_pct": 0.0, "rupture_force_uN": 4.2, "rupture_strain_pct": 35.0})
+    # The ramp's strain at break is its rupture point's strain: once; a zero uncertainty is no "± 0".
+    assert line == "modulus E 300.1 ± 31 MPa, strain at break 35 %, rupture force 4.2 µN"
+    # A run that broke outside a ramp (no strain at break) keeps its rupture strain.
+    assert results_line({"rupture_strain_pct": 12.5}) == "rupture strain 12.5 %"

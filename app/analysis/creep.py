@@ -132,12 +132,17 @@ class PronyFit(CreepFit):
 
 @dataclass(frozen=True)
 class Recovery:
-    """Strain after unloading to the preload (relative to the zero reference)."""
+    """Strain after unloading to the preload (relative to the zero reference).
 
-    strain_at_hold_end: float
-    strain_at_recovery_end: float
+    Each figure once: the strain at the hold's end is `CreepResult.strain_at_hold_end`; the strain at the
+    recovery's end is `permanent_strain` (analysis versions before 4 also stored both here, as
+    `strain_at_hold_end` and `strain_at_recovery_end`).
+    """
+
     recovered_strain: float
+    """strain at the hold's end − strain at the recovery's end"""
     permanent_strain: float
+    """the strain at the recovery's end (above the preload reference)"""
     recovered_fraction: float | None
     recovery_s: float
 
@@ -506,8 +511,7 @@ def analyze_creep(
                 eps_rec = float(strain[rec][-1])
             recovered = eps_hold_end - eps_rec
             recovery = Recovery(
-                strain_at_hold_end=eps_hold_end, strain_at_recovery_end=eps_rec, recovered_strain=recovered,
-                permanent_strain=eps_rec, recovered_fraction=recovered / eps_hold_end if eps_hold_end else None,
+                recovered_strain=recovered, permanent_strain=eps_rec, recovered_fraction=recovered / eps_hold_end if eps_hold_end else None,
                 recovery_s=timing.recovery_end_s - 0.5 * (timing.hold_end_s + timing.release_end_s),
             )
     return CreepResult(

@@ -251,7 +251,7 @@ def analyze_tensile(
     strain_break = stress_break = tough = None
     if rupture is not None:
         j = rupture.break_seq
-        strain_break, stress_break = float(strain[j]), float(stress[j])
+        strain_break, stress_break = rupture.strain, float(stress[j])  # the rupture point's strain, one figure
         tough = float(np.trapezoid(stress[:j + 1], strain[:j + 1]))
     return TensileResult(
         analysis_version=ANALYSIS_VERSION, diameter_m=diameter_m, length_m=length_m, area_m2=area,

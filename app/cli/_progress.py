@@ -14,9 +14,9 @@ LOG_EVERY_S = 10.0      # without a terminal, a progress line this often
 # (key, label, unit, format) of the key results printed when a run ends
 RESULT_FIELDS: tuple[tuple[str, str, str, str], ...] = (
     ("max_force_uN", "max force", "µN", ".4g"),
-    ("max_strain_pct", "max strain", "%", ".3g"),
+    ("max_strain_pct", "max strain (from the first tick)", "%", ".3g"),
     ("hold_force_mean_uN", "hold force", "µN", ".4g"),
-    ("creep_strain_end_pct", "creep strain at end of hold", "%", ".3g"),
+    ("creep_strain_end_pct", "creep strain at hold end (above the preload)", "%", ".3g"),
     ("overshoot_uN", "overshoot (raw, vs command)", "µN", ".3g"),
     ("overshoot_pct", "overshoot (raw, vs command)", "%", ".3g"),
     ("rise_time_s", "rise time", "s", ".3g"),
@@ -47,14 +47,31 @@ def bar(fraction: float, width: int = BAR_WIDTH) -> str:
     return "█" * full + ("▌" if f * width - full >= 0.5 else "") + "·" * (width - full - (1 if f * width - full >= 0.5 else 0))
 
 
+_UNIT_SUFFIXES = ("_MJ_per_m3", "_MPa", "_pct", "_uN", "_s")
+
+
+def uncertainty_key(key: str) -> str:
+    """The key of a figure's standard uncertainty: "modulus_MPa" → "modulus_u_MPa" (same unit)."""
+    for suffix in _UNIT_SUFFIXES:
+        if key.endswith(suffix):
+            return f"{key[: -len(suffix)]}_u{suffix}"
+    return f"{key}_u"
+
+
 def results_line(key_results: Mapping[str, Any]) -> str:
-    """The key results of a run in one line (display units)."""
+    """The key results of a run in one line (display units; a figure with an uncertainty as "v ± u unit")."""
     parts = []
-    known = {k for k, *_ in RESULT_FIELDS}
+    known = {k for k, *_ in RESULT_FIELDS} | {uncertainty_key(k) for k, *_ in RESULT_FIELDS}
+    # A ramp's strain at break is its rupture point's strain: printed once.
+    skip = {"rupture_strain_pct"} if isinstance(key_results.get("strain_at_break_pct"), (int, float)) else set()
     for key, label, unit, fmt in RESULT_FIELDS:
         v = key_results.get(key)
+        if key in skip:
+            continue
         if isinstance(v, (int, float)):
-            parts.append(f"{label} {v:{fmt}} {unit}".rstrip())
+            u = key_results.get(uncertainty_key(key))
+            pm = f" ± {u:.2g}" if isinstance(u, (int, float)) and u > 0 else ""
+            parts.append(f"{label} {v:{fmt}}{pm} {unit}".rstrip())
         elif key == "settling_time_s" and key in key_results and isinstance(key_results.get("settling_band_uN"), (int, float)):
             parts.append(f"{label} never")  # measured, and still outside the band at the end
     for key, v in key_results.items():

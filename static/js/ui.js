@@ -65,7 +65,7 @@ export function keyResultRows(k) {
   const win = typeof k.smoothed_window_ms === "number" ? `${fmt(k.smoothed_window_ms, "ms", 3)} avg` : "moving avg";
   const rows = [
     ["max force", fmt(k.max_force_uN, "µN")],
-    ["max strain", fmt(k.max_strain_pct, "%")],
+    ["max strain (from the run's first tick)", fmt(k.max_strain_pct, "%")],
     ["overshoot (raw, vs command)", step ? withPct(k.overshoot_uN, k.overshoot_pct) : undefined],
     ["rise time", k.rise_time_s !== undefined ? inMs(k.rise_time_s) : undefined],
     [band === null ? "settling" : `settling (band ± ${fmt(band * 1e3, "nN", 3)})`,
@@ -73,7 +73,7 @@ export function keyResultRows(k) {
     ["steady-state error", k.steady_state_error_uN !== undefined ? fmt(k.steady_state_error_uN === null ? null : k.steady_state_error_uN * 1e3, "nN") : undefined],
     [`overshoot (smoothed, ${win})`, k.smoothed_overshoot_uN !== undefined ? withPct(k.smoothed_overshoot_uN, k.smoothed_overshoot_pct) : undefined],
     [`settling 2 % (smoothed, ${win})`, k.smoothed_settling_time_2pct_s !== undefined ? inMs(k.smoothed_settling_time_2pct_s) : undefined],
-    ["creep strain at hold end", k.creep_strain_end_pct !== undefined ? fmt(k.creep_strain_end_pct, "%") : undefined],
+    ["creep strain at hold end (above the preload)", k.creep_strain_end_pct !== undefined ? fmt(k.creep_strain_end_pct, "%") : undefined],
     ["mean hold force", k.hold_force_mean_uN !== undefined ? fmt(k.hold_force_mean_uN, "µN") : undefined],
     ["modulus E", k.modulus_MPa !== undefined ? `${fmtPm(k.modulus_MPa, k.modulus_u_MPa, "MPa")} (R² ${fmt(k.modulus_r2, "", 5)})` : undefined],
     ["yield (0.2 % offset)", k.yield_stress_MPa !== undefined ? (k.yield_stress_MPa === null ? "none" : `${fmtPm(k.yield_stress_MPa, k.yield_stress_u_MPa, "MPa")} at ${fmt(k.yield_strain_pct, "%")}`) : undefined],
@@ -81,7 +81,8 @@ export function keyResultRows(k) {
     ["strain at break", k.strain_at_break_pct !== undefined ? fmtPm(k.strain_at_break_pct, k.strain_at_break_u_pct, "%") : undefined],
     ["toughness", k.toughness_MJ_per_m3 !== undefined ? fmtPm(k.toughness_MJ_per_m3, k.toughness_u_MJ_per_m3, "MJ/m³") : undefined],
     ["rupture force", k.rupture_force_uN !== undefined ? fmt(k.rupture_force_uN, "µN") : undefined],
-    ["rupture strain", k.rupture_strain_pct !== undefined ? fmt(k.rupture_strain_pct, "%") : undefined],
+    // A ramp's strain at break is its rupture point's strain: shown once, as the strain at break.
+    ["rupture strain", k.rupture_strain_pct !== undefined && k.strain_at_break_pct === undefined ? fmt(k.rupture_strain_pct, "%") : undefined],
   ];
   return rows.filter(([, v]) => v !== undefined && (k.max_force_uN !== undefined || v !== "–"));
 }

@@ -110,7 +110,7 @@ function creepSection(run, a, charts) {
     ["J0 (instantaneous)", pm(a.instantaneous_compliance_per_pa, u.instantaneous_compliance_u_per_pa, 1e6, "1/MPa"), "j0"],
     ...compliance,
     ["creep rate (last part of the hold)", `${fmt(sc(a.creep_rate_per_s, 6000), "%/min")} (${fmt(a.creep_rate_window_s[0], "")}–${fmt(a.creep_rate_window_s[1], "s")})`, "creep_rate"],
-    ["strain at hold end", pm(a.strain_at_hold_end, u.strain_at_hold_end_u, 100, "%"), "strain_hold_end"],
+    ["creep strain at hold end (above the preload)", pm(a.strain_at_hold_end, u.strain_at_hold_end_u, 100, "%"), "strain_hold_end"],
     rec ? ["recovered strain", `${fmt(sc(rec.recovered_strain, 100), "%")} (${fmt(sc(rec.recovered_fraction, 100), "%", 3)} of the strain at hold end) in ${fmt(rec.recovery_s, "s")}`, "recovered"] : null,
     rec ? ["permanent strain", fmt(sc(rec.permanent_strain, 100), "%"), "permanent"] : null,
     ["time origin (load midpoint)", fmt(a.time_origin_s, "s"), "t0"],
@@ -125,7 +125,7 @@ function creepSection(run, a, charts) {
   return {
     root,
     draw() {
-      const c = logXChart(chartBox, { title: "Creep compliance J(t) = ε(t)/σ0", xLabel: "t since the load midpoint [s]", yLabel: "J [1/MPa]", series });
+      const c = logXChart(chartBox, { title: a.preload ? "Creep compliance J(t) of the force increment (the preload's creep subtracted)" : "Creep compliance J(t) = ε(t)/σ0", xLabel: "t since the load midpoint [s]", yLabel: "J [1/MPa]", series });
       c.setData(mergeOnX(parts));
       charts.push(c);
     },
@@ -291,10 +291,9 @@ function rampSection(run, a, data, charts) {
     ["toe region (to where the E line meets σ = 0)", `0–${pct(a.toe_strain)}`, "toe"],
     ["yield (0.2 % offset)", a.yield_stress_pa === null ? "none before the break" : `${pm(a.yield_stress_pa, u.yield_stress_u_pa, MPA, "MPa")} at ${pct(a.yield_strain)}`, "yield"],
     ["ultimate tensile strength", `${pm(a.ultimate_stress_pa, u.ultimate_stress_u_pa, MPA, "MPa")} at ${pm(a.ultimate_strain, u.ultimate_strain_u, 100, "%")}`, "uts"],
-    ["strain at break", a.ruptured ? pm(a.strain_at_break, u.strain_at_break_u, 100, "%") : "no break", "strain_at_break"],
+    ["strain at break (the rupture point's)", a.ruptured ? pm(a.strain_at_break, u.strain_at_break_u, 100, "%") : "no break", "strain_at_break"],
     ["toughness (∫σ dε to the break)", a.ruptured ? pm(a.toughness_j_per_m3, u.toughness_u_j_per_m3, 1e-6, "MJ/m³") : "–", "toughness"],
     r ? ["rupture force", fmt(sc(r.force_n, 1e6), "µN"), "rupture_force"] : null,
-    r ? ["rupture strain", pct(r.strain), "rupture_strain"] : null,
     r ? ["break / detected at", `tick ${r.break_seq} (${fmt(r.t_s, "s")}) / tick ${r.seq}`, "rupture_ticks"] : null,
   ]);
   const chartBox = box("analysis-ramp-stress-strain", "chart-box analysis-chart wide");

@@ -71,7 +71,7 @@ export function runView(id) {
     const f = timeChart(boxes.force, { title: "Force", yLabel: "force [µN]", series: [
       { label: "f_cmd", unit: "µN", color: COLORS.cmd, dash: [6, 4] }, { label: "f", unit: "µN", color: COLORS.force }] });
     f.setData([t, d.f_cmd_uN, d.f_uN]);
-    const s = timeChart(boxes.strain, { title: "Strain", yLabel: "strain [%]", series: [{ label: "strain", unit: "%", color: COLORS.strain }] });
+    const s = timeChart(boxes.strain, { title: "Strain (from the run's first tick)", yLabel: "strain [%]", series: [{ label: "strain", unit: "%", color: COLORS.strain }] });
     s.setData([t, strain]);
     const xy = xyChart(boxes.xy, { title: "Force vs strain", xLabel: "strain [%]", yLabel: "force [µN]", label: "f", color: COLORS.force });
     xy.setData([null, [strain, d.f_uN]]);
