@@ -2,6 +2,8 @@
 
 /* global uPlot */
 
+import { exportButtons } from "./export.js";
+
 export const COLORS = {
   cmd: "#6b7a99",
   force: "#d9480f",
@@ -60,7 +62,37 @@ export function timeChart(el, { title, series, yLabel, y2Label }) {
   return wrap(el, opts, series.length + 1);
 }
 
-/** An x–y chart drawn in data order (uPlot mode 2), e.g. force vs strain. */
+/**
+ * Path through every point in data order, for x–y charts (mode 2). uPlot's `paths.linear()` keeps only the
+ * min and max of each pixel column, which turns a loop whose x goes back and forth (DMA, unloading, creep
+ * recovery) into vertical strokes. Consecutive points on one device pixel are drawn once. The pixel points
+ * the last draw went through are kept on the chart (`u.drawnPaths[seriesIdx]`, [xs, ys]) for scripts and tests.
+ */
+export function inOrder(u, seriesIdx) {
+  const [xs, ys] = u.data[seriesIdx];
+  const path = new Path2D();
+  const dx = [];
+  const dy = [];
+  let lx = NaN;
+  let ly = NaN;
+  for (let i = 0; i < xs.length; i++) {
+    if (xs[i] == null || ys[i] == null) continue;
+    const px = u.valToPos(xs[i], "x", true);
+    const py = u.valToPos(ys[i], "y", true);
+    if (Math.abs(px - lx) < 0.5 && Math.abs(py - ly) < 0.5) continue;
+    if (dx.length === 0) path.moveTo(px, py);
+    else path.lineTo(px, py);
+    dx.push(px);
+    dy.push(py);
+    lx = px;
+    ly = py;
+  }
+  u.drawnPaths = u.drawnPaths || {};
+  u.drawnPaths[seriesIdx] = [dx, dy];
+  return { stroke: path, fill: null, clip: null };
+}
+
+/** An x–y chart drawn in data order (uPlot mode 2, `inOrder`), e.g. force vs strain. */
 export function xyChart(el, { title, xLabel, yLabel, label, color }) {
   const opts = {
     title,
@@ -74,7 +106,7 @@ export function xyChart(el, { title, xLabel, yLabel, label, color }) {
     ],
     cursor: { drag: { x: false, y: false }, points: { show: false } },
     legend: { show: false },
-    series: [{}, { label, stroke: color, width: 1.25, paths: uPlot.paths.linear(), points: { show: false } }],
+    series: [{}, { label, stroke: color, width: 1.25, paths: inOrder, points: { show: false } }],
   };
   return wrap(el, opts, 0, true);
 }
@@ -83,6 +115,7 @@ export function wrap(el, opts, ncols, xy = false) {
   el.classList.add("chart");
   const empty = xy ? [null, ...opts.series.slice(1).map(() => [[], []])] : Array.from({ length: ncols }, () => []);
   const u = new uPlot(opts, empty, el);
+  el.appendChild(exportButtons(u, opts.title || ""));
   const chart = {
     u,
     el,
@@ -122,5 +155,6 @@ export function wrap(el, opts, ncols, xy = false) {
     });
   });
   ro.observe(el);
+  el.chart = chart; // for scripts and tests: the data a chart was given, the paths it drew
   return chart;
 }

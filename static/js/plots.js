@@ -1,7 +1,7 @@
 // uPlot charts of the analysis: log axes (creep time, DMA frequency) and force–elongation loops;
 // units on every axis and legend entry, sized to their container like the charts of charts.js.
 
-import { fmtTick, scalesAndAxes, wrap } from "./charts.js";
+import { fmtTick, inOrder, scalesAndAxes, wrap } from "./charts.js";
 
 function legendValue(u, v) {
   return v == null ? "–" : (+v.toPrecision(5)).toString();
@@ -78,22 +78,6 @@ export function logXChart(el, { title, xLabel, xUnit, yLabel, y2Label, series })
   return wrap(el, opts, series.length + 1);
 }
 
-/**
- * Path through every point in data order (mode 2). uPlot's linear builder keeps only the min and max
- * of each pixel column, which turns a loop whose x goes back and forth into vertical strokes.
- */
-function inOrder(u, seriesIdx) {
-  const [xs, ys] = u.data[seriesIdx];
-  const path = new Path2D();
-  for (let i = 0; i < xs.length; i++) {
-    const px = u.valToPos(xs[i], "x", true);
-    const py = u.valToPos(ys[i], "y", true);
-    if (i === 0) path.moveTo(px, py);
-    else path.lineTo(px, py);
-  }
-  return { stroke: path, fill: null, clip: null };
-}
-
 /** Force–elongation loops (mode 2): measured ticks in data order and the fitted loop. */
 export function loopChart(el, { title, xLabel, yLabel, series }) {
   const opts = {
@@ -165,7 +149,7 @@ export function stressStrainChart(el, { title, xLabel, yLabel, series }) {
     cursor: { drag: { x: false, y: false }, points: { show: false } },
     legend: { show: true, live: false },
     series: [{}, ...series.map((s) => (s.marker
-      ? { label: s.label, stroke: s.color, fill: s.fill || s.color, width: 2, paths: circles((s.radius || 6) * (window.devicePixelRatio || 1)), points: { show: false } }
+      ? { label: s.label, stroke: s.color, fill: s.fill || s.color, width: 2, pathKind: "markers", paths: circles((s.radius || 6) * (window.devicePixelRatio || 1)), points: { show: false } }
       : { label: s.label, stroke: s.color, width: s.width || 1.25, dash: s.dash, paths: inOrder, points: { show: false } }))],
   };
   return wrap(el, opts, 0, true);
