@@ -11,13 +11,15 @@ come back as `ConsoleError` subclasses carrying the server's own message::
     run = con.start_run(sample, CreepProtocol(hold_uN=1.0, hold_s=30))
     run = con.wait_run(run["id"])
     data = con.data(run["id"])          # RunData: numpy columns t_s, f_uN, strain, ...
+    df = con.run_data(run["id"]).to_pandas()   # a DataFrame, the run's metadata in df.attrs (pandas extra)
+    rows = con.result_rows("creep", species="mouse")   # GET /api/results: analysed runs with ± columns
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Any
 
 import httpx
@@ -136,11 +138,13 @@ class RunData:
     x_fb_um: NDArray[np.float64]
     f_cmp_uN: NDArray[np.float64]
     late_us: NDArray[np.float64]
+    metadata: Mapping[str, Any] = field(default_factory=dict)
+    """What the run was (`Console.run_data`: `run_metadata`): sample, calibration, protocol, analysis; {} from `data`."""
 
     @classmethod
     def columns(cls) -> tuple[str, ...]:
         """Names of the per-tick columns, in export order."""
-        return tuple(f.name for f in fields(cls) if f.name not in ("run_id", "status"))
+        return tuple(f.name for f in fields(cls) if f.name not in ("run_id", "status", "metadata"))
 
     @classmethod
     def from_export(cls, doc: Mapping[str, Any]) -> RunData:
@@ -158,6 +162,39 @@ class RunData:
     def as_array(self) -> NDArray[np.float64]:
         """One (n, 11) float array with the columns in `columns()` order."""
         return np.column_stack([getattr(self, c).astype(np.float64) for c in self.columns()])
+
+    def to_pandas(self) -> Any:
+        """The ticks as a pandas DataFrame (one column per `columns()`, display units in the names; `strain` a
+        fraction), the run's metadata in `DataFrame.attrs` (`run_id`, `status` and `metadata`'s keys).
+
+        pandas is an optional extra: `pip install 'fibril-console[pandas]'`.
+        """
+        try:
+            import pandas as pd
+        except ImportError as exc:  # pragma: no cover - depends on the environment
+            raise ImportError("RunData.to_pandas needs pandas: pip install 'fibril-console[pandas]'") from exc
+        df = pd.DataFrame({c: getattr(self, c) for c in self.columns()})
+        df.attrs.update({"run_id": self.run_id, "status": self.status, **dict(self.metadata)})
+        return df
+
+
+def run_metadata(run: Mapping[str, Any]) -> dict[str, Any]:
+    """What a run was, from GET /api/runs/{id}: kind, status and outcome, times, the sample as the run took it (SI
+    snapshot, with its diameter's uncertainty), the calibration in use, protocol and controller, the analysis version
+    and its uncertainty inputs, and the column units."""
+    rig = run.get("rig") or {}
+    analysis = (run.get("results") or {}).get("analysis") or {}
+    return {
+        "kind": run.get("kind"), "outcome": run.get("outcome"), "controller_kind": run.get("controller_kind"),
+        "started_at": run.get("started_at"), "ended_at": run.get("ended_at"), "period_s": run.get("period_s"),
+        "stored_ticks": run.get("stored_ticks"), "expected_ticks": run.get("expected_ticks"),
+        "sample": dict(run.get("sample") or {}), "calibration": dict(rig.get("calibration_in_use") or {}),
+        "protocol": dict(run.get("protocol") or {}), "controller": dict(run.get("controller") or {}),
+        "analysis_version": analysis.get("version"),
+        "uncertainty_inputs": (analysis.get("uncertainty") or {}).get("inputs"),
+        "units": {"t_s": "s", "f_cmd_uN": "µN", "f_uN": "µN", "x_p_cmd_um": "µm", "x_p_um": "µm", "strain": "1 (fraction)",
+                  "x_ff_um": "µm", "x_fb_um": "µm", "f_cmp_uN": "µN", "late_us": "µs"},
+    }
 
 
 def _dump(model: BaseModel | Mapping[str, Any] | None) -> Any:
@@ -315,9 +352,60 @@ class Console:
         r = self.request("GET", f"/api/runs/{int(run_id)}/data", params={"format": "json"})
         return RunData.from_export(orjson.loads(r.content))
 
+    def run_data(self, run_id: int) -> RunData:
+        """Every stored tick of a run with what the run was (`RunData.metadata`, `run_metadata`): `.to_pandas()`
+        gives a DataFrame with that metadata in its `attrs`."""
+        data = self.data(run_id)
+        return RunData(**{f.name: getattr(data, f.name) for f in fields(RunData) if f.name != "metadata"},
+                       metadata=run_metadata(self.run(run_id)))
+
+    def result_rows(self, kind: str, *, status: str = "completed", sample: SampleRef | None = None,
+                    **filters: Any) -> list[dict[str, Any]]:
+        """Analysed runs of one kind across samples (GET /api/results; DMA: a row per run and frequency), display
+        units in the names, each figure's standard uncertainty beside it (`modulus_MPa`, `modulus_u_MPa`).
+
+        `status`: completed (default), aborted, failed, interrupted or any; `filters`: label, species, tissue,
+        diameter_min_nm, diameter_max_nm, controller.
+        """
+        params: dict[str, Any] = {"kind": kind, "status": status, **{k: v for k, v in filters.items() if v is not None}}
+        if sample is not None:
+            params["sample_id"] = self.sample_id(sample)
+        return list(self._get("/api/results", params)["rows"])
+
+    def results_csv(self, kind: str, *, status: str = "completed", **filters: Any) -> str:
+        """The same rows as `result_rows`, as the CSV the Results page downloads."""
+        params = {"kind": kind, "status": status, "format": "csv", **{k: v for k, v in filters.items() if v is not None}}
+        return self.request("GET", "/api/results", params=params).text
+
     def data_csv(self, run_id: int) -> str:
         """The run's ticks as the CSV export (for a spreadsheet)."""
         return self.request("GET", f"/api/runs/{int(run_id)}/data", params={"format": "csv"}).text
+
+    # -- the rig -----------------------------------------------------------------------------
+    def estop(self) -> dict[str, Any]:
+        """E-stop: the piezo holds where it is and a running run ends aborted (its ticks kept). The rig's answer."""
+        return dict(self._post("/api/rig/estop"))
+
+    def rearm(self) -> dict[str, Any]:
+        """Re-arm an e-stopped or faulted rig (ConflictError while the cause persists)."""
+        return dict(self._post("/api/rig/rearm"))
+
+    # -- calibrations ------------------------------------------------------------------------
+    def calibrations(self, rig_name: str | None = None) -> list[dict[str, Any]]:
+        """The calibration records (newest calibration first), of one rig when `rig_name` is given."""
+        return list(self._get("/api/calibrations", {"rig_name": rig_name} if rig_name else None))
+
+    def calibration(self, calibration_id: int) -> dict[str, Any]:
+        return dict(self._get(f"/api/calibrations/{int(calibration_id)}"))
+
+    def add_calibration(self, record: BaseModel | Mapping[str, Any], select: bool = False) -> dict[str, Any]:
+        """Store a calibration record (`hardware.Calibration` or its fields, SI), selected for its rig if `select`."""
+        r = self.request("POST", "/api/calibrations", json=_dump(record), params={"select": "true"} if select else None)
+        return dict(orjson.loads(r.content))
+
+    def select_calibration(self, calibration_id: int) -> dict[str, Any]:
+        """Make this record the one its rig's next runs use."""
+        return dict(self._post(f"/api/calibrations/{int(calibration_id)}/select"))
 
     # -- queues ------------------------------------------------------------------------------
     def queue_body(self, sequence: SequenceFile, sample: SampleRef | None = None,

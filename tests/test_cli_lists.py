@@ -5,6 +5,10 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
+import shlex
+import subprocess
+import sys
 from collections.abc import Iterator
 from typing import Any
 
@@ -12,7 +16,7 @@ import httpx
 import pytest
 
 from app.cli import main
-from conftest import ServerProcess, start_server, wait_status
+from conftest import ROOT, ServerProcess, start_server, wait_status
 
 SERVER_ENV = {"FIBRIL_VISER_ENABLED": "false", "FIBRIL_WATCHDOG_S": "1.0"}
 SAMPLES = [
@@ -100,7 +104,9 @@ def test_runs_csv_flattens_results_and_protocol_with_units_in_names(srv: ServerP
     for row, run in zip(rows, expected):
         assert int(row["id"]) == run["id"] and row["status"] == run["status"] and row["kind"] == run["kind"]
         assert row["sample_label"] == run["sample"]["label"]
-        assert float(row["duration_s"]) == pytest.approx(run["expected_ticks"] * run["period_s"])
+        # The duration actually run (its stored ticks), and apart from it the one planned.
+        assert float(row["duration_s"]) == pytest.approx(run["stored_ticks"] * run["period_s"])
+        assert float(row["planned_s"]) == pytest.approx(run["expected_ticks"] * run["period_s"])
         for key, value in run["key_results"].items():
             assert float(row[key]) == value, key  # every digit kept
         for key, value in run["protocol"].items():
@@ -109,6 +115,33 @@ def test_runs_csv_flattens_results_and_protocol_with_units_in_names(srv: ServerP
         assert row["failure_reason"] == (run["failure_reason"] or "")
     creep = next(r for r in rows if r["kind"] == "creep")
     assert float(creep["protocol.hold_uN"]) == CREEP["hold_uN"] and float(creep["hold_force_mean_uN"]) > 0
+
+
+def test_an_aborted_run_shows_the_time_it_ran_not_the_time_planned(srv: ServerProcess,
+                                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    rows = list(csv.DictReader(io.StringIO(fibril(srv, capsys, "runs", "--csv", "--status", "aborted"))))
+    (row,) = rows
+    assert 0 < float(row["duration_s"]) < float(row["planned_s"]) == pytest.approx(STEP["duration_s"], abs=2e-3)
+    table = fibril(srv, capsys, "runs", "--status", "aborted").splitlines()
+    col = table[0].split().index("duration_s")
+    assert float(table[1].split()[col]) == pytest.approx(float(row["duration_s"]), rel=1e-3)
+
+
+def test_output_to_a_closed_pipe_ends_quietly(srv: ServerProcess) -> None:
+    """`fibril runs --csv | head -1`: the reader goes away; no traceback, the shell's broken-pipe status."""
+    env = {k: v for k, v in os.environ.items() if k not in ("FIBRIL_API_TOKEN", "FIBRIL_URL")}
+    for args in (["runs", "--csv"], ["runs", "--json"], ["samples"]):
+        p = subprocess.run(f"{shlex.quote(sys.executable)} -m app.cli {' '.join(args)} --server {srv.url} | head -c 1",
+                           shell=True, cwd=ROOT, env=env, capture_output=True, text=True, timeout=60,
+                           executable="/bin/bash")
+        assert len(p.stdout) == 1 and p.stderr == "", (args, p.stderr)
+    # The same through the entry point directly, its stdout a pipe closed before it writes.
+    r, w = os.pipe()
+    os.close(r)
+    proc = subprocess.run([sys.executable, "-m", "app.cli", "runs", "--csv", "--server", srv.url], cwd=ROOT, env=env,
+                          stdout=w, stderr=subprocess.PIPE, text=True, timeout=60)
+    os.close(w)
+    assert proc.returncode == 141 and "Traceback" not in proc.stderr and "BrokenPipe" not in proc.stderr, proc.stderr
 
 
 def test_runs_table_shows_status_and_reason(srv: ServerProcess, capsys: pytest.CaptureFixture[str]) -> None:

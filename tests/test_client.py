@@ -188,3 +188,69 @@ def test_with_an_api_token_the_client_sends_it(tmp_path: Path) -> None:
             assert frame is not None and frame["type"] == "state"
     finally:
         srv.stop()
+
+
+def test_run_data_is_a_dataframe_with_the_runs_metadata_in_attrs(con: Console) -> None:
+    pd = pytest.importorskip("pandas")
+    sample = con.get_or_create_sample("client-frame", length_um=50, diameter_nm=180)
+    run = con.wait_run(con.start_run(sample, STEP)["id"], timeout_s=30)
+    rd = con.run_data(run["id"])
+    df = rd.to_pandas()
+    assert isinstance(df, pd.DataFrame) and tuple(df.columns) == RunData.columns() and len(df) == run["stored_ticks"]
+    # The same numbers as the arrays (and so the export), column for column.
+    np.testing.assert_array_equal(df.to_numpy(dtype=float), con.data(run["id"]).as_array())
+    attrs = df.attrs
+    assert attrs["run_id"] == run["id"] and attrs["status"] == "completed" and attrs["kind"] == "step"
+    assert attrs["sample"]["label"] == "client-frame" and attrs["sample"]["diameter_m"] == pytest.approx(180e-9)
+    assert attrs["calibration"]["kc_n_per_m"] == run["rig"]["calibration_in_use"]["kc_n_per_m"]
+    assert attrs["protocol"] == run["protocol"] and attrs["analysis_version"] == run["results"]["analysis"]["version"]
+    assert attrs["units"]["f_uN"] == "µN" and attrs["units"]["strain"].startswith("1")
+    # The plain arrays carry no metadata; `run_data` does.
+    assert con.data(run["id"]).metadata == {} and rd.metadata["stored_ticks"] == run["stored_ticks"]
+
+
+def test_result_rows_are_the_results_api_with_its_filters(con: Console, srv: ServerProcess) -> None:
+    sample = con.get_or_create_sample("client-results", length_um=50, diameter_nm=200)
+    run = con.wait_run(con.start_run(sample, STEP)["id"], timeout_s=30)
+    rows = con.result_rows("step", label="client-results")
+    assert [r["run_id"] for r in rows] == [run["id"]]
+    assert rows == httpx_get(srv, "/api/results", kind="step", label="client-results")["rows"]
+    assert con.result_rows("step", sample="client-results", status="aborted") == []
+    text = con.results_csv("step", label="client-results")
+    parsed = list(csv.DictReader(io.StringIO(text)))
+    assert [int(r["run_id"]) for r in parsed] == [run["id"]]
+    with pytest.raises(InvalidRequest):
+        con.result_rows("tensile")
+
+
+def test_estop_holds_the_rig_until_rearmed(con: Console) -> None:
+    sample = con.get_or_create_sample("client-estop", length_um=50, diameter_nm=180)
+    answer = con.estop()
+    assert answer["accepted"] is True
+    with pytest.raises(ConflictError):
+        con.start_run(sample, STEP)
+    assert con.rearm()["accepted"] is True
+    run = con.wait_run(con.start_run(sample, STEP)["id"], timeout_s=30)
+    assert run["status"] == "completed"
+
+
+def test_calibrations_are_added_listed_read_and_selected(con: Console) -> None:
+    rig_name = "twin"  # the test server's rig (FIBRIL_RIG_NAME default)
+    record = {"rig_name": rig_name, "calibrated_on": "2026-12-01", "kc_n_per_m": 5.0, "kc_uncertainty_n_per_m": 0.25,
+              "kc_method": "thermal tune", "force_sensitivity_n_per_v": 1e-6}
+    first = con.add_calibration(record)
+    second = con.add_calibration({**record, "calibrated_on": "2026-12-02"}, select=True)
+    assert not first["selected"] and second["selected"]
+    assert [c["id"] for c in con.calibrations(rig_name)][:2] == [second["id"], first["id"]]
+    assert con.select_calibration(first["id"])["selected"]
+    assert con.calibration(second["id"])["selected"] is False
+    with pytest.raises(NotFoundError):
+        con.calibration(999_999)
+    with pytest.raises(InvalidRequest):
+        con.add_calibration({**record, "kc_n_per_m": -1})
+
+
+def httpx_get(srv: ServerProcess, path: str, **params: Any) -> Any:
+    import httpx
+
+    return httpx.get(srv.url + path, params=params, timeout=10).json()

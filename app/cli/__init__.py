@@ -35,10 +35,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+EXIT_BROKEN_PIPE = 141
+"""Exit status when the reader of our output went away (128 + SIGPIPE, as a shell reports a writer killed so)."""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the `fibril` console script."""
+    """Entry point of the `fibril` console script.
+
+    Output to a pipe whose reader has gone (`fibril runs --csv | head`) ends the command quietly: no
+    traceback, exit status `EXIT_BROKEN_PIPE`.
+    """
     args = build_parser().parse_args(argv)
-    code = args.func(args)
+    try:
+        code = args.func(args)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        # Whatever is still buffered would fail again at exit: stdout now writes to nothing.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return EXIT_BROKEN_PIPE
     return int(code or 0)
 
 

@@ -17,7 +17,7 @@ KEY_ORDER = ("max_force_uN", "max_strain_pct", "hold_force_mean_uN", "creep_stra
              "overshoot_pct", "rise_time_s", "settling_time_s", "settling_band_uN", "steady_state_error_uN",
              "smoothed_overshoot_uN", "smoothed_overshoot_pct", "smoothed_settling_time_2pct_s", "smoothed_window_ms")
 CSV_FIRST = ("id", "sample_id", "sample_label", "kind", "status", "outcome", "controller_kind", "created_at",
-             "started_at", "ended_at", "duration_s", "expected_ticks", "stored_ticks", "failure_reason")
+             "started_at", "ended_at", "duration_s", "planned_s", "expected_ticks", "stored_ticks", "failure_reason")
 TABLE_COLUMNS = (("id", "id"), ("sample_label", "sample"), ("kind", "kind"), ("status", "status"),
                  ("controller_kind", "controller"), ("started", "started (UTC)"), ("duration_s", "duration_s"),
                  ("stored_ticks", "ticks"), ("max_force_uN", "max_force_uN"), ("max_strain_pct", "max_strain_pct"),
@@ -41,7 +41,9 @@ def flat(run: dict[str, Any]) -> dict[str, Any]:
     """One CSV row of a run: its fields, key results and protocol parameters (display units in the names)."""
     row = {k: v for k, v in run.items() if not isinstance(v, (dict, list))}
     row["sample_label"] = (run.get("sample") or {}).get("label")
-    row["duration_s"] = run["expected_ticks"] * run["period_s"]
+    # What was run (the ticks stored: an aborted creep is its 313 ticks, not its planned days), and what was planned.
+    row["duration_s"] = run["stored_ticks"] * run["period_s"]
+    row["planned_s"] = run["expected_ticks"] * run["period_s"]
     row.update(run.get("key_results") or {})
     for k, v in (run.get("protocol") or {}).items():
         if k != "kind":

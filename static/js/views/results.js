@@ -108,8 +108,11 @@ export function resultsView(query = "") {
     const keys = [];
     for (const r of rows) for (const k of Object.keys(r)) if (!HIDDEN.has(k) && !keys.includes(k)) keys.push(k);
     // A figure's uncertainty is shown with it ("v ± u"), not in a column of its own (the CSV keeps both).
-    const uOf = new Map(keys.filter((k) => keys.includes(uncertaintyKey(k))).map((k) => [k, uncertaintyKey(k)]));
-    const shown = keys.filter((k) => ![...uOf.values()].includes(k));
+    // A column whose uncertainties are all zero or missing (nothing stated for those runs) shows no "± u".
+    const uKeys = new Set(keys.filter((k) => keys.includes(uncertaintyKey(k))).map(uncertaintyKey));
+    const stated = (uk) => rows.some((r) => typeof r[uk] === "number" && r[uk] > 0);
+    const uOf = new Map(keys.filter((k) => uKeys.has(uncertaintyKey(k)) && stated(uncertaintyKey(k))).map((k) => [k, uncertaintyKey(k)]));
+    const shown = keys.filter((k) => !uKeys.has(k));
     const text = (r, k) => (uOf.has(k) && typeof r[k] === "number" ? fmtPm(r[k], r[uOf.get(k)]) : cell(k, r[k]));
     thead.replaceChildren(el("tr", {}, el("th", { text: "run" }), el("th", { text: "sample" }),
       ...shown.map((k) => el("th", { text: uOf.has(k) ? header(k).replace(" [", " ± u [") : header(k), title: k }))));
