@@ -220,6 +220,11 @@ def test_a_runs_stress_and_modulus_carry_the_diameter_and_calibration_uncertaint
     rel_e = row["secant_modulus_u_MPa"] / row["secant_modulus_MPa"]
     assert rel_e > math.hypot(0.05, 0.2)
     assert row["strain_step_u_pct"] > 0
+    # A creep's key results carry the uncertainty of its strain at the hold's end beside it.
+    creep = _run(c, s["id"], {"kind": "creep", "preload_uN": 0.1, "preload_s": 0.3, "hold_uN": 0.6, "ramp_s": 0.05,
+                              "hold_s": 0.6})
+    u_end = creep["results"]["analysis"]["uncertainty"]["strain_at_hold_end_u"]
+    assert u_end > 0 and creep["key_results"]["creep_strain_end_u_pct"] == pytest.approx(100 * u_end)
 
 
 @pytest.mark.parametrize("body, message", [

@@ -251,6 +251,9 @@ def key_results(run: Run) -> dict[str, Any]:
     hold = r.creep_hold()
     if hold is not None:
         out["hold_force_mean_uN"], out["creep_strain_end_pct"] = hold[0] * UN_PER_N, hold[1] * PCT_PER_FRACTION
+        u_end = uncertainty_of(r.analysis or {}, "strain_at_hold_end_u")
+        if u_end is not None:
+            out["creep_strain_end_u_pct"] = u_end * PCT_PER_FRACTION
     a = r.analysis or {}
     if run.kind == "ramp" and a.get("modulus_pa") is not None:
         out.update(ramp_key_results(a))

@@ -51,7 +51,8 @@ _UNIT_SUFFIXES = ("_MJ_per_m3", "_MPa", "_pct", "_uN", "_s")
 
 
 def uncertainty_key(key: str) -> str:
-    """The key of a figure's standard uncertainty: "modulus_MPa" → "modulus_u_MPa" (same unit)."""
+    """The key of a figure's standard uncertainty: "modulus_MPa" → "modulus_u_MPa", "creep_strain_end_pct" →
+    "creep_strain_end_u_pct" (same unit)."""
     for suffix in _UNIT_SUFFIXES:
         if key.endswith(suffix):
             return f"{key[: -len(suffix)]}_u{suffix}"

@@ -73,7 +73,7 @@ export function keyResultRows(k) {
     ["steady-state error", k.steady_state_error_uN !== undefined ? fmt(k.steady_state_error_uN === null ? null : k.steady_state_error_uN * 1e3, "nN") : undefined],
     [`overshoot (smoothed, ${win})`, k.smoothed_overshoot_uN !== undefined ? withPct(k.smoothed_overshoot_uN, k.smoothed_overshoot_pct) : undefined],
     [`settling 2 % (smoothed, ${win})`, k.smoothed_settling_time_2pct_s !== undefined ? inMs(k.smoothed_settling_time_2pct_s) : undefined],
-    ["creep strain at hold end (above the preload)", k.creep_strain_end_pct !== undefined ? fmt(k.creep_strain_end_pct, "%") : undefined],
+    ["creep strain at hold end (above the preload)", k.creep_strain_end_pct !== undefined ? fmtPm(k.creep_strain_end_pct, k.creep_strain_end_u_pct, "%") : undefined],
     ["mean hold force", k.hold_force_mean_uN !== undefined ? fmt(k.hold_force_mean_uN, "µN") : undefined],
     ["modulus E", k.modulus_MPa !== undefined ? `${fmtPm(k.modulus_MPa, k.modulus_u_MPa, "MPa")} (R² ${fmt(k.modulus_r2, "", 5)})` : undefined],
     ["yield (0.2 % offset)", k.yield_stress_MPa !== undefined ? (k.yield_stress_MPa === null ? "none" : `${fmtPm(k.yield_stress_MPa, k.yield_stress_u_MPa, "MPa")} at ${fmt(k.yield_strain_pct, "%")}`) : undefined],
