@@ -291,3 +291,14 @@ def test_each_creep_strain_figure_is_stored_once() -> None:
     rec = res["recovery"]
     assert set(rec) == {"recovered_strain", "permanent_strain", "recovered_fraction", "recovery_s"}
     assert rec["recovered_strain"] == pytest.approx(res["strain_at_hold_end"] - rec["permanent_strain"], rel=1e-12)
+
+
+def test_a_hold_too_short_to_subtract_the_preload_says_so_and_keeps_its_figures() -> None:
+    program = creep(0.05e-6, 0.3, HOLD_N, 0.01, 0.2)
+    run = run_program(program, FIBRIL)
+    res = analyze_creep(run.t_s, run.f_n, run.x_p_m, program, diameter_m=D, length_m=L0, kc_n_per_m=KC,
+                        points_per_decade=2)
+    assert res.preload is None and any("preload's own creep included" in w for w in res.warnings), res.warnings
+    assert res.stress_pa == pytest.approx((HOLD_N - 0.05e-6) / AREA, rel=0.02)
+    # With the default resampling the same record is long enough to subtract it.
+    assert analyze_creep(run.t_s, run.f_n, run.x_p_m, program, diameter_m=D, length_m=L0, kc_n_per_m=KC).preload is not None

@@ -462,11 +462,15 @@ def analyze_creep(
         if np.count_nonzero(ref) >= 2:
             slope, icpt = np.polyfit(t[ref] - t0, strain[ref], 1)
             drift = float(icpt) / sigma_p  # ε/σ_p of the preload's line at the load midpoint
-        j, subtracted = _subtract_preload(tau, j, sigma_p / stress, t0 - timing.preload_start_s, drift, start, end,
-                                          points_per_decade, prony_tau_s, dt)
-        preload = PreloadResponse(
-            preload_stress_pa=sigma_p, stress_ratio=sigma_p / stress, preload_age_s=t0 - timing.preload_start_s,
-            reference_drift_per_pa=drift, subtracted_at={})
+        try:
+            j, subtracted = _subtract_preload(tau, j, sigma_p / stress, t0 - timing.preload_start_s, drift, start, end,
+                                              points_per_decade, prony_tau_s, dt)
+        except AnalysisError as exc:
+            warnings.append(f"{exc}: J(t) is ε/σ0, the preload's own creep included")
+        else:
+            preload = PreloadResponse(
+                preload_stress_pa=sigma_p, stress_ratio=sigma_p / stress, preload_age_s=t0 - timing.preload_start_s,
+                reference_drift_per_pa=drift, subtracted_at={})
     j_at: dict[str, float] = {}
     for tk in DECADE_TIMES_S:
         if start <= tk <= end * (1 - 0.05):
