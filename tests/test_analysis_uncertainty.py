@@ -60,10 +60,13 @@ def _check(mc: np.ndarray, first_order: list[float], names: list[str]) -> None:
 
 @pytest.mark.parametrize("invols", [True, False], ids=["invols", "force-sensitivity"])
 def test_ramp_modulus_strength_break_and_toughness(invols: bool) -> None:
-    e, sb = 400e6, 80e6
-    stress = np.linspace(0.0, sb, 4001)
+    # Linear E to σ_y, then a softer line to the break (a 0.2 % offset yield on it), from a preload σ_p: the toe
+    # (where the E line meets σ = 0) lies below the zero reference, by σ_p/E, and moves with the deflection.
+    e, e2, sy, sb, sp = 400e6, 100e6, 50e6, 80e6, 5e6
+    stress = np.linspace(sp, sb, 4001)
+    strain = np.where(stress <= sy, (stress - sp) / e, (sy - sp) / e + (stress - sy) / e2)
     f0 = stress * AREA
-    x = _x(f0, stress / e)
+    x = _x(f0, strain)
     f0 = np.concatenate([f0, [0.0]])
     x = np.concatenate([x, [x[-1]]])
     t = np.arange(f0.size) * 1e-3
@@ -73,10 +76,13 @@ def test_ramp_modulus_strength_break_and_toughness(invols: bool) -> None:
         return analyze_tensile(t, f, x, ramp(0.0, 1e-6, 3e-6), diameter_m=d, length_m=L0, kc_n_per_m=kc,
                                rupture_seq=seq).as_dict()
 
-    names = ["modulus_pa", "ultimate_stress_pa", "strain_at_break", "toughness_j_per_m3"]
+    names = ["modulus_pa", "ultimate_stress_pa", "strain_at_break", "toughness_j_per_m3", "yield_stress_pa",
+             "yield_strain", "toe_strain"]
     a = analyse(f0, D, KC)
+    assert a["yield_stress_pa"] is not None and a["toe_strain"] == pytest.approx(-sp / e, rel=1e-3)
     u = propagate("ramp", a, _inputs(invols), reference_stress_pa=f0[0] / AREA)
-    first = [u["modulus_u_pa"], u["ultimate_stress_u_pa"], u["strain_at_break_u"], u["toughness_u_j_per_m3"]]
+    first = [u["modulus_u_pa"], u["ultimate_stress_u_pa"], u["strain_at_break_u"], u["toughness_u_j_per_m3"],
+             u["yield_stress_u_pa"], u["yield_strain_u"], u["toe_strain_u"]]
     # The deflection is a good part of the strain here: without its term u(E) would be far from the spread.
     assert u["cantilever_compliance_per_pa"] * e == pytest.approx(AREA * e / (KC * L0))
     _check(_monte_carlo(analyse, f0, invols, lambda r: [r[k] for k in names]), first, names)

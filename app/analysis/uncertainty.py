@@ -147,7 +147,13 @@ def _ramp(a: dict[str, object], inp: UncertaintyInputs, jc: float, reference_str
         v = _num(a.get(name))
         if v is not None:
             out[name.replace("_pa", "_u_pa")] = _u(of_stress(v), inp)
-    for strain_name, stress_name in (("ultimate_strain", "ultimate_stress_pa"), ("strain_at_break", "stress_at_break_pa")):
+    # The inelastic strain p = ε − (σ − b)/E of the yield criterion does not change with e_F, e_d or e_δ (the
+    # modulus line moves with the curve), so the yield is the same tick: its strain takes the deflection term.
+    # The toe ε_toe = −b/E, where the line meets σ = 0, moves by the deflection of the zero reference's stress.
+    if _num(a.get("toe_strain")) is not None:
+        out["toe_strain_u"] = _u(of_strain(-reference_stress_pa * jc), inp)
+    for strain_name, stress_name in (("ultimate_strain", "ultimate_stress_pa"), ("strain_at_break", "stress_at_break_pa"),
+                                     ("yield_strain", "yield_stress_pa")):
         s = _num(a.get(stress_name))
         if _num(a.get(strain_name)) is not None and s is not None:
             out[f"{strain_name}_u"] = _u(of_strain((s - reference_stress_pa) * jc), inp)

@@ -76,7 +76,7 @@ export function keyResultRows(k) {
     ["creep strain at hold end (above the preload)", k.creep_strain_end_pct !== undefined ? fmtPm(k.creep_strain_end_pct, k.creep_strain_end_u_pct, "%") : undefined],
     ["mean hold force", k.hold_force_mean_uN !== undefined ? fmt(k.hold_force_mean_uN, "µN") : undefined],
     ["modulus E", k.modulus_MPa !== undefined ? `${fmtPm(k.modulus_MPa, k.modulus_u_MPa, "MPa")} (R² ${fmt(k.modulus_r2, "", 5)})` : undefined],
-    ["yield (0.2 % offset)", k.yield_stress_MPa !== undefined ? (k.yield_stress_MPa === null ? "none" : `${fmtPm(k.yield_stress_MPa, k.yield_stress_u_MPa, "MPa")} at ${fmt(k.yield_strain_pct, "%")}`) : undefined],
+    ["yield (0.2 % offset)", k.yield_stress_MPa !== undefined ? (k.yield_stress_MPa === null ? "none" : `${fmtPm(k.yield_stress_MPa, k.yield_stress_u_MPa, "MPa")} at ${fmtPm(k.yield_strain_pct, k.yield_strain_u_pct, "%")}`) : undefined],
     ["ultimate tensile strength", k.ultimate_stress_MPa !== undefined ? fmtPm(k.ultimate_stress_MPa, k.ultimate_stress_u_MPa, "MPa") : undefined],
     ["strain at break", k.strain_at_break_pct !== undefined ? fmtPm(k.strain_at_break_pct, k.strain_at_break_u_pct, "%") : undefined],
     ["toughness", k.toughness_MJ_per_m3 !== undefined ? fmtPm(k.toughness_MJ_per_m3, k.toughness_u_MJ_per_m3, "MJ/m³") : undefined],

@@ -289,7 +289,7 @@ function rampSection(run, a, data, charts) {
     ["R² of the E fit", fmt(a.modulus_r2, "", 5), "modulus_r2"],
     ["E fitted over strain", `${fmt(sc(a.modulus_fit_strain[0], 100), "")}–${pct(a.modulus_fit_strain[1])} (${a.modulus_fit_points} ticks, width ${pct(a.fit_width_strain)})`, "fit_range"],
     ["toe region (to where the E line meets σ = 0)", `0–${pct(a.toe_strain)}`, "toe"],
-    ["yield (0.2 % offset)", a.yield_stress_pa === null ? "none before the break" : `${pm(a.yield_stress_pa, u.yield_stress_u_pa, MPA, "MPa")} at ${pct(a.yield_strain)}`, "yield"],
+    ["yield (0.2 % offset)", a.yield_stress_pa === null ? "none before the break" : `${pm(a.yield_stress_pa, u.yield_stress_u_pa, MPA, "MPa")} at ${pm(a.yield_strain, u.yield_strain_u, 100, "%")}`, "yield"],
     ["ultimate tensile strength", `${pm(a.ultimate_stress_pa, u.ultimate_stress_u_pa, MPA, "MPa")} at ${pm(a.ultimate_strain, u.ultimate_strain_u, 100, "%")}`, "uts"],
     ["strain at break (the rupture point's)", a.ruptured ? pm(a.strain_at_break, u.strain_at_break_u, 100, "%") : "no break", "strain_at_break"],
     ["toughness (∫σ dε to the break)", a.ruptured ? pm(a.toughness_j_per_m3, u.toughness_u_j_per_m3, 1e-6, "MJ/m³") : "–", "toughness"],
