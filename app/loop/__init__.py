@@ -3,6 +3,7 @@
     columns     the tick row's columns (SI) and their display names, defined once
     ring        the single-writer ring of tick rows (own or shared memory)
     tick        `ClosedLoop.tick`: one test, tick by tick (also run offline by `fibril simulate`)
+    ops         the rig's operations between runs (jog, return, unload, tare, find slack), stepped by the loop
     messages    commands in, events out, the wire messages of the loop's process (typed dataclasses)
     status      the status block the loop rewrites every tick (a named ctypes layout)
     thread      `LoopThread`: the real-time thread, at absolute deadlines
@@ -14,7 +15,23 @@
 
 from .columns import COL, COLUMNS, DISPLAY_COLUMNS, NCOL, column_table
 from .interface import Loop, RigInfo
-from .messages import AbortRun, Command, EStop, EventKind, Fault, LoopEvent, Rearm, Retract, StartRun
+from .messages import (
+    AbortRun,
+    Command,
+    EStop,
+    EventKind,
+    Fault,
+    FindSlack,
+    HoldRun,
+    LoopEvent,
+    Move,
+    Rearm,
+    ResumeRun,
+    Retract,
+    StartRun,
+    Tare,
+    Unload,
+)
 from .ring import Ring, SharedRing
 from .status import LoopStatus, RigState
 from .tick import ClosedLoop, LoopPlan, StrainReference, run_offline
@@ -22,5 +39,6 @@ from .tick import ClosedLoop, LoopPlan, StrainReference, run_offline
 __all__ = [
     "COL", "COLUMNS", "DISPLAY_COLUMNS", "NCOL", "AbortRun", "ClosedLoop", "Command", "EStop", "EventKind", "Fault",
     "Loop", "LoopEvent", "LoopPlan", "LoopStatus", "Rearm", "Retract", "RigInfo", "RigState", "Ring", "SharedRing",
-    "StartRun", "StrainReference", "column_table", "run_offline",
+    "StartRun", "StrainReference", "column_table", "run_offline", "Move", "Unload", "Tare", "FindSlack", "HoldRun",
+    "ResumeRun",
 ]

@@ -75,7 +75,77 @@ class Retract:
     rate_m_per_s: float
 
 
-Command = StartRun | AbortRun | EStop | Rearm | Retract | Fault
+@dataclass(frozen=True)
+class Move:
+    """While idle, move the piezo to `target_m` (clamped to the travel) at `rate_m_per_s`; `op` ("jog", "return")
+    names it in its `OP_ENDED` event. It stops where it is if |force| passes `force_max_n`."""
+
+    op: str
+    target_m: float
+    rate_m_per_s: float
+    force_max_n: float
+
+
+@dataclass(frozen=True)
+class Unload:
+    """While idle, bring the force to `target_n` under integral force control: the setpoint ramps from the present
+    force at `rate_n_per_s`; the piezo moves `gain_m_per_n`·error a tick, at most `speed_m_per_s`. Done when the mean
+    of `settle_ticks` readings is within `tolerance_n`; the piezo then holds. Gives up after `timeout_ticks`."""
+
+    target_n: float
+    rate_n_per_s: float
+    gain_m_per_n: float
+    speed_m_per_s: float
+    tolerance_n: float
+    settle_ticks: int
+    timeout_ticks: int
+    force_max_n: float
+
+
+@dataclass(frozen=True)
+class Tare:
+    """While idle, average `n_ticks` readings with the piezo held; if at rest (std ≤ `max_std_n`, the halves' means
+    within `max_drift_n`, |mean| ≤ `max_offset_n`) the mean becomes the zero of every later reading."""
+
+    n_ticks: int
+    max_std_n: float
+    max_drift_n: float
+    max_offset_n: float
+
+
+@dataclass(frozen=True)
+class FindSlack:
+    """While idle, back off `backoff_m`, measure the baseline over `baseline_ticks`, approach at `speed_m_per_s`
+    until the mean of `window_ticks` readings passes baseline + max(k_sigma·σ/√window, min_threshold_n), then back
+    off `backoff_m` again. At most `max_travel_m` of approach beyond the start."""
+
+    sample_id: int
+    backoff_m: float
+    speed_m_per_s: float
+    baseline_ticks: int
+    window_ticks: int
+    k_sigma: float
+    min_threshold_n: float
+    max_travel_m: float
+
+
+@dataclass(frozen=True)
+class HoldRun:
+    """Hold the running test's present force command: its programme's clock stops (recorded as a `HELD` event)."""
+
+    run_id: int
+
+
+@dataclass(frozen=True)
+class ResumeRun:
+    """Let a held test's programme clock go on from where it stopped."""
+
+    run_id: int
+
+
+RigOperation = Move | Unload | Tare | FindSlack
+
+Command = StartRun | AbortRun | EStop | Rearm | Retract | Fault | Move | Unload | Tare | FindSlack | HoldRun | ResumeRun
 
 
 class EventKind(str, Enum):
@@ -88,6 +158,9 @@ class EventKind(str, Enum):
     FAULT = "fault"  # the rig is stopped and in FAULT (reason)
     REARMED = "rearmed"  # back to idle
     REARM_FAILED = "rearm_failed"  # still in FAULT (reason)
+    OP_ENDED = "op_ended"  # a rig operation ended (status done/refused/limit/failed/estop, data: op and its figures)
+    HELD = "held"  # a run's programme clock stopped (data: seq, programme time)
+    RESUMED = "resumed"  # it goes on (data: seq, held ticks)
 
 
 # -- events: loop → console ----------------------------------------------------------------------
@@ -167,5 +240,6 @@ class Closed:
     """Child → console: the rig is closed; the last message."""
 
 
-ToChild = ChildStart | RigCall | Quit | StartRun | AbortRun | EStop | Rearm | Retract | Fault
+ToChild = (ChildStart | RigCall | Quit | StartRun | AbortRun | EStop | Rearm | Retract | Fault | Move | Unload | Tare
+           | FindSlack | HoldRun | ResumeRun)
 FromChild = ChildReady | ChildFailed | RigReply | LoopEvent | Closed

@@ -19,6 +19,11 @@ class RigState(str, Enum):
     RETRACTING = "retracting"
     ESTOPPED = "estopped"
     FAULT = "fault"
+    JOGGING = "jogging"
+    RETURNING = "returning"
+    UNLOADING = "unloading"
+    TARING = "taring"
+    FINDING_SLACK = "finding_slack"
 
 
 STATES: tuple[RigState, ...] = tuple(RigState)

@@ -36,7 +36,25 @@ from controller.safety import OK, REASONS, RUPTURE, UNTRUSTED
 from hardware import ClockPaced, Recovering, Rig
 
 from .columns import COL
-from .messages import AbortRun, Command, EStop, EventKind, Fault, LoopEvent, Rearm, Retract, StartRun
+from .messages import (
+    AbortRun,
+    Command,
+    EStop,
+    EventKind,
+    Fault,
+    FindSlack,
+    HoldRun,
+    LoopEvent,
+    Move,
+    Rearm,
+    ResumeRun,
+    Retract,
+    RigOperation,
+    StartRun,
+    Tare,
+    Unload,
+)
+from .ops import FindSlackOp, MoveOp, RigOp, TareOp, UnloadOp
 from .ring import Ring
 from .status import NO_RUN, STATES, LoopStatus, RigState, StatusReadings
 from .tick import ClosedLoop
@@ -75,6 +93,10 @@ class LoopThread(StatusReadings, threading.Thread):
         self._start: StartRun | None = None
         self._retract_target = float("nan")
         self._retract_step = 0.0
+        self._op: RigOp | None = None
+        """the rig operation (jog, return, unload, tare, find slack) the idle ticks step, None when there is none."""
+        self._force_offset = 0.0
+        """the tare [N]: subtracted from every force read."""
         self._fault_reason: str | None = None
         self._rig_broken = False
         """set by an exception from the rig: the loop then stops touching it until a re-arm succeeds."""
@@ -201,7 +223,13 @@ class LoopThread(StatusReadings, threading.Thread):
                     self._io_done = False
                 elif not self._rig_broken:
                     f, x = rig.read()
-                    if self.state is RigState.RETRACTING:
+                    f -= self._force_offset
+                    op = self._op
+                    if op is not None:
+                        self._hold_x = op.tick(f, x, self._hold_x)
+                        if op.done:
+                            self._op_end(op, now)
+                    elif self.state is RigState.RETRACTING:
                         self._retract_tick()
                     rig.command(self._hold_x)
                     self._last_reading = (f, x)
@@ -240,12 +268,78 @@ class LoopThread(StatusReadings, threading.Thread):
                         self._retract_target = cmd.target_m
                         self._retract_step = cmd.rate_m_per_s * self.period_s
                         self.state = RigState.RETRACTING
+                elif isinstance(cmd, (Move, Unload, Tare, FindSlack)):
+                    self._start_op(cmd, now)
+                elif isinstance(cmd, HoldRun):
+                    self._hold_run(cmd.run_id, now)
+                elif isinstance(cmd, ResumeRun):
+                    self._resume_run(cmd.run_id, now)
                 elif isinstance(cmd, Rearm):
                     if self.state in (RigState.ESTOPPED, RigState.FAULT):
                         self._rearm(now)
             finally:
                 commands.popleft()
                 st.commands_taken += 1
+
+    _OP_STATES = {"jog": RigState.JOGGING, "return": RigState.RETURNING, "unload": RigState.UNLOADING,
+                  "tare": RigState.TARING, "find_slack": RigState.FINDING_SLACK}
+
+    def _start_op(self, cmd: RigOperation, now: int) -> None:
+        """Take a rig operation while idle (built here, once); otherwise refuse it in an `OP_ENDED` event."""
+        name = cmd.op if isinstance(cmd, Move) else "unload" if isinstance(cmd, Unload) else (
+            "tare" if isinstance(cmd, Tare) else "find_slack")
+        if self.state is not RigState.IDLE or self._active is not None or self._rig_broken:
+            self.events.append(LoopEvent(EventKind.OP_ENDED, None, self.ring.head, now, status="refused",
+                                         reason=f"the rig is {self.state.value}", data={"op": name}))
+            return
+        lim = self.rig.limits
+        f, x = self._last_reading
+        op: RigOp
+        if isinstance(cmd, Move):
+            op = MoveOp(cmd, self.period_s, lim.x_min_m, lim.x_max_m, self._hold_x)
+        elif isinstance(cmd, Unload):
+            op = UnloadOp(cmd, self.period_s, f)
+        elif isinstance(cmd, Tare):
+            op = TareOp(cmd, self._force_offset)
+        else:
+            op = FindSlackOp(cmd, self.period_s, lim.x_min_m, lim.x_max_m, self._hold_x, cmd.window_ticks)
+            op.result["sample_id"] = cmd.sample_id
+        self._op = op
+        self.state = self._OP_STATES[name]
+
+    def _op_end(self, op: RigOp, now: int, status: str | None = None, reason: str | None = None) -> None:
+        self._op = None
+        if op.name == "tare" and op.status == "done" and status is None:
+            self._force_offset = float(op.result["offset_n"])
+        if self.state in self._OP_STATES.values():
+            self.state = RigState.IDLE
+        data = dict(op.result)
+        data["op"] = op.name
+        data["x_p_m"] = data.get("x_p_m", self._hold_x)
+        data["force_offset_n"] = self._force_offset
+        self.events.append(LoopEvent(EventKind.OP_ENDED, None, self.ring.head, now, status=status or op.status,
+                                     reason=reason or op.reason, data=data))
+
+    def _hold_run(self, run_id: int, now: int) -> None:
+        active = self._active
+        if active is None or self.active_run_id != run_id or active.held:
+            return
+        t = active.hold()
+        self.events.append(LoopEvent(EventKind.HELD, run_id, self.ring.head, now,
+                                     data={"seq": active.k, "program_t_s": t, "f_cmd_n": active.held_command}))
+
+    def _resume_run(self, run_id: int, now: int) -> None:
+        active = self._active
+        if active is None or self.active_run_id != run_id or not active.held:
+            return
+        active.resume()
+        self.events.append(LoopEvent(EventKind.RESUMED, run_id, self.ring.head, now,
+                                     data={"seq": active.k, "held_ticks": active.held_ticks}))
+
+    @property
+    def force_offset_n(self) -> float:
+        """The tare in use [N]."""
+        return self._force_offset
 
     def _rearm(self, now: int) -> None:
         """Leave ESTOPPED or FAULT; after a rig fault, resynchronise the rig and read it once, or stay in FAULT and say why."""
@@ -281,6 +375,8 @@ class LoopThread(StatusReadings, threading.Thread):
             self.rig.stop()
         except Exception:  # noqa: BLE001 — stopping is best effort on a rig that just failed
             pass
+        if self._op is not None:
+            self._op_end(self._op, now, "fault", reason)
         if active is not None:
             self.state = RigState.FAULT
             self._end_run("failed", reason, now, outcome="fault", data={"seq": active.k, "error": type(exc).__name__})
@@ -292,7 +388,7 @@ class LoopThread(StatusReadings, threading.Thread):
             self.events.append(LoopEvent(EventKind.REJECTED, cmd.run_id, self.ring.head, now, reason=f"rig is {self.state.value}"))
             return
         loop = cmd.plan.build(self.rig, self.ring)
-        loop.start(self._last_reading)
+        loop.start(self._last_reading, self._force_offset)
         gc.freeze()
         gc.disable()
         self._start = cmd
@@ -302,7 +398,8 @@ class LoopThread(StatusReadings, threading.Thread):
         self.state = RigState.RUNNING
         first_deadline = self.epoch_ns + self.status.fields.ticks * self.period_ns  # this tick's
         self.events.append(LoopEvent(EventKind.STARTED, cmd.run_id, self.ring.head, now,
-                                     data={"x_p0_m": loop.x_p0, "f0_n": loop.f0, "first_deadline_monotonic_ns": first_deadline}))
+                                     data={"x_p0_m": loop.x_p0, "f0_n": loop.f0, "first_deadline_monotonic_ns": first_deadline,
+                                           "approach_ticks": loop.approach_ticks, "force_offset_n": self._force_offset}))
 
     def _stop_on_code(self, code: int, now: int) -> None:
         active = self._active
@@ -354,6 +451,8 @@ class LoopThread(StatusReadings, threading.Thread):
 
     def _estop(self, cmd: EStop, now: int) -> None:
         self.rig.stop()
+        if self._op is not None:
+            self._op_end(self._op, now, "estop", cmd.reason)
         latency = self._estop_latency(cmd, now)
         if self._active is not None:
             self.state = RigState.ESTOPPED
@@ -377,6 +476,8 @@ class LoopThread(StatusReadings, threading.Thread):
         self._fault_reason = None
         self.last_fault = reason
         self.rig.stop()
+        if self._op is not None:
+            self._op_end(self._op, now, "fault", reason)
         if self._active is not None:
             self.state = RigState.FAULT
             self._end_run("failed", reason, now, hold=True, outcome="fault")

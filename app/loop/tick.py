@@ -6,6 +6,7 @@ what `fibril simulate` reports is what the console does.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,10 +24,12 @@ _ROW_BYTES = 8 * NCOL
 
 @dataclass(frozen=True)
 class StrainReference:
-    """Zero of strain: eps = (x_p − f/K_c − x_p0 + f0/K_c) / L0 (docs/api.md, Strain)."""
+    """Zero of strain: eps = (x_p − f/K_c − x_p0 + f0/K_c) / L0 from the run's start (docs/api.md, Strain), or, with
+    `slack_position_m`, eps = (x_p − f/K_c − x_slack) / L0 from the sample's measured slack position and length."""
 
     length_m: float
     kc_n_per_m: float
+    slack_position_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -41,6 +44,9 @@ class LoopPlan:
     strain: StrainReference
     monitor: LimitMonitor | None = None
     rupture: RuptureDetector | None = None
+    approach_rate_n_per_s: float = 0.0
+    """The gentle start: from the force at the start to the programme's first setpoint by a ramp at this rate
+    (0: no approach; the programme starts at once)."""
 
     def n_ticks(self, period_s: float) -> int:
         """Ticks the test lasts at this loop period."""
@@ -48,11 +54,24 @@ class LoopPlan:
 
     def build(self, rig: Rig, ring: Ring) -> ClosedLoop:
         """The closed loop of this plan on `rig`, recording into `ring` (not started)."""
-        return ClosedLoop(rig, self.controller, self.program, ring, self.strain, self.monitor, self.rupture)
+        return ClosedLoop(rig, self.controller, self.program, ring, self.strain, self.monitor, self.rupture,
+                          self.approach_rate_n_per_s)
+
+
+MIN_APPROACH_TICKS = 5
+MIN_APPROACH_N = 20e-9
+"""An approach shorter than this many ticks, or across less than this force (the sensor's noise), is no jolt: the
+programme then starts at once."""
 
 
 class ClosedLoop:
-    """A running test: rig + controller + force program, recording every tick into a ring."""
+    """A running test: rig + controller + force program, recording every tick into a ring.
+
+    Its ticks: first the approach (`approach_ticks`, the force command ramping from the force at the start to the
+    programme's first setpoint; their `t_s` is negative, programme time before its zero), then the programme. While
+    held (`hold()`) the force command stays where it was and the programme's clock (`t_s`) stops; `held_ticks`
+    counts those ticks.
+    """
 
     def __init__(
         self,
@@ -63,8 +82,14 @@ class ClosedLoop:
         strain: StrainReference,
         monitor: LimitMonitor | None = None,
         rupture: RuptureDetector | None = None,
+        approach_rate_n_per_s: float = 0.0,
     ) -> None:
         self.rig = rig
+        self.approach_rate = approach_rate_n_per_s
+        self.approach_ticks = 0
+        self.held = False
+        self.held_ticks = 0
+        self.force_offset = 0.0
         self.monitor = monitor
         self.rupture = rupture
         self._mec = controller.use_mec
@@ -75,7 +100,8 @@ class ClosedLoop:
         self.ring = ring
         self.strain = strain
         self.period_s = rig.period_s
-        self.n_ticks = int(round(program.duration_s / rig.period_s))
+        self.program_ticks = int(round(program.duration_s / rig.period_s))
+        self.n_ticks = self.program_ticks
         self.k = 0
         self.x_p0 = 0.0
         self.f0 = 0.0
@@ -87,14 +113,19 @@ class ClosedLoop:
         self.stop_code = OK
         """Why the test stopped early (a `controller.safety` code), OK while it runs."""
 
-    def start(self, reading: tuple[float, float] | None = None) -> None:
+    def start(self, reading: tuple[float, float] | None = None, force_offset_n: float = 0.0) -> None:
         """Take the zero reference at rest and reset the controller to it.
 
         `reading` is the (force [N], position [m]) the loop read in its latest tick; without it the rig
         is read here (offline runs). The loop passes it so that every tick reads the rig once: on a
-        clock-paced rig a second read in one tick would wait a whole period for the next edge.
+        clock-paced rig a second read in one tick would wait a whole period for the next edge. `force_offset_n` is the
+        tare: subtracted from every force read (a `reading` given is tared already).
         """
-        f0, x0 = self.rig.read() if reading is None else reading
+        self.force_offset = force_offset_n
+        if reading is None:
+            f_raw, x_raw = self.rig.read()
+            reading = (f_raw - force_offset_n, x_raw)
+        f0, x0 = reading
         self.f0, self.x_p0 = f0, x0
         self.last_f, self.last_x = f0, x0
         rig = self.rig
@@ -103,7 +134,20 @@ class ClosedLoop:
         self.last_command = x0
         self._inv_kc = 1.0 / self.strain.kc_n_per_m
         self._inv_l0 = 1.0 / self.strain.length_m
-        self._strain0 = x0 - f0 * self._inv_kc
+        ref = self.strain.slack_position_m
+        self._strain0 = x0 - f0 * self._inv_kc if ref is None else ref
+        f1 = self.program.value(0.0)
+        n_a = 0
+        if self.approach_rate > 0:
+            n_a = int(math.ceil(abs(f1 - f0) / (self.approach_rate * self.period_s)))
+            if n_a < MIN_APPROACH_TICKS or abs(f1 - f0) < MIN_APPROACH_N:
+                n_a = 0
+        self.approach_ticks = n_a
+        self._approach_df = (f1 - f0) / n_a if n_a else 0.0
+        self.n_ticks = n_a + self.program_ticks
+        self.held = False
+        self.held_ticks = 0
+        self._held_cmd = f1
         # Bound once for the tick.
         self._read = self.rig.read
         self._command = self.rig.command
@@ -118,7 +162,29 @@ class ClosedLoop:
 
     @property
     def done(self) -> bool:
-        return self.k >= self.n_ticks
+        return self.k >= self.n_ticks + self.held_ticks
+
+    def hold(self) -> float:
+        """Stop the programme's clock and hold the force command of the latest tick; returns programme time [s]."""
+        j = self.k - 1 - self.held_ticks  # the latest tick's place in the programme
+        if not self.held:
+            self._held_cmd = self._command_at(j) if j >= 0 else self.f0
+        self.held = True
+        return (j - self.approach_ticks) * self.period_s
+
+    def resume(self) -> None:
+        self.held = False
+
+    @property
+    def held_command(self) -> float:
+        """The force command a hold keeps [N]."""
+        return self._held_cmd
+
+    def _command_at(self, j: int) -> float:
+        n_a = self.approach_ticks
+        if j < n_a:
+            return self.f0 + self._approach_df * (j + 1)
+        return self._value((j - n_a) * self.period_s)
 
     def tick(self, late_s: float = 0.0) -> int:
         """One period of the test; appends its row to the ring. Returns a stop code (OK = 0 goes on).
@@ -127,14 +193,24 @@ class ClosedLoop:
         tick is still recorded.
         """
         k = self.k
-        t = k * self.period_s
         f, x = self._read()
+        f -= self.force_offset
         if self._paced:
             late_s = self.rig.late_s  # type: ignore[attr-defined]
         self.last_f = f
         self.last_x = x
         strain = (x - f * self._inv_kc - self._strain0) * self._inv_l0
-        f_cmd = self._value(t)
+        n_a = self.approach_ticks
+        if self.held:
+            self.held_ticks += 1
+        j = k - self.held_ticks  # the ticks the programme (approach included) has run
+        t = (j - n_a) * self.period_s
+        if self.held:
+            f_cmd = self._held_cmd
+        elif j < n_a:
+            f_cmd = self.f0 + self._approach_df * (j + 1)
+        else:
+            f_cmd = self._value(t)
         ctrl = self.controller
         monitor = self.monitor
         last = self.last_command
@@ -173,7 +249,7 @@ def run_offline(loop: ClosedLoop) -> NDArray[np.float64]:
     loop.start()
     first = loop.ring.head
     tick = loop.tick
-    for _ in range(loop.n_ticks):
+    for _ in range(loop.n_ticks):  # approach included
         if tick():
             break
     return loop.ring.rows(first, loop.ring.head)
