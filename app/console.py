@@ -195,6 +195,14 @@ class Console:
                         "realtime_priority": loop.priority.get("granted", False),
                         # tick k is due at epoch + k·period on the host's CLOCK_MONOTONIC (to line up other clocks)
                         "loop_epoch_monotonic_ns": loop.epoch_ns or None})
+        manager = self.manager
+        if manager is not None:
+            tare = manager.recorder.last_tare
+            rig["tare"] = None if tare is None else {"offset_uN": tare["offset_n"] * UN_PER_N, "at": tare["at"],
+                                                     "n_ticks": tare["n_ticks"], "std_uN": tare["std_n"] * UN_PER_N}
+            rig["operation"] = manager.recorder.operation
+            rig["mounted_sample_id"] = manager.mounted_sample_id
+            rig["last_fault"] = manager.last_fault
         run = self.manager.progress() if self.manager is not None else None
         queue = self.queue.state() if self.queue else None
         return {"rig": rig, "run": run, "queue": queue, "view": self.view.info() if self.view else None}

@@ -212,14 +212,18 @@ def analyze_tensile(
     rupture_seq: int | None = None,
     fit_width_fraction: float = 0.2,
     smooth_ticks: int = 25,
+    strain: ArrayLike | None = None,
 ) -> TensileResult:
-    """Stress–strain figures of a ramp run's record; `rupture_seq` is the tick at which the rupture detector fired."""
+    """Stress–strain figures of a ramp run's record; `rupture_seq` is the tick at which the rupture detector fired.
+
+    `strain` is the record's strain from its own reference (the run's start at rest, or the sample's slack); without
+    it, strain is taken from zero at the record's first sample."""
     t, f, x = as_arrays(t_s, f_n, x_p_m)
     area = check_geometry(diameter_m, length_m, kc_n_per_m)
     if not 0 < fit_width_fraction < 1:
         raise AnalysisError("fit_width_fraction must lie in (0, 1)")
     warnings: list[str] = []
-    strain = record_strain(f, x, kc_n_per_m, length_m)
+    strain = record_strain(f, x, kc_n_per_m, length_m) if strain is None else np.asarray(strain, dtype=np.float64)
     stress = f / area
     rupture = None
     if rupture_seq is not None:

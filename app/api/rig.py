@@ -9,7 +9,17 @@ from fastapi import APIRouter
 from ..units import UM_PER_M, UN_PER_N
 from .deps import ConsoleDep, ManagerDep
 from .problems import responses
-from .schemas import ConsoleStateRead, HealthRead, RigCommandRead
+from ..units import M_PER_UM, N_PER_UN
+from .schemas import (
+    ConsoleStateRead,
+    HealthRead,
+    JogCreate,
+    ReturnCreate,
+    RigCommandRead,
+    RigOperationRead,
+    TareCreate,
+    UnloadCreate,
+)
 
 router = APIRouter(tags=["rig"])
 
@@ -53,4 +63,39 @@ def estop(manager: ManagerDep, console: ConsoleDep) -> dict[str, Any]:
 def rearm(manager: ManagerDep, console: ConsoleDep) -> dict[str, Any]:
     """Leave the e-stopped state."""
     manager.rearm()
+    return {"accepted": True, **console.state()}
+
+
+def _um(v: float | None) -> float | None:
+    return None if v is None else v * M_PER_UM
+
+
+@router.post("/api/rig/jog", response_model=RigOperationRead, status_code=202, responses=responses(409))
+def jog(body: JogCreate, manager: ManagerDep, console: ConsoleDep) -> dict[str, Any]:
+    """Move the piezo by dx_um or to to_um at a bounded speed (409 while a run or queue holds the rig)."""
+    manager.jog(_um(body.dx_um), _um(body.to_um), _um(body.speed_um_per_s))
+    return {"accepted": True, **console.state()}
+
+
+@router.post("/api/rig/unload", response_model=RigOperationRead, status_code=202, responses=responses(409))
+def unload(manager: ManagerDep, console: ConsoleDep, body: UnloadCreate | None = None) -> dict[str, Any]:
+    """Bring the force to force_uN (0: unloaded) under force control at a bounded rate, then hold there."""
+    body = body or UnloadCreate()
+    manager.unload(body.force_uN * N_PER_UN, None if body.rate_uN_per_s is None else body.rate_uN_per_s * N_PER_UN)
+    return {"accepted": True, **console.state()}
+
+
+@router.post("/api/rig/return", response_model=RigOperationRead, status_code=202, responses=responses(409))
+def return_(manager: ManagerDep, console: ConsoleDep, body: ReturnCreate | None = None) -> dict[str, Any]:
+    """The piezo back to the sample's slack position or the last run's start position, at a bounded speed."""
+    body = body or ReturnCreate()
+    manager.return_to(body.to, _um(body.speed_um_per_s))
+    return {"accepted": True, **console.state()}
+
+
+@router.post("/api/rig/tare", response_model=RigOperationRead, status_code=202, responses=responses(409))
+def tare(manager: ManagerDep, console: ConsoleDep, body: TareCreate | None = None) -> dict[str, Any]:
+    """Zero the force reading: the mean of n_ticks readings at rest becomes the offset (refused if not at rest)."""
+    body = body or TareCreate()
+    manager.tare(body.n_ticks)
     return {"accepted": True, **console.state()}

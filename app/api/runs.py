@@ -1,4 +1,4 @@
-"""/api/runs: start (create), list, read, abort, export the data of runs."""
+"""/api/runs: start (create), list, read, abort, hold and resume, export the data of runs."""
 
 from __future__ import annotations
 
@@ -81,6 +81,20 @@ def abort_run(run_id: RunId, manager: ManagerDep, session: SessionDep) -> RunRea
     manager.abort(run_id)
     manager.wait_idle(2.0)
     session.expire_all()
+    return run_read(_get(session, run_id))
+
+
+@router.post("/{run_id}/hold", response_model=RunRead, responses=responses(404, 409))
+def hold_run(run_id: RunId, manager: ManagerDep, session: SessionDep) -> RunRead:
+    """Hold the present force command: the programme's clock stops until resume (a hold event marks the ticks)."""
+    manager.hold(run_id)
+    return run_read(_get(session, run_id))
+
+
+@router.post("/{run_id}/resume", response_model=RunRead, responses=responses(404, 409))
+def resume_run(run_id: RunId, manager: ManagerDep, session: SessionDep) -> RunRead:
+    """Let a held run's programme go on from where it stopped."""
+    manager.resume(run_id)
     return run_read(_get(session, run_id))
 
 

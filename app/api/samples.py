@@ -17,10 +17,10 @@ from ..control_plan import identified_nominal
 from ..errors import Conflict, NotFound, Unprocessable
 from ..storage.models import Run, Sample, utcnow
 from ..units import M_PER_NM, M_PER_UM, PA_PER_MPA, UN_PER_N
-from .deps import ConsoleDep, SessionDep
+from .deps import ConsoleDep, ManagerDep, SessionDep
 from .filters import RunKind, SampleFilter, sample_filter
 from .problems import DB_ID_MAX, responses
-from .schemas import SampleCreate, SampleDetail, SampleRead, SampleUpdate, run_summary
+from .schemas import FindSlackCreate, RigOperationRead, SampleCreate, SampleDetail, SampleRead, SampleUpdate, run_summary
 
 router = APIRouter(prefix="/api/samples", tags=["samples"])
 
@@ -204,3 +204,19 @@ def sample_identified(sample_id: SampleId, session: SessionDep) -> SampleIdentif
         )
     raise NotFound(f"no run of sample {s.label!r} has a trusted identification yet: "
                         "run a test with the controller auto and a preload hold of at least 0.35 s")
+
+
+@router.post("/{sample_id}/find-slack", response_model=RigOperationRead, status_code=status.HTTP_202_ACCEPTED,
+             responses=responses(404, 409))
+def find_slack(sample_id: SampleId, manager: ManagerDep, console: ConsoleDep,
+               body: FindSlackCreate | None = None) -> dict[str, object]:
+    """Back off, approach until the averaged force rises above the noise, back off again; the slack position and the
+    length L0 there (with their uncertainty) are stored on the sample, and its later runs measure strain from them."""
+    body = body or FindSlackCreate()
+
+    def um(v: float | None) -> float | None:
+        return None if v is None else v * M_PER_UM
+
+    manager.find_slack(sample_id, um(body.length_at_um), um(body.backoff_um), um(body.speed_um_per_s),
+                       um(body.max_travel_um))
+    return {"accepted": True, **console.state()}

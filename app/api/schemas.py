@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 from datetime import date, datetime, timezone
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictBool
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictBool, model_validator
 
 from controller import ControllerSettings
 from hardware import Calibration
@@ -79,6 +79,11 @@ class SampleRead(BaseModel):
                            "allow_ruptured")
     ruptured_at: UtcDatetime | None = Field(None, description="when it was marked ruptured")
     ruptured_run_id: int | None = Field(None, description="the run that ended ruptured on it (null: marked by hand)")
+    slack_x_p_um: float | None = Field(None, description="piezo position where find slack found the fibril just taut "
+                                       "[µm]; runs on the sample measure strain from here")
+    slack_length_um: float | None = Field(None, description="the fibril's length L0 at that position [µm]")
+    slack_uncertainty_um: float | None = Field(None, description="uncertainty of both [µm]")
+    slack_found_at: UtcDatetime | None = None
     created_at: UtcDatetime
     updated_at: UtcDatetime
     run_count: int = 0
@@ -89,7 +94,9 @@ class SampleRead(BaseModel):
             id=s.id, label=s.label, species=s.species, tissue=s.tissue, donor_age=s.donor_age,
             diameter_nm=display(s.diameter_m, NM_PER_M), length_um=display(s.length_m, UM_PER_M),
             notes=s.notes, ruptured=s.ruptured_at is not None, ruptured_at=s.ruptured_at,
-            ruptured_run_id=s.ruptured_run_id, created_at=s.created_at, updated_at=s.updated_at, run_count=run_count,
+            ruptured_run_id=s.ruptured_run_id, slack_x_p_um=display(s.slack_x_p_m, UM_PER_M),
+            slack_length_um=display(s.slack_length_m, UM_PER_M), slack_uncertainty_um=display(s.slack_length_sd_m, UM_PER_M),
+            slack_found_at=s.slack_found_at, created_at=s.created_at, updated_at=s.updated_at, run_count=run_count,
         )
 
 
@@ -265,6 +272,13 @@ class RigStatusRead(BaseModel):
         None, description="tick k is due at this + k·period_s on the host's CLOCK_MONOTONIC [ns]")
     limits: RigLimitsRead | None = None
     period_s: float | None = Field(None, description="the loop's period [s]")
+    tare: dict[str, Any] | None = Field(None, description="the tare in use: offset_uN, at (when), n_ticks, std_uN; "
+                                        "null: not tared since the console started")
+    operation: dict[str, Any] | None = Field(None, description="the latest rig operation: op, status (running, done, "
+                                             "refused, limit, failed, estop, fault), reason, result (display units), "
+                                             "started_at, ended_at")
+    mounted_sample_id: int | None = Field(None, description="the sample of the latest run or find slack")
+    last_fault: str | None = Field(None, description="why the rig went to fault (null once re-armed)")
 
 
 class RunProgressRead(BaseModel):
@@ -273,7 +287,13 @@ class RunProgressRead(BaseModel):
     total_s: float
     elapsed_ticks: int
     expected_ticks: int
-    phase: str = Field(description="name of the protocol segment running now; done at the end")
+    phase: str = Field(description="name of the protocol segment running now (approach before the first setpoint, "
+                       "held while held); done at the end")
+    held: bool = Field(False, description="the programme's clock is stopped by a hold")
+    kind: str | None = Field(None, description="the run's protocol kind")
+    sample: dict[str, Any] | None = Field(None, description="the run's sample: id and label")
+    protocol: dict[str, Any] | None = Field(None, description="the run's protocol as stored (display units)")
+    controller: str | None = Field(None, description="the run's controller kind, as planned")
 
 
 class QueueProgressRead(BaseModel):
@@ -304,6 +324,59 @@ class ConsoleStateRead(BaseModel):
 
 class RigCommandRead(ConsoleStateRead):
     accepted: bool = Field(description="the command was passed to the loop (it acts at its next tick)")
+
+
+class JogCreate(BaseModel):
+    """Move the piezo by dx_um or to to_um (one of them), at a bounded speed; it stops at the travel's ends."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    dx_um: float | None = Field(None, ge=-200, le=200, description="move by this much [µm] (positive pulls)")
+    to_um: float | None = Field(None, ge=-1000, le=1000, description="move to this piezo position [µm]")
+    speed_um_per_s: float | None = Field(None, gt=0, le=100, description="speed [µm/s] (default 10)")
+
+    @model_validator(mode="after")
+    def _one(self) -> JogCreate:
+        if (self.dx_um is None) == (self.to_um is None):
+            raise ValueError("give dx_um or to_um, not both and not neither")
+        return self
+
+
+class UnloadCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    force_uN: float = Field(0.0, ge=0, le=1000, description="the force to bring the fibril to [µN] (0: unloaded)")
+    rate_uN_per_s: float | None = Field(None, gt=0, le=100, description="rate of the force setpoint [µN/s] (default 1)")
+
+
+class ReturnCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    to: Literal["slack", "run_start"] | None = Field(
+        None, description="slack: the mounted sample's slack position; run_start: the last run's start position; "
+        "default: slack if known, else run_start")
+    speed_um_per_s: float | None = Field(None, gt=0, le=100, description="speed [µm/s] (default 10)")
+
+
+class TareCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    n_ticks: int | None = Field(None, ge=20, le=60_000, description="readings to average (default 500)")
+
+
+class FindSlackCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    length_at_um: float | None = Field(
+        None, ge=-1000, le=1000, description="piezo position at which the sample's length_um was measured [µm] "
+        "(default: where the search starts)")
+    backoff_um: float | None = Field(None, gt=0, le=50, description="back off this much before and after [µm] (default 5)")
+    speed_um_per_s: float | None = Field(None, gt=0, le=20, description="approach speed [µm/s] (default 1)")
+    max_travel_um: float | None = Field(None, gt=0, le=100, description="give up after this much approach [µm] (default 30)")
+
+
+class RigOperationRead(ConsoleStateRead):
+    accepted: bool = Field(description="the operation was passed to the loop; follow it in rig.operation")
 
 
 class HealthRead(BaseModel):

@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 from ..analysis import ANALYSIS_VERSION, AnalysisError, analyze_creep, analyze_dma, analyze_step, analyze_tensile
 from ..analysis._common import to_jsonable
 from ..analysis.step import force_step_metrics
-from ..analysis.tensile import record_strain, rupture_point
+from ..analysis.tensile import rupture_point
 from ..loop import COL
 from ..protocols import protocol_adapter
 
@@ -35,7 +35,9 @@ def analyze_run(kind: str, protocol: dict[str, Any], rows: NDArray[np.float64], 
     program = protocol_adapter.validate_python(protocol).program()
     t, f, x = rows[:, COL["t_s"]], rows[:, COL["f_n"]], rows[:, COL["x_p_m"]]
     if rupture_seq is not None:
-        strain = record_strain(f, x, kc_n_per_m, float(length)) if length else None
+        # The strain the loop recorded, from the run's own reference (its start at rest, or the sample's slack):
+        # the rows given may begin after the gentle start's approach, where a zero at the first row would sit loaded.
+        strain = rows[:, COL["strain"]] if length else None
         out["rupture"] = to_jsonable(rupture_point(t, f, strain, rupture_seq))
     if not d or not length:
         missing = {**out, "error": "the sample needs a diameter and a length for stress and moduli"}
@@ -49,7 +51,7 @@ def analyze_run(kind: str, protocol: dict[str, Any], rows: NDArray[np.float64], 
     try:
         if kind == "ramp":
             result: Any = analyze_tensile(t, f, x, program, diameter_m=float(d), length_m=float(length),
-                                          kc_n_per_m=kc_n_per_m, rupture_seq=rupture_seq)
+                                          kc_n_per_m=kc_n_per_m, rupture_seq=rupture_seq, strain=rows[:, COL["strain"]])
         elif kind in ("step", "creep", "dma"):
             analyse = {"step": analyze_step, "creep": analyze_creep, "dma": analyze_dma}[kind]
             result = analyse(t, f, x, program, **geometry)  # type: ignore[operator]

@@ -17,32 +17,55 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from controller import ControllerSettings
 from controller.safety import LimitMonitor, RuptureDetector, SafetyLimits
+from controller.stability import fibril_stiffness_n_per_m
 from hardware import FibrilMount
 
-from ..errors import Conflict, NotFound
+from .. import calibrations
+
+from ..errors import Conflict, NotFound, Unprocessable
 from ..loop import (
     COLUMNS,
     AbortRun,
     EStop,
+    FindSlack,
+    HoldRun,
     Loop,
     LoopPlan,
+    Move,
     Rearm,
+    ResumeRun,
     RigInfo,
     RigState,
     Ring,
     StartRun,
     StrainReference,
+    Tare,
+    Unload,
 )
 from ..protocols import AnyProtocol
-from ..storage.models import Run, RunChunk, RunEvent, utcnow
+from ..storage.models import Run, RunChunk, RunEvent, Sample, utcnow
 from ..units import N_PER_UN, PCT_PER_FRACTION
-from .planner import RunPlanner, SafetyDefaults, controller_for_rig, sample_snapshot
+from .planner import RigOpDefaults, RunPlanner, SafetyDefaults, controller_for_rig, sample_snapshot
 from .recorder import ActiveRun, LiveFeed, Recorder, RunSlot, read_rows
 from .state import RunStatus
 
 __all__ = ["LiveFeed", "RunManager", "SafetyDefaults", "controller_for_rig", "read_rows", "sample_snapshot"]
 
 log = logging.getLogger(__name__)
+
+
+def strain_reference(sample: Sample, kc_n_per_m: float) -> tuple[StrainReference, dict[str, Any]]:
+    """Where a run on `sample` measures strain from, and what the run stores of it: the sample's measured slack
+    (position and length L0) when it has one, else the run's own start with the measured length."""
+    assert sample.length_m
+    if sample.slack_x_p_m is not None and sample.slack_length_m:
+        return (StrainReference(sample.slack_length_m, kc_n_per_m, sample.slack_x_p_m),
+                {"kind": "slack", "slack_x_p_m": sample.slack_x_p_m, "length_m": sample.slack_length_m,
+                 "uncertainty_m": sample.slack_length_sd_m,
+                 "found_at": sample.slack_found_at.isoformat() if sample.slack_found_at else None})
+    return (StrainReference(sample.length_m, kc_n_per_m),
+            {"kind": "run_start", "length_m": sample.length_m,
+             "note": "strain from the piezo position and force at this run's start (the sample has no measured slack)"})
 
 
 class RunManager:
@@ -58,8 +81,13 @@ class RunManager:
         writer_interval_s: float = 0.1,
         safety: SafetyDefaults | None = None,
         rig_name: str = "twin",
+        ops: RigOpDefaults | None = None,
     ) -> None:
         self.rig_name = rig_name
+        self.ops = ops or RigOpDefaults()
+        """The rig operations' defaults and bounds (SI)."""
+        self.mounted_sample_id: int | None = None
+        """The sample on the rig as far as the console knows: that of the latest run or find slack."""
         self.safety = safety or SafetyDefaults()
         self.planner = RunPlanner(rig, self.safety, rig_name)
         """Validates every run request (manual or queued) into a plan."""
@@ -70,6 +98,7 @@ class RunManager:
         self._lock = threading.Lock()
         self.slot = RunSlot()
         self.recorder = Recorder(sessions, loop, ring, feed, self.slot, rig.period_s, writer_interval_s)
+        self.recorder.rig_name = rig_name
         self.held_by: int | None = None
         """Id of the queue that holds the rig; starts from elsewhere get 409 while it is set."""
         self._estop_sent = False
@@ -139,8 +168,13 @@ class RunManager:
             return None
         k = self.loop.active_k
         t = k * a.period_s
+        held = bool(a.holds and a.holds[-1][1] is None)
+        t_prog = (k - a.approach_ticks) * a.period_s
+        phase = "approach" if t_prog < 0 else "held" if held else a.program.phase(t_prog)
         return {"id": run_id, "elapsed_s": t, "total_s": a.expected * a.period_s, "elapsed_ticks": k,
-                "expected_ticks": a.expected, "phase": a.program.phase(t)}
+                "expected_ticks": a.expected, "phase": phase, "held": held, "kind": a.kind,
+                "sample": {"id": a.sample.get("id"), "label": a.sample.get("label")}, "protocol": a.protocol,
+                "controller": a.controller}
 
     @property
     def active_length_m(self) -> float | None:
@@ -181,9 +215,14 @@ class RunManager:
                 if planned.note:
                     rig_info["controller_note"] = planned.note
                 assert sample.length_m  # the planner refuses a sample without one
-                plan = LoopPlan(ctrl, program, StrainReference(sample.length_m, kc),
+                strain, rig_info["strain_reference"] = strain_reference(sample, kc)
+                approach = self.approach_rate_n_per_s(sample)
+                rig_info["approach"] = {"rate_n_per_s": approach,
+                                        "note": "from the force at the start to the first setpoint by a ramp"}
+                rig_info["tare"] = self.recorder.tare_snapshot()
+                plan = LoopPlan(ctrl, program, strain,
                                 monitor=LimitMonitor(self._limits(protocol), self.rig.period_s),
-                                rupture=RuptureDetector())
+                                rupture=RuptureDetector(), approach_rate_n_per_s=approach)
                 n_ticks = plan.n_ticks(self.rig.period_s)
                 proto_doc = protocol.model_dump(mode="json")
                 run = Run(
@@ -200,8 +239,9 @@ class RunManager:
                                    f"{f'in run {by}' if by is not None else 'by the operator'}"))
                 s.commit()
                 run_id = run.id
+                self.mounted_sample_id = sample.id
             self.slot.active = ActiveRun(run_id, protocol.kind, proto_doc, n_ticks, sample_snapshot(sample), kc,
-                                   program, self.rig.period_s)
+                                         program, self.rig.period_s, controller=controller.kind.value)
             self.loop.submit(StartRun(run_id, plan, protocol.on_limit, self.safety.retract_m_per_s))
         return run_id
 
@@ -246,6 +286,177 @@ class RunManager:
         self._estop_sent = False
         self.loop.submit(Rearm())
         self._until_taken()
+
+    # -- pause and hold ---------------------------------------------------------------------
+    def hold(self, run_id: int) -> None:
+        """Hold the running test's present force command; its programme's clock stops (a `hold` event)."""
+        self._active_or_conflict(run_id)
+        self.loop.submit(HoldRun(run_id))
+        self._until_taken()
+
+    def resume(self, run_id: int) -> None:
+        """Let a held test's programme go on."""
+        self._active_or_conflict(run_id)
+        self.loop.submit(ResumeRun(run_id))
+        self._until_taken()
+
+    def _active_or_conflict(self, run_id: int) -> None:
+        with self.sessions() as s:
+            run = s.get(Run, run_id)
+            if run is None:
+                raise NotFound(f"run {run_id} does not exist")
+            status = run.status
+        active = self.slot.active
+        if active is None or active.run_id != run_id or self.loop.active_run_id != run_id:
+            raise Conflict(f"run {run_id} is {status}, not running")
+
+    # -- the rig's operations between runs ----------------------------------------------------
+    def _free_or_conflict(self, what: str) -> None:
+        """409 with the reason unless the rig is idle and nothing holds it (the caller holds `_lock`)."""
+        if self._estop_sent:
+            raise Conflict(f"the rig is e-stopped; re-arm it before {what}")
+        if self.held_by is not None:
+            raise Conflict(f"the rig is held by queue {self.held_by}; pause or cancel it before {what}")
+        if self.slot.active is not None:
+            raise Conflict(f"run {self.slot.active.run_id} holds the rig; abort it or wait until it ends before {what}")
+        state = self.loop.state
+        if state is not RigState.IDLE:
+            raise Conflict(f"the rig is {state.value}; wait until it is idle (or re-arm it) before {what}")
+
+    def _check_free(self, what: str) -> None:
+        with self._lock:
+            self._free_or_conflict(what)
+
+    def _operate(self, name: str, command: Move | Unload | Tare | FindSlack, what: str,
+                 context: dict[str, Any] | None = None) -> dict[str, Any]:
+        with self._lock:
+            self._free_or_conflict(what)
+            op = self.recorder.begin_operation(name, context or {})
+            self.loop.submit(command)
+            self._until_taken()
+        return op
+
+    def _position(self) -> float:
+        f, x = self.loop.latest
+        if x != x:
+            raise Conflict("the rig has not been read yet; wait for the loop to tick")
+        return x
+
+    def jog(self, dx_m: float | None, to_m: float | None, speed_m_per_s: float | None) -> dict[str, Any]:
+        """Move the piezo by `dx_m` or to `to_m` at a bounded speed, stopping at the travel's ends or the force bound."""
+        self._check_free("jogging")
+        x = self._position()
+        target = to_m if to_m is not None else x + (dx_m or 0.0)
+        lim = self.rig.limits
+        cmd = Move("jog", target, speed_m_per_s or self.ops.jog_m_per_s, lim.force_max_n)
+        return self._operate("jog", cmd, "jogging")
+
+    def return_to(self, to: str | None, speed_m_per_s: float | None) -> dict[str, Any]:
+        """Back to the mounted sample's slack position (`to="slack"`) or the last run's start position (`"run_start"`);
+        without `to`, the slack position if the sample has one, else the run's start."""
+        self._check_free("returning")
+        slack = None
+        if self.mounted_sample_id is not None:
+            with self.sessions() as s:
+                sample = s.get(Sample, self.mounted_sample_id)
+                if sample is not None and sample.slack_x_p_m is not None:
+                    slack = (sample.slack_x_p_m, sample.label)
+        start = self.last_start_position_m
+        if to == "slack" or (to is None and slack is not None):
+            if slack is None:
+                raise Conflict("no slack position is known for the sample on the rig; find its slack first "
+                               "(POST /api/samples/{id}/find-slack) or return to the run's start (to: run_start)")
+            target, where = slack[0], f"the slack position of sample {slack[1]!r}"
+        else:
+            if start is None:
+                raise Conflict("no run has started since the console started, and no slack position is known: "
+                               "nothing to return to; jog instead")
+            target, where = start, "the last run's start position"
+        cmd = Move("return", target, speed_m_per_s or self.ops.return_m_per_s, self.rig.limits.force_max_n)
+        return self._operate("return", cmd, "returning", {"to": where})
+
+    def unload(self, target_n: float, rate_n_per_s: float | None) -> dict[str, Any]:
+        """The force to `target_n` under force control at a bounded rate, then hold there."""
+        self._check_free("unloading")
+        o = self.ops
+        kc = self._kc()
+        k = kc
+        sample = self._mounted()
+        if sample is not None and sample.diameter_m and sample.length_m:
+            k_f = fibril_stiffness_n_per_m(sample.diameter_m, sample.length_m, self.safety.modulus_range_pa[1])
+            k = 1.0 / (1.0 / kc + 1.0 / k_f)  # the stiffest the loop may meet: fibril and cantilever in series
+        period = self.rig.period_s
+        cmd = Unload(target_n, rate_n_per_s or o.unload_n_per_s, o.unload_loop_gain / k, o.unload_max_m_per_s,
+                     o.unload_tolerance_n, o.unload_settle_ticks, int(round(o.unload_timeout_s / period)),
+                     self.rig.limits.force_max_n)
+        return self._operate("unload", cmd, "unloading", {"gain_m_per_n": cmd.gain_m_per_n, "stiffness_n_per_m": k})
+
+    def tare(self, n_ticks: int | None) -> dict[str, Any]:
+        """Average the force over `n_ticks` at rest; its mean becomes the zero of every later reading."""
+        o = self.ops
+        cmd = Tare(n_ticks or o.tare_ticks, o.tare_max_std_n, o.tare_max_drift_n, o.tare_max_offset_n)
+        op = self._operate("tare", cmd, "taring")
+        # Short (n ticks): answered when it ends, a refusal as 409 with the figures that refused it.
+        deadline = time.monotonic() + cmd.n_ticks * self.rig.period_s + 2.0
+        while time.monotonic() < deadline:
+            now = self.recorder.operation
+            if now is not None and now.get("id") == op["id"] and now["status"] != "running":
+                if now["status"] != "done":
+                    raise Conflict(f"tare refused: {now['reason']}")
+                return now
+            time.sleep(0.01)
+        return op
+
+    def find_slack(self, sample_id: int, length_at_m: float | None, backoff_m: float | None,
+                   speed_m_per_s: float | None, max_travel_m: float | None) -> dict[str, Any]:
+        """Approach from slack until the averaged force rises above the noise, back off; the recorder stores the
+        slack position and length on the sample when the loop reports it."""
+        self._check_free("finding the slack")
+        o = self.ops
+        with self.sessions() as s:
+            sample = s.get(Sample, sample_id)
+            if sample is None:
+                raise NotFound(f"sample {sample_id} does not exist")
+            if not sample.length_m:
+                raise Unprocessable(("body", "sample_id"), f"sample {sample.label!r} has no measured length; set "
+                                    "length_um (measured under the microscope) before finding its slack")
+            length_m, diameter_m, label = sample.length_m, sample.diameter_m, sample.label
+        self._check_free("finding the slack")
+        if isinstance(self.rig, FibrilMount) and diameter_m:
+            self.rig.mount(diameter_m, length_m)  # the twin: this sample's fibril
+        self.mounted_sample_id = sample_id
+        cmd = FindSlack(sample_id, backoff_m or o.slack_backoff_m, speed_m_per_s or o.slack_m_per_s,
+                        o.slack_baseline_ticks, o.slack_window_ticks, o.slack_k_sigma, o.slack_min_threshold_n,
+                        max_travel_m or o.slack_max_travel_m)
+        start = self._position()
+        context = {"sample_id": sample_id, "label": label, "length_m": length_m,
+                   "length_at_m": start if length_at_m is None else length_at_m,
+                   "length_at": "where the search started" if length_at_m is None else "given"}
+        return self._operate("find_slack", cmd, "finding the slack", context)
+
+    def _mounted(self) -> Sample | None:
+        if self.mounted_sample_id is None:
+            return None
+        with self.sessions() as s:
+            sample = s.get(Sample, self.mounted_sample_id)
+            if sample is not None:
+                s.expunge(sample)
+            return sample
+
+    def _kc(self) -> float:
+        with self.sessions() as s:
+            kc, _ = calibrations.snapshot(s, self.rig_name, self.rig.describe())
+        return kc
+
+    def approach_rate_n_per_s(self, sample: Sample) -> float:
+        """The gentle start's rate: the sample's stiffness at the middle of the modulus range times the approach
+        speed, within the defaults' bounds (the default rate for a sample without a geometry)."""
+        o = self.ops
+        if not (sample.diameter_m and sample.length_m):
+            return o.approach_default_n_per_s
+        e_lo, e_hi = self.safety.modulus_range_pa
+        k = fibril_stiffness_n_per_m(sample.diameter_m, sample.length_m, (e_lo * e_hi) ** 0.5)
+        return min(max(k * o.approach_m_per_s, o.approach_min_n_per_s), o.approach_max_n_per_s)
 
     def _until_taken(self, timeout_s: float = 0.5) -> None:
         """Wait (on this API thread, never the loop's) until the loop has taken every command sent, so an answer

@@ -55,6 +55,40 @@ class SafetyDefaults:
 
 
 @dataclass(frozen=True)
+class RigOpDefaults:
+    """The rig operations' defaults (SI): speeds, rates and the criteria of tare and find slack."""
+
+    jog_m_per_s: float = 10e-6
+    return_m_per_s: float = 10e-6
+    unload_n_per_s: float = 1e-6
+    unload_loop_gain: float = 0.5
+    """the unload's integral gain times the stiffest loop it may meet (cantilever and fibril in series): < 1, no overshoot."""
+    unload_max_m_per_s: float = 10e-6
+    unload_tolerance_n: float = 5e-9
+    unload_settle_ticks: int = 200
+    unload_timeout_s: float = 60.0
+    tare_ticks: int = 500
+    tare_max_std_n: float = 10e-9
+    """at rest: the readings' standard deviation at most this (the twin's noise is 3 nN)."""
+    tare_max_drift_n: float = 3e-9
+    """at rest: the means of the window's two halves at most this apart."""
+    tare_max_offset_n: float = 0.1e-6
+    """a mean further from zero than this is a loaded fibril, not an offset: refused."""
+    slack_backoff_m: float = 5e-6
+    slack_m_per_s: float = 1e-6
+    slack_baseline_ticks: int = 300
+    slack_window_ticks: int = 20
+    slack_k_sigma: float = 5.0
+    slack_min_threshold_n: float = 1e-9
+    slack_max_travel_m: float = 30e-6
+    approach_m_per_s: float = 5e-6
+    """the gentle start's rate is the sample's stiffness (E at the middle of the range) times this speed."""
+    approach_default_n_per_s: float = 1e-6
+    approach_min_n_per_s: float = 0.1e-6
+    approach_max_n_per_s: float = 5e-6
+
+
+@dataclass(frozen=True)
 class RunPlan:
     """A run request that passed every check: what the manager needs to store the run and start the loop."""
 

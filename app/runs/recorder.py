@@ -26,7 +26,8 @@ from controller import Program
 
 from ..loop import NCOL, AbortRun, EventKind, Loop, LoopEvent, Ring
 from ..storage import chunks
-from ..storage.models import Run, RunChunk, RunEvent, Sample, utcnow
+from ..storage.models import RigEvent, Run, RunChunk, RunEvent, Sample, utcnow
+from ..units import UM_PER_M, UN_PER_N
 from .analysis import analyze_run
 from .results import run_results, timing_figures
 from .state import RunStatus, check_transition
@@ -48,6 +49,12 @@ class ActiveRun:
     period_s: float
     ring_start: int | None = None
     written: int = 0
+    holds: list[list[int | None]] | None = None
+    """[first held seq, first seq after it (None while held)] of each hold."""
+    approach_ticks: int = 0
+    controller: str = ""
+    """the controller's kind, as planned."""
+    started_by: str = "api"
 
 
 
@@ -104,6 +111,14 @@ class Recorder(threading.Thread):
         self.last_start_position_m: float | None = None
         self.last_fault: str | None = None
         """why the rig went to FAULT (from the loop's events), None once re-armed."""
+        self.rig_name = "twin"
+        self.operation: dict[str, Any] | None = None
+        """the latest rig operation (display units): op, status (running until the loop reports its end), reason,
+        result, started_at, ended_at."""
+        self._op_context: dict[str, Any] = {}
+        self.last_tare: dict[str, Any] | None = None
+        """the tare in use (SI): offset_n, at, and how it was measured; None: never tared since the console started."""
+        self._ops = 0
         self._halt = threading.Event()
 
     def stop(self, timeout_s: float = 5.0) -> None:
@@ -131,11 +146,93 @@ class Recorder(threading.Thread):
         while events:
             self._on_event(events.popleft())
 
+    # -- the rig's operations ---------------------------------------------------------------
+    def begin_operation(self, name: str, context: dict[str, Any]) -> dict[str, Any]:
+        """A rig operation is about to be sent to the loop (called by the manager under its lock)."""
+        self._ops += 1
+        self._op_context = dict(context)
+        self.operation = {"id": self._ops, "op": name, "status": "running", "reason": None, "result": None,
+                          "started_at": utcnow().isoformat(), "ended_at": None}
+        return dict(self.operation)
+
+    def tare_snapshot(self) -> dict[str, Any]:
+        """What a run keeps of the tare in use (SI)."""
+        if self.last_tare is None:
+            return {"offset_n": 0.0, "at": None, "note": "not tared since the console started"}
+        return dict(self.last_tare)
+
+    def _on_op_ended(self, ev: LoopEvent) -> None:
+        data = dict(ev.data)
+        name = str(data.get("op"))
+        status = ev.status or "done"
+        result = _display(data)
+        if name == "tare" and status == "done":
+            self.last_tare = {"offset_n": data["offset_n"], "at": utcnow().isoformat(), "n_ticks": data["n_ticks"],
+                              "mean_n": data["mean_n"], "std_n": data["std_n"], "drift_n": data["drift_n"]}
+            with self.sessions() as s:
+                s.add(RigEvent(rig_name=self.rig_name, kind="tare", data=data,
+                               message=f"tared: offset {data['offset_n'] * UN_PER_N:.4f} µN from the mean of "
+                               f"{data['n_ticks']} ticks (σ {data['std_n'] * UN_PER_N:.4f} µN)"))
+                s.commit()
+        if name == "find_slack" and status == "done":
+            result.update(self._store_slack(data))
+        op = self.operation if self.operation is not None and self.operation["op"] == name else None
+        if op is None or op["status"] != "running":
+            op = {"id": None, "op": name, "started_at": None}  # refused by the loop before it began, or unannounced
+        op.update({"status": status, "reason": ev.reason, "result": result, "ended_at": utcnow().isoformat()})
+        self.operation = op
+        self.feed.publish({"type": "rig", "event": "op_ended", "op": name, "status": status, "reason": ev.reason,
+                           "result": result})
+
+    def _store_slack(self, data: dict[str, Any]) -> dict[str, Any]:
+        """The slack found: L0 = the measured length + (slack position − where that length was measured)."""
+        ctx = self._op_context
+        sample_id = int(data["sample_id"])
+        slack = float(data["slack_m"])
+        sd = float(data["half_width_m"])
+        length = float(ctx["length_m"]) + slack - float(ctx["length_at_m"])
+        with self.sessions() as s:
+            sample = s.get(Sample, sample_id)
+            if sample is not None:
+                sample.slack_x_p_m = slack
+                sample.slack_length_m = length
+                sample.slack_length_sd_m = sd
+                sample.slack_found_at = utcnow()
+                s.commit()
+        return {"sample_id": sample_id, "slack_x_p_um": slack * UM_PER_M, "slack_length_um": length * UM_PER_M,
+                "uncertainty_um": sd * UM_PER_M, "length_at_um": float(ctx["length_at_m"]) * UM_PER_M,
+                "length_at": ctx.get("length_at")}
+
     def _on_event(self, ev: LoopEvent) -> None:
         active = self.slot.active
-        if ev.kind is EventKind.STARTED and active is not None and active.run_id == ev.run_id:
+        if ev.kind is EventKind.OP_ENDED:
+            self._on_op_ended(ev)
+        elif ev.kind in (EventKind.HELD, EventKind.RESUMED) and active is not None and active.run_id == ev.run_id:
+            seq = int(ev.data.get("seq", 0))
+            holds = active.holds if active.holds is not None else []
+            active.holds = holds
+            if ev.kind is EventKind.HELD:
+                holds.append([seq, None])
+                msg = f"held at programme time {float(ev.data.get('program_t_s', 0.0)):.3f} s: the programme's clock stops"
+            else:
+                if holds and holds[-1][1] is None:
+                    holds[-1][1] = seq
+                msg = f"resumed after {int(ev.data.get('held_ticks', 0))} held ticks"
+            with self.sessions() as s:
+                s.add(RunEvent(run_id=ev.run_id, seq=seq, kind="hold" if ev.kind is EventKind.HELD else "resume",
+                               message=msg, data=ev.data or None))
+                s.commit()
+            self.feed.publish({"type": "run", "event": "held" if ev.kind is EventKind.HELD else "resumed",
+                               "run_id": ev.run_id, **ev.data})
+        elif ev.kind is EventKind.STARTED and active is not None and active.run_id == ev.run_id:
             active.ring_start = ev.ring_head
             self.last_start_position_m = ev.data.get("x_p0_m")
+            active.approach_ticks = int(ev.data.get("approach_ticks", 0))
+            if active.approach_ticks:
+                active.expected += active.approach_ticks
+                with self.sessions() as s:
+                    s.execute(update(Run).where(Run.id == ev.run_id).values(expected_ticks=active.expected))
+                    s.commit()
             self._set_status(ev.run_id, RunStatus.RUNNING, event=("started", 0, "", ev.data), started=True)
             self.feed.run_started(ev.run_id, ev.ring_head)
             self.feed.publish({"type": "run", "event": "started", "run_id": ev.run_id, "kind": active.kind,
@@ -203,10 +300,23 @@ class Recorder(threading.Thread):
         outcome = data.pop("outcome", None)
         controller_report = data.pop("controller", None)
         rows = read_rows(self.sessions, active.run_id)
-        results = _guarded(f"run {active.run_id}: results", run_results, rows)
+        programme = programme_rows(rows, active.approach_ticks, active.holds or [])
+        results = _guarded(f"run {active.run_id}: results", run_results, programme)
         rupture_seq = int(data.get("seq", rows.shape[0] - 1)) if outcome == "ruptured" else None
+        if rupture_seq is not None:  # its place among the programme's ticks
+            rupture_seq = max(0, int(np.searchsorted(programme[:, 0], rupture_seq, side="right")) - 1)
         results["analysis"] = _guarded(f"run {active.run_id}: analysis", analyze_run, active.kind, active.protocol,
-                                       rows, active.sample, active.kc_n_per_m, rupture_seq)
+                                       programme, active.sample, active.kc_n_per_m, rupture_seq)
+        point = results["analysis"].get("rupture") if isinstance(results["analysis"], dict) else None
+        if isinstance(point, dict) and programme is not rows:  # back to the record's own tick numbers
+            for key in ("seq", "break_seq"):
+                if isinstance(point.get(key), int):
+                    point[key] = int(programme[point[key], 0])
+        if active.approach_ticks or active.holds:
+            results["ticks"] = {"approach": active.approach_ticks,
+                                "held": int(rows.shape[0] - programme.shape[0] - min(active.approach_ticks, rows.shape[0])),
+                                "holds": [[a, rows.shape[0] if b is None else b] for a, b in active.holds or []],
+                                "note": "results and analysis are of the programme's own ticks (approach and holds left out)"}
         if outcome in ("limit", "estop", "fault"):
             results["stop"] = data
         if controller_report is not None:
@@ -263,6 +373,31 @@ class Recorder(threading.Thread):
             s.commit()
 
 
+
+
+def programme_rows(rows: NDArray[np.float64], approach_ticks: int, holds: list[list[int | None]]) -> NDArray[np.float64]:
+    """The rows of the programme itself: without the approach's ticks and those of each hold (seq in [a, b))."""
+    if not approach_ticks and not holds:
+        return rows
+    seq = rows[:, 0]
+    keep = seq >= approach_ticks
+    for a, b in holds:
+        assert a is not None
+        keep &= ~((seq >= a) & (seq < (np.inf if b is None else b)))
+    return rows[keep]
+
+
+def _display(data: dict[str, Any]) -> dict[str, Any]:
+    """An operation's SI figures in display units: *_m → *_um, *_n → *_uN (others as they are)."""
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if key.endswith("_m") and isinstance(value, float):
+            out[key[:-2] + "_um"] = value * UM_PER_M
+        elif key.endswith("_n") and isinstance(value, float):
+            out[key[:-2] + "_uN"] = value * UN_PER_N
+        else:
+            out[key] = value
+    return out
 
 
 def _guarded(what: str, fn: Callable[..., dict[str, Any]], *args: Any) -> dict[str, Any]:

@@ -47,6 +47,13 @@ class Sample(Base):
     """when the fibril was found ruptured (a run's outcome, or the operator); None: intact as far as the console knows."""
     ruptured_run_id: Mapped[int | None] = mapped_column(Integer)
     """the run that ended `ruptured` on it (no foreign key: runs are never deleted); None when the operator marked it."""
+    slack_x_p_m: Mapped[float | None] = mapped_column(Float)
+    """piezo position at which the fibril was found just taut (find slack); runs measure strain from here."""
+    slack_length_m: Mapped[float | None] = mapped_column(Float)
+    """the fibril's length at that position, L0 (the measured length moved by the slack's offset from where it was measured)."""
+    slack_length_sd_m: Mapped[float | None] = mapped_column(Float)
+    """the uncertainty of slack_x_p_m and slack_length_m (half the bracket the search leaves) [m]."""
+    slack_found_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow, onupdate=utcnow)
 
@@ -188,3 +195,16 @@ class CalibrationRecord(Base):
 
 
 Index("ix_runs_sample_kind", Run.sample_id, Run.kind)
+
+
+class RigEvent(Base):
+    """Something the rig did outside any run that later runs depend on (a tare: its offset and how it was measured)."""
+
+    __tablename__ = "rig_events"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    rig_name: Mapped[str] = mapped_column(String(100))
+    kind: Mapped[str] = mapped_column(String(40), index=True)
+    message: Mapped[str] = mapped_column(Text, default="")
+    data: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
