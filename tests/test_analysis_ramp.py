@@ -199,7 +199,10 @@ def test_any_run_that_breaks_its_fibril_carries_its_rupture_point_even_without_a
         assert a["error"], "the record ends before the hold"
         p = a["rupture"]
         assert (p["seq"], p["break_seq"], p["force_n"]) == (run.rupture_seq, j, run.f_n[j])
-        assert p["strain"] == pytest.approx((x_el[j] - x_el[0]) / fib.length_m, rel=1e-12)
+        # The strain the loop recorded, from the run's own reference (its start at rest): the record's first
+        # sample within the noise of one reading.
+        assert p["strain"] == pytest.approx(run.strain[j], rel=1e-12)
+        assert p["strain"] == pytest.approx((x_el[j] - x_el[0]) / fib.length_m, rel=1e-3)
     no_length = analyze_run("creep", proto.model_dump(), rows, {"diameter_m": fib.diameter_m, "length_m": None},
                             KC_N_PER_M, run.rupture_seq)
     assert no_length["rupture"]["force_n"] == run.f_n[j] and no_length["rupture"]["strain"] is None

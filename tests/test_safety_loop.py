@@ -300,14 +300,18 @@ def test_a_failing_analysis_does_not_keep_the_run_active(make_console, monkeypat
     c = make_console()
     protocol = StepProtocol(preload_uN=0.2, step_uN=0.3, step_at_s=0.1, duration_s=0.3)
     first = _wait_end(c, _start(c, protocol))
-    assert first.status == "completed" and first.stored_ticks == first.expected_ticks == 300
+    approach = first.rig["approach"]  # the gentle start: from rest to the 0.2 µN preload at its rate
+    n_approach = int(math.ceil(0.2e-6 / approach["rate_n_per_s"] / 1e-3))
+    assert first.status == "completed" and first.stored_ticks == first.expected_ticks
+    assert first.results is not None and first.expected_ticks == 300 + first.results["ticks"]["approach"]
+    assert 0.9 * n_approach <= first.results["ticks"]["approach"] <= 1.1 * n_approach
     _assert_ticks_complete(c, first)
-    assert first.results is not None and "IndexError" in first.results["analysis"]["error"]
+    assert "IndexError" in first.results["analysis"]["error"]
     # The figures that could be computed are kept: the whole record's.
     assert 0.4e-6 < first.results["max_force_n"] < 0.8e-6 and first.results["force_error_rms_n"] > 0
     assert c.manager is not None and c.manager.active_run_id is None
     second = _wait_end(c, _start(c, protocol))
-    assert second.status == "completed" and second.stored_ticks == 300
+    assert second.status == "completed" and second.stored_ticks == second.expected_ticks > 300
 
 
 def test_a_creep_started_on_a_loaded_fibril_is_not_a_rupture(make_console) -> None:  # type: ignore[no-untyped-def]
@@ -332,7 +336,9 @@ def test_a_creep_started_on_a_loaded_fibril_is_not_a_rupture(make_console) -> No
                                        None, mec))
     rows = _assert_ticks_complete(c, run)
     f = rows[:, COL["f_n"]]
-    assert f[0] > 2.2e-6 and f[:300].min() < 0.15e-6  # it did fall from 2.4 µN to below half the preload
+    n_approach = run.results["ticks"]["approach"]  # the gentle start: a ramp down to the preload at a bounded rate
+    assert n_approach > 300
+    assert f[0] > 2.2e-6 and f[:n_approach + 300].min() < 0.3e-6  # it did fall from 2.4 µN to the preload
     assert run.status == "completed" and run.outcome is None, (run.outcome, run.failure_reason)
     assert rows.shape[0] == run.expected_ticks
     assert not [e for e in _events(c, run.id) if e.kind == "ruptured"]
