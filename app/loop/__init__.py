@@ -34,11 +34,11 @@ from .messages import (
 )
 from .ring import Ring, SharedRing
 from .status import LoopStatus, RigState
-from .tick import ClosedLoop, LoopPlan, StrainReference, run_offline
+from .tick import ClosedLoop, LoopPlan, StrainReference, approach_ticks_for, run_offline
 
 __all__ = [
     "COL", "COLUMNS", "DISPLAY_COLUMNS", "NCOL", "AbortRun", "ClosedLoop", "Command", "EStop", "EventKind", "Fault",
     "Loop", "LoopEvent", "LoopPlan", "LoopStatus", "Rearm", "Retract", "RigInfo", "RigState", "Ring", "SharedRing",
     "StartRun", "StrainReference", "column_table", "run_offline", "Move", "Unload", "Tare", "FindSlack", "HoldRun",
-    "ResumeRun",
+    "ResumeRun", "approach_ticks_for",
 ]

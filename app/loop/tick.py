@@ -44,24 +44,34 @@ class LoopPlan:
     strain: StrainReference
     monitor: LimitMonitor | None = None
     rupture: RuptureDetector | None = None
-    approach_rate_n_per_s: float = 0.0
-    """The gentle start: from the force at the start to the programme's first setpoint by a ramp at this rate
-    (0: no approach; the programme starts at once)."""
+    approach_ticks: int = 0
+    """The gentle start: the force command ramps from the force at the start to the programme's first setpoint over
+    this many ticks (`approach_ticks_for`), then the programme starts (0: at once)."""
 
     def n_ticks(self, period_s: float) -> int:
-        """Ticks the test lasts at this loop period."""
-        return int(round(self.program.duration_s / period_s))
+        """Ticks the test lasts at this loop period (the approach included)."""
+        return self.approach_ticks + int(round(self.program.duration_s / period_s))
 
     def build(self, rig: Rig, ring: Ring) -> ClosedLoop:
         """The closed loop of this plan on `rig`, recording into `ring` (not started)."""
         return ClosedLoop(rig, self.controller, self.program, ring, self.strain, self.monitor, self.rupture,
-                          self.approach_rate_n_per_s)
+                          self.approach_ticks)
 
 
 MIN_APPROACH_TICKS = 5
 MIN_APPROACH_N = 20e-9
 """An approach shorter than this many ticks, or across less than this force (the sensor's noise), is no jolt: the
 programme then starts at once."""
+
+
+def approach_ticks_for(f_now_n: float, program: Program, rate_n_per_s: float, period_s: float) -> int:
+    """Ticks of the gentle start from `f_now_n` to the programme's first setpoint at `rate_n_per_s` (0 for a step
+    too small to matter: under `MIN_APPROACH_TICKS` ticks or `MIN_APPROACH_N`)."""
+    if not (rate_n_per_s > 0 and math.isfinite(f_now_n)):
+        return 0
+    df = abs(program.value(0.0) - f_now_n)
+    n = int(math.ceil(df / (rate_n_per_s * period_s)))
+    return 0 if n < MIN_APPROACH_TICKS or df < MIN_APPROACH_N else n
 
 
 class ClosedLoop:
@@ -82,11 +92,10 @@ class ClosedLoop:
         strain: StrainReference,
         monitor: LimitMonitor | None = None,
         rupture: RuptureDetector | None = None,
-        approach_rate_n_per_s: float = 0.0,
+        approach_ticks: int = 0,
     ) -> None:
         self.rig = rig
-        self.approach_rate = approach_rate_n_per_s
-        self.approach_ticks = 0
+        self.approach_ticks = approach_ticks
         self.held = False
         self.held_ticks = 0
         self.force_offset = 0.0
@@ -137,12 +146,7 @@ class ClosedLoop:
         ref = self.strain.slack_position_m
         self._strain0 = x0 - f0 * self._inv_kc if ref is None else ref
         f1 = self.program.value(0.0)
-        n_a = 0
-        if self.approach_rate > 0:
-            n_a = int(math.ceil(abs(f1 - f0) / (self.approach_rate * self.period_s)))
-            if n_a < MIN_APPROACH_TICKS or abs(f1 - f0) < MIN_APPROACH_N:
-                n_a = 0
-        self.approach_ticks = n_a
+        n_a = self.approach_ticks
         self._approach_df = (f1 - f0) / n_a if n_a else 0.0
         self.n_ticks = n_a + self.program_ticks
         self.held = False

@@ -41,6 +41,7 @@ from ..loop import (
     StrainReference,
     Tare,
     Unload,
+    approach_ticks_for,
 )
 from ..protocols import AnyProtocol
 from ..storage.models import Run, RunChunk, RunEvent, Sample, utcnow
@@ -52,6 +53,10 @@ from .state import RunStatus
 __all__ = ["LiveFeed", "RunManager", "SafetyDefaults", "controller_for_rig", "read_rows", "sample_snapshot"]
 
 log = logging.getLogger(__name__)
+
+
+def _finite_or_none(v: float) -> float | None:
+    return v if v == v and abs(v) != float("inf") else None
 
 
 def strain_reference(sample: Sample, kc_n_per_m: float) -> tuple[StrainReference, dict[str, Any]]:
@@ -216,13 +221,16 @@ class RunManager:
                     rig_info["controller_note"] = planned.note
                 assert sample.length_m  # the planner refuses a sample without one
                 strain, rig_info["strain_reference"] = strain_reference(sample, kc)
-                approach = self.approach_rate_n_per_s(sample)
-                rig_info["approach"] = {"rate_n_per_s": approach,
+                rate = self.approach_rate_n_per_s(sample)
+                f_now = self.loop.latest[0]
+                approach = approach_ticks_for(f_now, program, rate, self.rig.period_s)
+                rig_info["approach"] = {"rate_n_per_s": rate, "ticks": approach, "from_n": _finite_or_none(f_now),
+                                        "to_n": program.value(0.0),
                                         "note": "from the force at the start to the first setpoint by a ramp"}
                 rig_info["tare"] = self.recorder.tare_snapshot()
                 plan = LoopPlan(ctrl, program, strain,
                                 monitor=LimitMonitor(self._limits(protocol), self.rig.period_s),
-                                rupture=RuptureDetector(), approach_rate_n_per_s=approach)
+                                rupture=RuptureDetector(), approach_ticks=approach)
                 n_ticks = plan.n_ticks(self.rig.period_s)
                 proto_doc = protocol.model_dump(mode="json")
                 run = Run(
@@ -241,7 +249,8 @@ class RunManager:
                 run_id = run.id
                 self.mounted_sample_id = sample.id
             self.slot.active = ActiveRun(run_id, protocol.kind, proto_doc, n_ticks, sample_snapshot(sample), kc,
-                                         program, self.rig.period_s, controller=controller.kind.value)
+                                         program, self.rig.period_s, controller=controller.kind.value,
+                                         approach_ticks=plan.approach_ticks)
             self.loop.submit(StartRun(run_id, plan, protocol.on_limit, self.safety.retract_m_per_s))
         return run_id
 

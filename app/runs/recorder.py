@@ -227,12 +227,7 @@ class Recorder(threading.Thread):
         elif ev.kind is EventKind.STARTED and active is not None and active.run_id == ev.run_id:
             active.ring_start = ev.ring_head
             self.last_start_position_m = ev.data.get("x_p0_m")
-            active.approach_ticks = int(ev.data.get("approach_ticks", 0))
-            if active.approach_ticks:
-                active.expected += active.approach_ticks
-                with self.sessions() as s:
-                    s.execute(update(Run).where(Run.id == ev.run_id).values(expected_ticks=active.expected))
-                    s.commit()
+            active.approach_ticks = int(ev.data.get("approach_ticks", 0))  # counted in `expected` from the start
             self._set_status(ev.run_id, RunStatus.RUNNING, event=("started", 0, "", ev.data), started=True)
             self.feed.run_started(ev.run_id, ev.ring_head)
             self.feed.publish({"type": "run", "event": "started", "run_id": ev.run_id, "kind": active.kind,
