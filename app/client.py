@@ -36,6 +36,10 @@ if TYPE_CHECKING:  # the models pull in scipy through `controller`; imported whe
 RUN_FINISHED = frozenset({"completed", "aborted", "failed", "interrupted"})
 QUEUE_FINISHED = frozenset({"completed", "cancelled", "failed"})
 
+_OPERATING = {"jogging", "returning", "unloading", "taring", "finding_slack"}
+"""The rig's states while one of its operations runs."""
+
+
 def queue_settled(queue: Mapping[str, Any]) -> bool:
     """True once a queue has ended and none of its items is still running (a cancelled queue's run ends just after)."""
     return queue["status"] in QUEUE_FINISHED and not any(i["status"] == "running" for i in queue["items"])
@@ -214,6 +218,69 @@ class Console:
     def rig(self) -> dict[str, Any]:
         """Rig state, limits and the active run's progress (GET /api/rig)."""
         return self._get("/api/rig")
+
+    # -- the rig's operations between runs ------------------------------------------------------
+    def _operate(self, path: str, body: Mapping[str, Any], wait: bool, timeout_s: float) -> dict[str, Any]:
+        state = self._post(path, {k: v for k, v in body.items() if v is not None})
+        op = (state.get("rig") or {}).get("operation") or {}
+        return self.wait_operation(op.get("id"), timeout_s) if wait else state
+
+    def wait_operation(self, op_id: int | None = None, timeout_s: float = 120.0, poll_s: float = 0.05) -> dict[str, Any]:
+        """Poll until the rig's operation (`op_id`, default the latest) has ended and the rig is idle; returns it
+        (status done, refused, limit, failed, estop or fault, with its reason and result). WaitTimeout after
+        `timeout_s`."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            rig = self.rig()["rig"]
+            op = rig.get("operation")
+            if op is not None and (op_id is None or op.get("id") == op_id) and op["status"] != "running" \
+                    and rig["state"] not in _OPERATING:
+                return op
+            if time.monotonic() > deadline:
+                raise WaitTimeout(f"the rig's operation is still {op} ({rig['state']}) after {timeout_s:g} s")
+            time.sleep(poll_s)
+
+    def jog(self, dx_um: float | None = None, *, to_um: float | None = None, speed_um_per_s: float | None = None,
+            wait: bool = True, timeout_s: float = 120.0) -> dict[str, Any]:
+        """Move the piezo by `dx_um` or to `to_um` at a bounded speed (POST /api/rig/jog); with `wait`, the ended
+        operation, else the console's state. ConflictError while a run or queue holds the rig."""
+        return self._operate("/api/rig/jog", {"dx_um": dx_um, "to_um": to_um, "speed_um_per_s": speed_um_per_s},
+                             wait, timeout_s)
+
+    def unload(self, force_uN: float = 0.0, *, rate_uN_per_s: float | None = None, wait: bool = True,
+               timeout_s: float = 120.0) -> dict[str, Any]:
+        """Bring the force to `force_uN` under force control at a bounded rate, then hold (POST /api/rig/unload)."""
+        return self._operate("/api/rig/unload", {"force_uN": force_uN, "rate_uN_per_s": rate_uN_per_s}, wait, timeout_s)
+
+    def return_to(self, to: str | None = None, *, speed_um_per_s: float | None = None, wait: bool = True,
+                  timeout_s: float = 120.0) -> dict[str, Any]:
+        """The piezo back to the sample's slack position (`"slack"`) or the last run's start (`"run_start"`)
+        (POST /api/rig/return)."""
+        return self._operate("/api/rig/return", {"to": to, "speed_um_per_s": speed_um_per_s}, wait, timeout_s)
+
+    def tare(self, n_ticks: int | None = None) -> dict[str, Any]:
+        """Zero the force reading on the mean of `n_ticks` at rest (POST /api/rig/tare); ConflictError with the
+        figures if the signal is not at rest. Returns the operation (its result holds the offset)."""
+        state = self._post("/api/rig/tare", {"n_ticks": n_ticks} if n_ticks is not None else {})
+        return (state.get("rig") or {}).get("operation") or {}
+
+    def find_slack(self, sample: SampleRef, *, length_at_um: float | None = None, backoff_um: float | None = None,
+                   speed_um_per_s: float | None = None, max_travel_um: float | None = None, wait: bool = True,
+                   timeout_s: float = 180.0) -> dict[str, Any]:
+        """Find the sample's slack position and length L0 (POST /api/samples/{id}/find-slack); with `wait`, the
+        ended operation (its result: slack_x_p_um, slack_length_um, uncertainty_um)."""
+        sid = self.sample_id(sample)
+        return self._operate(f"/api/samples/{sid}/find-slack",
+                             {"length_at_um": length_at_um, "backoff_um": backoff_um, "speed_um_per_s": speed_um_per_s,
+                              "max_travel_um": max_travel_um}, wait, timeout_s)
+
+    def hold_run(self, run_id: int) -> dict[str, Any]:
+        """Hold the running run's force; its programme's clock stops (POST /api/runs/{id}/hold)."""
+        return self._post(f"/api/runs/{int(run_id)}/hold")
+
+    def resume_run(self, run_id: int) -> dict[str, Any]:
+        """Let a held run go on (POST /api/runs/{id}/resume)."""
+        return self._post(f"/api/runs/{int(run_id)}/resume")
 
     # -- samples -----------------------------------------------------------------------------
     def samples(self, label: str | None = None, species: str | None = None, tissue: str | None = None,
