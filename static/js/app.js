@@ -84,9 +84,40 @@ function renderBadges() {
 function renderConn({ connected, code, reason }) {
   const b = document.getElementById("conn-badge");
   const needsToken = !connected && code === 1008 && /token/i.test(reason || "");
-  b.textContent = connected ? "live" : needsToken ? "token needed (click)" : "offline – reconnecting";
-  b.dataset.state = connected ? "ok" : "down";
-  b.title = connected ? "live stream from the console" : reason || "no live stream; reconnecting";
+  b.textContent = connected ? "live" : needsToken ? "token needed (click)" : "console offline";
+  b.dataset.state = connected ? "ok" : needsToken ? "down" : "offline";
+  b.title = connected ? "live stream from the console" : reason || "the console does not answer; reconnecting by itself";
+  document.body.dataset.offline = String(!connected && !needsToken);
+  const note = document.getElementById("estop-note");
+  note.hidden = connected || needsToken;
+  document.getElementById("estop-btn").title = connected ? ESTOP_TITLE
+    : "the console cannot be reached: this button cannot stop the rig now; use the rig's own stop";
+  if (!connected && !needsToken) {
+    const rb = document.getElementById("rig-badge");
+    rb.textContent = "rig: unknown";
+    rb.dataset.state = "unknown";
+  } else if (connected) {
+    renderBadges();
+  }
+}
+
+const ESTOP_TITLE = "E-stop: hold the piezo where it is and abort any run (Ctrl+Space, works in every field)";
+
+/** The websocket closes at once when the server goes; a health poll also catches a console that hangs. */
+function watchHealth() {
+  setInterval(async () => {
+    if (!live.connected) return;
+    const ctl = new AbortController();
+    const timer = setTimeout(() => ctl.abort(), 1500);
+    try {
+      const r = await fetch("/api/health", { signal: ctl.signal, cache: "no-store" });
+      if (!r.ok && r.status >= 500) throw new Error(String(r.status));
+    } catch (e) {
+      if (live.ws) live.ws.close();
+    } finally {
+      clearTimeout(timer);
+    }
+  }, 1000);
 }
 
 function keydown(ev) {
@@ -114,6 +145,7 @@ function main() {
   });
   window.addEventListener("hashchange", route);
   live.connect();
+  watchHealth();
   live.loadRig().catch((e) => banner(`Cannot reach the console: ${e.message}`));
   route();
 }

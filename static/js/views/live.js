@@ -38,6 +38,9 @@ export function liveView() {
   const ctrlBox = el("div", { id: "controller-form" });
   const startBtn = el("button", { type: "submit", class: "primary", id: "start-btn", text: "Start" });
   const abortBtn = el("button", { type: "button", class: "danger", id: "abort-btn", text: "Abort run", disabled: true });
+  const holdBtn = el("button", { type: "button", id: "hold-btn", text: "Hold", disabled: true,
+    title: "hold the present force: the programme's clock stops until Resume" });
+  const resumeBtn = el("button", { type: "button", id: "resume-btn", text: "Resume", disabled: true, hidden: true });
   const startErr = el("div", { class: "form-error", role: "alert", id: "start-error" });
 
   const control = el("form", { class: "control", novalidate: true, id: "run-form" },
@@ -50,9 +53,30 @@ export function liveView() {
       el("label", { for: "protocol-kind", class: "section-label", text: "Protocol" }),
       kindSel, protoBox),
     el("section", {}, el("div", { class: "section-label", text: "Controller" }), ctrlBox),
-    el("div", { class: "actions" }, startBtn, abortBtn),
+    el("div", { class: "actions" }, startBtn, abortBtn, holdBtn, resumeBtn),
     startErr,
   );
+
+  // -- the rig panel: operations between runs -------------------------------------------------
+  const JOGS = [-10, -1, -0.1, 0.1, 1, 10];
+  const jogBtns = JOGS.map((d) => el("button", { type: "button", class: "jog", "data-dx-um": d,
+    id: `jog-${d < 0 ? "m" : "p"}${String(Math.abs(d)).replace(".", "")}`, text: `${d > 0 ? "+" : "−"}${Math.abs(d)}`,
+    title: `jog the piezo ${d > 0 ? "up (pulls)" : "down"} by ${Math.abs(d)} µm` }));
+  const jogTarget = el("input", { type: "number", id: "jog-target", step: "0.1", "aria-label": "piezo target [µm]", placeholder: "x_p [µm]" });
+  const jogGo = el("button", { type: "button", id: "jog-go", text: "Go to" });
+  const tareBtn = el("button", { type: "button", id: "tare-btn", text: "Tare", title: "zero the force reading on the unloaded cantilever (refused if not at rest)" });
+  const unloadBtn = el("button", { type: "button", id: "unload-btn", text: "Unload", title: "bring the force to zero under force control at a bounded rate, then hold" });
+  const returnBtn = el("button", { type: "button", id: "return-btn", text: "Return", title: "back to the sample's slack position (or the last run's start)" });
+  const slackBtn = el("button", { type: "button", id: "find-slack-btn", text: "Find slack", title: "approach from slack until the force rises above the noise; stores L0 on the chosen sample" });
+  const tareInfo = el("div", { class: "hint", id: "tare-info", text: "never tared" });
+  const opStatus = el("div", { class: "hint", id: "rig-op-status", role: "status", text: "" });
+  const rigPanel = el("fieldset", { class: "rig-panel", id: "rig-panel" },
+    el("legend", { text: "Rig" }),
+    el("div", { class: "jog-row" }, el("span", { class: "muted", text: "jog µm " }), ...jogBtns),
+    el("div", { class: "input-row" }, jogTarget, jogGo),
+    el("div", { class: "actions" }, tareBtn, unloadBtn, returnBtn, slackBtn),
+    tareInfo, opStatus);
+  let offline = false;
 
   // -- monitor ------------------------------------------------------------------------------
   const progress = el("progress", { id: "run-progress", max: 1, value: 0 });
@@ -64,6 +88,7 @@ export function liveView() {
   ui.lateness = el("span", { id: "live-lateness", text: "–" });
   ui.lateTicks = el("span", { id: "live-late-ticks", text: "–" });
   ui.rigNow = el("span", { id: "live-rig", text: "–" });
+  ui.runInfo = el("div", { class: "hint", id: "live-run-info", text: "" });
   const windowSel = el("select", { id: "window-select", "aria-label": "time window" },
     WINDOWS.map((w) => el("option", { value: w, text: `${w} s`, selected: w === live.series.windowS })));
   const internalsBox = el("input", { type: "checkbox", id: "internals-toggle" });
@@ -93,7 +118,8 @@ export function liveView() {
   const view3d = el("details", { class: "view3d", id: "view3d" },
     el("summary", { text: "3D rig view (µm; cantilever deflection exaggerated)" }), viewNote, iframe);
 
-  const monitor = el("section", { class: "monitor" }, runbar, gapNotice, charts, results);
+  const monitor = el("section", { class: "monitor" }, runbar, ui.runInfo, gapNotice,
+    el("div", { class: "charts-with-rig" }, charts, rigPanel), results);
   const root = el("div", { class: "live-layout" }, control, monitor, view3d);
 
   // -- charts -------------------------------------------------------------------------------
@@ -153,8 +179,14 @@ export function liveView() {
     const [f, x] = run && s.length ? [s.cols.f_uN[s.end - 1], s.cols.x_p_um[s.end - 1]] : [rig.force_uN, rig.x_p_um];
     ui.rigNow.textContent = f !== undefined && f !== null ? `${fmt(f, "µN")}, x_p ${fmt(x, "µm", 5)}` : "–";
     const busy = Boolean(run) || (rig.state && rig.state !== "idle");
-    startBtn.disabled = busy;
-    abortBtn.disabled = !run;
+    startBtn.disabled = busy || offline;
+    abortBtn.disabled = !run || offline;
+    holdBtn.disabled = !run || Boolean(run && run.held) || offline;
+    resumeBtn.hidden = !(run && run.held);
+    resumeBtn.disabled = !(run && run.held) || offline;
+    rigPanel.disabled = busy || offline;
+    renderRig(rig);
+    renderRunInfo(run);
     if (run) {
       ui.runTitle.textContent = `run ${run.id}`;
       ui.runTitle.dataset.runId = String(run.id);
@@ -167,6 +199,66 @@ export function liveView() {
       ui.phase.textContent = `rig ${rig.state}`;
     }
     renderView(st.view);
+  }
+
+  function renderRig(rig) {
+    const t = rig.tare;
+    tareInfo.textContent = t ? `tared ${new Date(t.at).toLocaleTimeString()} · offset ${fmt(t.offset_uN, "µN", 4)} · σ ${fmt(t.std_uN, "µN", 2)}` : "never tared";
+    tareInfo.dataset.tared = t ? t.at : "";
+    const op = rig.operation;
+    if (!op) return;
+    opStatus.dataset.op = op.op;
+    opStatus.dataset.status = op.status;
+    const r = op.result || {};
+    let what = `${op.op.replace("_", " ")}: ${op.status}`;
+    if (op.status === "done" && op.op === "find_slack") what += ` · slack at ${fmt(r.slack_x_p_um, "µm", 5)}, L0 ${fmt(r.slack_length_um, "µm", 5)} ± ${fmt(r.uncertainty_um, "µm", 2)}`;
+    else if (op.status === "done" && op.op === "tare") what += ` · offset ${fmt(r.offset_uN, "µN", 4)}`;
+    else if (op.status === "done" && r.x_p_um !== undefined) what += ` · x_p ${fmt(r.x_p_um, "µm", 5)}`;
+    if (op.reason) what += ` (${op.reason})`;
+    opStatus.textContent = what;
+  }
+
+  function renderRunInfo(run) {
+    if (!run) {
+      ui.runInfo.textContent = "";
+      return;
+    }
+    const p = run.protocol || {};
+    const skip = new Set(["kind", "force_limit_uN", "strain_limit_pct", "on_limit"]);
+    const values = Object.entries(p).filter(([k, v]) => !skip.has(k) && v !== null && typeof v !== "object")
+      .map(([k, v]) => `${k} ${typeof v === "number" ? fmt(v, "", 4) : v}`).join(", ");
+    const sample = run.sample ? run.sample.label || `sample ${run.sample.id}` : "–";
+    ui.runInfo.textContent = `sample ${sample} · ${KIND_LABELS[run.kind] || run.kind}: ${values} · controller ${CONTROLLER_LABELS[run.controller] || run.controller} · phase ${run.phase}`;
+    ui.runInfo.dataset.sample = sample;
+    ui.runInfo.dataset.kind = run.kind || "";
+  }
+
+  async function rigOp(path, body, label) {
+    opStatus.textContent = `${label}…`;
+    opStatus.dataset.status = "sent";
+    try {
+      await api(path, { method: "POST", body: body || {} });
+      live.loadRig().catch(() => {});
+    } catch (e) {
+      opStatus.textContent = `${label} refused: ${e.message}`;
+      opStatus.dataset.status = "refused";
+    }
+  }
+
+  function onConnection(ev) {
+    offline = !ev.detail.connected;
+    renderState();
+  }
+
+  async function hold(resume) {
+    const run = live.state && live.state.run;
+    if (!run) return;
+    try {
+      await api(`/api/runs/${run.id}/${resume ? "resume" : "hold"}`, { method: "POST" });
+      live.loadRig().catch(() => {});
+    } catch (e) {
+      startErr.textContent = `${resume ? "Resume" : "Hold"}: ${e.message}`;
+    }
   }
 
   function setStatus(status) {
@@ -379,6 +471,30 @@ export function liveView() {
       raf = requestAnimationFrame(frame);
       control.addEventListener("submit", start);
       abortBtn.addEventListener("click", abort);
+      holdBtn.addEventListener("click", () => hold(false));
+      resumeBtn.addEventListener("click", () => hold(true));
+      for (const b of jogBtns) b.addEventListener("click", () => rigOp("/api/rig/jog", { dx_um: Number(b.dataset.dxUm) }, `jog ${b.textContent} µm`));
+      jogGo.addEventListener("click", () => {
+        const v = Number(jogTarget.value);
+        if (jogTarget.value === "" || !Number.isFinite(v)) {
+          opStatus.textContent = "give a target position in µm";
+          return;
+        }
+        rigOp("/api/rig/jog", { to_um: v }, `jog to ${v} µm`);
+      });
+      tareBtn.addEventListener("click", () => rigOp("/api/rig/tare", {}, "tare"));
+      unloadBtn.addEventListener("click", () => rigOp("/api/rig/unload", {}, "unload"));
+      returnBtn.addEventListener("click", () => rigOp("/api/rig/return", {}, "return"));
+      slackBtn.addEventListener("click", () => {
+        const sid = Number(sampleSel.value);
+        if (!sid) {
+          sampleErr.textContent = "choose the sample on the rig to find its slack";
+          return;
+        }
+        rigOp(`/api/samples/${sid}/find-slack`, {}, "find slack");
+      });
+      on("connection", onConnection);
+      offline = !live.connected && live.framesIn > 0;
       kindSel.addEventListener("change", () => {
         kind = kindSel.value;
         showKind();
