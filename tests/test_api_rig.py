@@ -3,6 +3,8 @@ each refuses (409) without changing the rig's state."""
 
 from __future__ import annotations
 
+import pytest
+
 import time
 from typing import Any
 
@@ -44,8 +46,9 @@ def test_the_rig_reports_the_active_run_and_its_progress(app_client: Any) -> Non
     try:
         info = _wait_rig(app_client, "running")
         progress = info["run"]
-        assert progress["id"] == run["id"] and progress["expected_ticks"] == run["expected_ticks"] == 20_000
-        assert 0 <= progress["elapsed_s"] < progress["total_s"] == 20.0
+        approach = run["rig"]["approach"]["ticks"]  # the gentle start: from rest to the 0.1 µN preload
+        assert progress["id"] == run["id"] and progress["expected_ticks"] == run["expected_ticks"] == 20_000 + approach
+        assert 0 <= progress["elapsed_s"] < progress["total_s"] == pytest.approx(20.0 + approach * 1e-3)
     finally:
         app_client.post(f"/api/runs/{run['id']}/abort")
     assert _wait_rig(app_client, "idle")["run"] is None

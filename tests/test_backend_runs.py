@@ -119,7 +119,8 @@ def check_run(srv: ServerProcess, c: httpx.Client, sample: dict[str, Any], live:
     assert run["status"] == "completed", run
     assert [e["event"] for e in live.events] == ["started", "completed"]
     period = run["period_s"]
-    n = round(duration_s / period)
+    approach = run["rig"]["approach"]["ticks"]  # the gentle start: a ramp from rest to the first setpoint
+    n = approach + round(duration_s / period)
     assert run["expected_ticks"] == n and run["stored_ticks"] == n
 
     # Live: every tick 0..n−1 exactly once, in order, no gap markers, streamed while the run runs (frames
@@ -137,7 +138,7 @@ def check_run(srv: ServerProcess, c: httpx.Client, sample: dict[str, Any], live:
     js, cs = get_data(c, run_id)
     np.testing.assert_array_equal(js["seq"], np.arange(n))
     np.testing.assert_array_equal(cs["seq"], np.arange(n))
-    np.testing.assert_allclose(js["t_s"], np.arange(n) * period, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(js["t_s"], (np.arange(n) - approach) * period, rtol=0, atol=1e-12)
     for k in EXPORT_HEADER:
         np.testing.assert_allclose(cs[k], js[k], rtol=1e-8, atol=1e-9, err_msg=k)
     # The live frames carry the same numbers as the store.
@@ -187,9 +188,12 @@ def test_step_run_streams_and_stores_every_tick(srv: ServerProcess) -> None:
         live = run_live(srv, {"sample_id": sample["id"], "protocol": proto, "controller": {"kind": "2dof-mec"}})
         run = check_run(srv, c, sample, live, 3.0)
         d = run["_data"]
-        # The command is the step itself.
+        # The command: the gentle start's ramp from rest to the preload (t < 0), then the step itself.
+        ramp = d["t_s"] < 0
+        assert ramp.sum() == run["rig"]["approach"]["ticks"] > 0
+        assert np.all(np.diff(d["f_cmd_uN"][ramp]) > 0) and d["f_cmd_uN"][ramp][-1] == pytest.approx(0.2, abs=1e-9)
         expect_cmd = np.where(d["t_s"] < 1.0 - 1e-9, 0.2, 0.7)
-        np.testing.assert_allclose(d["f_cmd_uN"], expect_cmd, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(d["f_cmd_uN"][~ramp], expect_cmd[~ramp], rtol=0, atol=1e-9)
         assert run["results"]["version"] == RESULTS_VERSION and "step" not in run["results"], "one copy of the step figures"
         step = run["results"]["analysis"]["metrics"]
         assert step["step_n"] == pytest.approx(0.5e-6, rel=1e-9)
@@ -243,8 +247,9 @@ def test_dma_run_streams_and_stores_every_tick(srv: ServerProcess) -> None:
         np.testing.assert_allclose(d["f_cmd_uN"][second], 1.0 + 0.2 * np.sin(2 * math.pi * 10.0 * (t[second] - 1.1)),
                                    rtol=0, atol=1e-8)
         res = run["results"]
-        assert res["max_force_n"] == pytest.approx(float(np.max(d["f_uN"])) * 1e-6, rel=1e-6)
+        prog = t >= 0  # the record's figures are of the programme's own ticks (the approach left out)
+        assert res["max_force_n"] == pytest.approx(float(np.max(d["f_uN"][prog])) * 1e-6, rel=1e-6)
         assert 1.1e-6 < res["max_force_n"] < 1.4e-6
         assert res["force_error_rms_n"] == pytest.approx(
-            float(np.sqrt(np.mean((d["f_cmd_uN"] - d["f_uN"]) ** 2))) * 1e-6, rel=1e-4)
+            float(np.sqrt(np.mean((d["f_cmd_uN"][prog] - d["f_uN"][prog]) ** 2))) * 1e-6, rel=1e-4)
         assert run["controller_kind"] == "2dof"

@@ -76,7 +76,7 @@ def test_three_runs_complete_in_order_with_rests_and_the_rig_is_held(server: Ser
         for a, b in zip(runs, runs[1:]):
             assert _t(b["started_at"]) - _t(a["ended_at"]) >= 0.6
         for run in runs:
-            assert _ticks_complete(c, run["id"]) == 1000
+            assert _ticks_complete(c, run["id"]) == 1000 + run["rig"]["approach"]["ticks"] == run["expected_ticks"]
         # After the last run too the fibril is unloaded (the last step held 0.3 µN). The paper's linear
         # fibril, lengthened by its plastic extension (eq. 19), even pushes a little at the start position.
         time.sleep(1.0)

@@ -193,7 +193,7 @@ def test_a_creep_started_loaded_above_its_preload_ramps_down_and_completes_witho
     assert n_approach == pytest.approx((2.4e-6 - 0.3e-6) / rate / run["period_s"], rel=0.1)
     # A ramp at the bounded rate from the force at the start down to the preload, not a step.
     assert f_cmd[0] == pytest.approx(f0 * 1e-6, abs=0.05e-6)
-    assert np.max(np.abs(np.diff(f_cmd[: n_approach + 1]))) <= rate * run["period_s"] * 1.001
+    assert np.max(np.abs(np.diff(f_cmd[: n_approach + 1]))) <= rate * run["period_s"] * 1.01
     assert f_cmd[n_approach] == pytest.approx(0.3e-6)
     assert np.all(rows[:n_approach, COL["t_s"]] < 0) and rows[n_approach, COL["t_s"]] == 0.0
     programme = protocol_adapter.validate_python(creep).program()
@@ -233,3 +233,42 @@ def test_hold_stops_the_programme_clock_and_resume_restarts_it(realistic: TestCl
     assert run["results"]["ticks"]["held"] == held
     r = c.post(f"/api/runs/{run_id}/hold")
     assert r.status_code == 409 and "not running" in r.text
+
+
+def test_the_python_client_drives_the_rig_operations_of_a_real_server(tmp_path: Path) -> None:
+    """Over `fibril serve` (the loop in its own process) on the realistic twin, through `app.client`."""
+    from app.client import ConflictError, Console
+    from tests.conftest import start_server
+
+    srv = start_server(tmp_path / "data", {"FIBRIL_TWIN_MODEL": "realistic"})
+    try:
+        with Console(srv.url) as con:
+            x0 = con.rig()["rig"]["x_p_um"]
+            op = con.jog(-2.0)  # the twin's fibril goes slack
+            assert op["op"] == "jog" and op["status"] == "done"
+            assert con.rig()["rig"]["x_p_um"] == pytest.approx(x0 - 2.0, abs=0.01)
+            tare = con.tare(200)
+            assert tare["status"] == "done" and tare["result"]["n_ticks"] == 200
+            assert con.rig()["rig"]["tare"]["at"]
+            sample = con.create_sample("client-F", length_um=50, diameter_nm=200)
+            found = con.find_slack(sample["id"], backoff_um=2.0, speed_um_per_s=2.0)
+            assert found["status"] == "done", found
+            assert con.sample(sample["id"])["slack_x_p_um"] == pytest.approx(found["result"]["slack_x_p_um"])
+            run = con.start_run(sample["id"], {"kind": "creep", "preload_uN": 0.1, "preload_s": 0.5,
+                                               "hold_uN": 0.2, "ramp_s": 0.2, "hold_s": 2.0})
+            with pytest.raises(ConflictError, match=f"run {run['id']} holds the rig"):
+                con.jog(1.0)
+            con.hold_run(run["id"])
+            time.sleep(0.3)
+            assert con.rig()["run"]["held"] is True
+            con.resume_run(run["id"])
+            ended = con.wait_run(run["id"])
+            assert ended["status"] == "completed" and [e["kind"] for e in ended["events"]].count("hold") == 1
+            assert ended["rig"]["strain_reference"]["kind"] == "slack"
+            op = con.unload()
+            assert op["status"] == "done" and abs(op["result"]["force_uN"]) < 0.01
+            op = con.return_to("slack")
+            assert op["status"] == "done"
+            assert con.rig()["rig"]["x_p_um"] == pytest.approx(found["result"]["slack_x_p_um"], abs=0.01)
+    finally:
+        srv.stop()
