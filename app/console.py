@@ -203,6 +203,7 @@ class Console:
             rig["operation"] = manager.recorder.operation
             rig["mounted_sample_id"] = manager.mounted_sample_id
             rig["last_fault"] = manager.last_fault
+            rig["stop"] = manager.recorder.last_stop
         run = self.manager.progress() if self.manager is not None else None
         queue = self.queue.state() if self.queue else None
         return {"rig": rig, "run": run, "queue": queue, "view": self.view.info() if self.view else None}

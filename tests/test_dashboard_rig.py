@@ -157,3 +157,14 @@ def test_a_stopped_console_shows_offline_within_two_seconds_and_comes_back_live(
         assert page.is_hidden("#estop-note")
     finally:
         srv.stop()
+
+
+def test_a_page_opened_after_an_estop_shows_its_reason_and_time_and_clears_on_rearm(
+        page_of: Any, api: httpx.Client, console: ServerProcess) -> None:
+    assert api.post("/api/rig/estop").status_code == 200
+    page = page_of(f"{console.url}/#/live")  # opened after the e-stop
+    page.wait_for_function("/^rig estopped: e-stop since \\d/.test(document.querySelector('#live-phase').textContent)")
+    assert api.get("/api/rig").json()["rig"]["stop"]["kind"] == "estop"
+    assert api.post("/api/rig/rearm").status_code == 200
+    page.wait_for_function("document.querySelector('#live-phase').textContent === '–'")
+    page.wait_for_selector("#rig-badge[data-state=idle]")

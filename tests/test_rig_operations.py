@@ -272,3 +272,34 @@ def test_the_python_client_drives_the_rig_operations_of_a_real_server(tmp_path: 
             assert con.rig()["rig"]["x_p_um"] == pytest.approx(found["result"]["slack_x_p_um"], abs=0.01)
     finally:
         srv.stop()
+
+
+def test_an_estop_ends_a_rig_operation_where_it_is_and_nothing_moves_until_rearmed(realistic: TestClient) -> None:
+    c = realistic
+    console = c.app.state.console  # type: ignore[attr-defined]
+    x0 = c.get("/api/rig").json()["rig"]["x_p_um"]
+    r = c.post("/api/rig/jog", json={"dx_um": -20, "speed_um_per_s": 5})  # 4 s of travel
+    assert r.status_code == 202 and r.json()["rig"]["state"] == "jogging"
+    time.sleep(0.5)
+    assert c.post("/api/rig/estop").status_code == 200
+    op = _op_or_state(c, "estopped")
+    assert op["op"] == "jog" and op["status"] == "estop", op
+    held = console.rig.true_position_m * 1e6
+    assert x0 - 20 < held < x0 - 0.5  # stopped on the way
+    assert c.post("/api/rig/jog", json={"dx_um": 1}).status_code == 409
+    time.sleep(0.3)
+    assert console.rig.true_position_m * 1e6 == pytest.approx(held, abs=1e-3)
+    assert c.post("/api/rig/rearm").status_code == 200
+    time.sleep(0.3)
+    rig = c.get("/api/rig").json()["rig"]
+    assert rig["state"] == "idle" and rig["x_p_um"] == pytest.approx(held, abs=0.01)  # re-arming moved nothing
+
+
+def _op_or_state(c: TestClient, state: str, timeout: float = 10.0) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        rig = c.get("/api/rig").json()["rig"]
+        if rig["state"] == state and rig["operation"] and rig["operation"]["status"] != "running":
+            return rig["operation"]  # type: ignore[no-any-return]
+        time.sleep(0.02)
+    raise AssertionError(f"rig {rig['state']}, operation {rig['operation']}")

@@ -279,6 +279,8 @@ class RigStatusRead(BaseModel):
                                              "started_at, ended_at")
     mounted_sample_id: int | None = Field(None, description="the sample of the latest run or find slack")
     last_fault: str | None = Field(None, description="why the rig went to fault (null once re-armed)")
+    stop: dict[str, Any] | None = Field(None, description="the e-stop or fault the rig is in: kind, reason, at (when); "
+                                        "null once re-armed")
 
 
 class RunProgressRead(BaseModel):

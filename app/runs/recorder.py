@@ -112,6 +112,8 @@ class Recorder(threading.Thread):
         self.last_fault: str | None = None
         """why the rig went to FAULT (from the loop's events), None once re-armed."""
         self.rig_name = "twin"
+        self.last_stop: dict[str, Any] | None = None
+        """the e-stop or fault the rig is in (kind, reason, at), None once re-armed."""
         self.operation: dict[str, Any] | None = None
         """the latest rig operation (display units): op, status (running until the loop reports its end), reason,
         result, started_at, ended_at."""
@@ -244,6 +246,11 @@ class Recorder(threading.Thread):
                 self.last_fault = ev.reason
             elif ev.kind is EventKind.REARMED:
                 self.last_fault = None
+            if ev.kind is EventKind.REARMED:
+                self.last_stop = None
+            elif ev.kind is not EventKind.REARM_FAILED or self.last_stop is None:
+                self.last_stop = {"kind": "estop" if ev.kind is EventKind.ESTOP else "fault", "reason": ev.reason,
+                                  "at": utcnow().isoformat()}
             self.feed.publish({"type": "rig", "event": ev.kind.value, "reason": ev.reason, **ev.data})
 
     def _flush(self, until: int | None = None) -> None:

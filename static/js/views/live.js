@@ -196,7 +196,14 @@ export function liveView() {
       ui.elapsed.textContent = `${fmt(run.elapsed_s, "", 4)} / ${fmt(run.total_s, "s", 4)}`;
       ui.phase.textContent = run.phase || "–";
     } else if (rig.state === "estopped" || rig.state === "fault") {
-      ui.phase.textContent = `rig ${rig.state}`;
+      const stop = rig.stop || {};
+      const reason = stop.reason || rig.last_fault || "";
+      const at = stop.at ? ` since ${new Date(stop.at).toLocaleTimeString()}` : "";
+      ui.phase.textContent = `rig ${rig.state}${reason ? `: ${reason}` : ""}${at}`;
+      ui.phase.dataset.stop = rig.state;
+    } else if (ui.phase.dataset.stop) {
+      ui.phase.textContent = "–"; // re-armed: the stop is over
+      ui.phase.dataset.stop = "";
     }
     renderView(st.view);
   }
