@@ -118,7 +118,7 @@ def test_a_websocket_client_that_never_reads_disturbs_neither_the_loop_nor_other
         with srv.client() as c:
             assert c.get("/api/health").json()["loop_alive"] is True
             done = wait_status(c, run["id"], {"completed", "aborted", "failed", "interrupted"})
-        n = round(duration_s / run["period_s"])
+        n = round(duration_s / run["period_s"]) + done["rig"]["approach"]["ticks"]  # the gentle start first
         assert done["status"] == "completed", done
         assert done["expected_ticks"] == done["stored_ticks"] == done["timing"]["ticks"] == n
         assert not gaps, "the reading client was never skipped"

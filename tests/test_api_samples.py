@@ -166,7 +166,8 @@ def test_sample_queries_and_their_runs(app_client: Any) -> None:
     detail = c.get(f"/api/samples/{a['id']}").json()
     assert [r["id"] for r in detail["runs"]] == [run["id"]]
     summary = detail["runs"][0]
-    assert summary["kind"] == "step" and summary["status"] == "completed" and summary["stored_ticks"] == 1000
+    assert summary["kind"] == "step" and summary["status"] == "completed"
+    assert summary["stored_ticks"] == 1000 + run["rig"]["approach"]["ticks"]  # the gentle start, then 1 s of step
     step_results = run["results"]["analysis"]["metrics"]
     assert summary["key_results"]["rise_time_s"] == step_results["rise_time_s"]
     assert summary["key_results"]["overshoot_uN"] == step_results["overshoot_n"] * 1e6  # raw, against the command

@@ -118,7 +118,9 @@ def test_sequence_runs_in_order_with_rests_and_exits_0(srv: ServerProcess, tmp_p
     assert [run["sample_id"] for run in runs] == [ids["fibril-A"], ids["fibril-B"], ids["fibril-A"]]
     assert [run["kind"] for run in runs] == ["step", "creep", "step"]
     assert runs[1]["protocol"]["hold_uN"] == CREEP["hold_uN"]
-    assert all(run["stored_ticks"] == run["expected_ticks"] == 1000 for run in (runs[0], runs[2]))
+    # 1 s of programme after the gentle start's approach from rest to the preload
+    assert all(run["stored_ticks"] == run["expected_ticks"] == 1000 + run["rig"]["approach"]["ticks"]
+               for run in (runs[0], runs[2]))
     for a, b in zip(runs, runs[1:]):
         assert (_t(b["started_at"]) - _t(a["ended_at"])).total_seconds() >= REST_S  # the rest was kept
     # Each run's key results are printed as it ends, in order, with the figures the API stored.
@@ -233,12 +235,14 @@ def test_on_a_terminal_progress_is_drawn_and_ctrl_c_can_abort(srv: ServerProcess
     buf: list[str] = []
     try:
         # A redrawn progress line: bar, elapsed/total, phase, force in µN and strain in %, during the hold.
-        total = f"{LONG_CREEP['preload_s'] + LONG_CREEP['ramp_s'] + LONG_CREEP['hold_s']:.1f}"
-        m = _read_until(master, rf"\r\[1/2\] run (\d+) creep [█▌·]{{24}}\s+([\d.]+)/{re.escape(total)} s  creep hold\s+"
+        total = LONG_CREEP['preload_s'] + LONG_CREEP['ramp_s'] + LONG_CREEP['hold_s']
+        m = _read_until(master, r"\r\[1/2\] run (\d+) creep [█▌·]{24}\s+([\d.]+)/([\d.]+) s  creep hold\s+"
                                 r"(-?[\d.]+) µN  strain\s+(-?[\d.]+) %", 60, buf)
         run_id = int(m.group(1))
-        assert abs(float(m.group(3)) - LONG_CREEP["hold_uN"]) < 0.2  # holding about 1 µN
-        assert float(m.group(4)) > 0.5  # the fibril is stretched by the hold (a few %)
+        # The total: the protocol's, and the gentle start's approach from rest to the preload (≤ 0.5 s here).
+        assert total - 0.05 <= float(m.group(3)) <= total + 0.55
+        assert abs(float(m.group(4)) - LONG_CREEP["hold_uN"]) < 0.2  # holding about 1 µN
+        assert float(m.group(5)) > 0.5  # the fibril is stretched by the hold (a few %)
         proc.send_signal(signal.SIGINT)
         _read_until(master, rf"\[a\] abort run {run_id} and cancel the rest of queue \d+", 10, buf)
         os.write(master, b"a\n")
