@@ -241,7 +241,9 @@ function stepSection(run, a, data, charts) {
       const d = data.data;
       const x = elongationUm(d.x_p_um, d.f_uN, kcOf(run, a));
       const l0Um = a.length_m * 1e6;
-      const eps = x.map((v) => ((v - x[0]) / l0Um) * 100);
+      // Zero at the programme's first tick, as the analysis (the gentle start's approach, t < 0, comes before it).
+      const i0 = Math.max(0, d.t_s.findIndex((t) => t >= 0));
+      const eps = x.map((v) => ((v - x[i0]) / l0Um) * 100);
       const c = timeChart(chartBox, {
         title: "Strain response ε = (X − X₀)/L0, X = x_p − F/Kc", yLabel: "strain [%]", y2Label: "force [µN]",
         series: [
@@ -296,7 +298,9 @@ function rampSection(run, a, data, charts) {
       const n = r ? Math.min(r.break_seq + 1, d.t_s.length) : d.t_s.length;
       const x = elongationUm(d.x_p_um.slice(0, n), d.f_uN.slice(0, n), kcOf(run, a));
       const l0Um = a.length_m * 1e6;
-      const eps = x.map((v) => ((v - x[0]) / l0Um) * 100);
+      // Zero at the programme's first tick, as the analysis (the gentle start's approach, t < 0, comes before it).
+      const i0 = Math.max(0, d.t_s.findIndex((t) => t >= 0));
+      const eps = x.map((v) => ((v - x[i0]) / l0Um) * 100);
       const sigma = d.f_uN.slice(0, n).map((f) => (f * 1e-12) / a.area_m2);
       const e = a.modulus_pa * MPA / 100; // MPa per % strain
       const b = a.modulus_intercept_pa * MPA;
