@@ -122,6 +122,8 @@ def test_after_a_step_unload_tare_and_find_slack_leave_the_fibril_unloaded_zeroe
     assert abs(s["slack_x_p_um"] - true_slack_um) < 0.5, (s["slack_x_p_um"], true_slack_um)
     assert abs(s["slack_length_um"] - true_length_um) < 0.5, (s["slack_length_um"], true_length_um)
     assert 0 < s["slack_uncertainty_um"] < 0.5
+    # Never before the slack by more than the noise: the quiet end is where the fibril may just carry force.
+    assert s["slack_x_p_um"] - true_slack_um > -0.05
 
     # The next run on the sample measures strain from that reference and says so.
     nxt = _run(c, sid, {"kind": "step", "preload_uN": 0.1, "step_uN": 0.1, "step_at_s": 0.2, "duration_s": 0.4})

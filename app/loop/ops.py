@@ -185,8 +185,10 @@ class FindSlackOp(RigOp):
     `speed_m_per_s` until the mean of the last `window_ticks` readings passes baseline + k·σ/√window, then back off
     again by `backoff_m`.
 
-    The slack position lies between the last position where that mean was within 1·σ/√window of the baseline and the
-    crossing, both less the window's lag (half a window at the approach speed): `result` gives both ends."""
+    `result` gives the bracket: the last position where that mean was within 1·σ/√window of the baseline and the
+    crossing, both less the window's lag (half a window at the approach speed). The slack is reported at its quiet
+    end, with the bracket's width (plus the lag) as its uncertainty: on a fibril's toe the force's first nanonewtons
+    rise before the averaged force shows them, so the slack lies at or just below that end."""
 
     name = "find_slack"
 
@@ -252,8 +254,8 @@ class FindSlackOp(RigOp):
                 self.x_quiet = x
             if mean > self.threshold:
                 lo, hi = self.x_quiet - self.lag, x - self.lag
-                self.result.update({"x_quiet_m": lo, "x_cross_m": hi, "slack_m": 0.5 * (lo + hi),
-                                    "half_width_m": 0.5 * (hi - lo) + self.lag, "baseline_n": self.base,
+                self.result.update({"x_quiet_m": lo, "x_cross_m": hi, "slack_m": lo,
+                                    "uncertainty_m": (hi - lo) + self.lag, "baseline_n": self.base,
                                     "sigma_n": self.sigma, "threshold_n": self.threshold, "force_n": mean})
                 self.phase = self.RETREAT
                 self.target = max(self.x_min, hold - c.backoff_m)

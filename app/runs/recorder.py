@@ -191,7 +191,7 @@ class Recorder(threading.Thread):
         ctx = self._op_context
         sample_id = int(data["sample_id"])
         slack = float(data["slack_m"])
-        sd = float(data["half_width_m"])
+        sd = float(data["uncertainty_m"])
         length = float(ctx["length_m"]) + slack - float(ctx["length_at_m"])
         with self.sessions() as s:
             sample = s.get(Sample, sample_id)
