@@ -263,7 +263,8 @@ class RigLimitsRead(BaseModel):
 
 class RigStatusRead(BaseModel):
     backend: str = Field(description="sim, gcs or daq")
-    state: str = Field(description="idle, running, retracting, estopped, fault; offline before the loop runs")
+    state: str = Field(description="idle, running, retracting, estopped, fault, or an operation: jogging, returning, "
+                       "unloading, taring, finding_slack; offline before the loop runs")
     force_uN: float | None = Field(None, description="force read while no test runs [µN]")
     x_p_um: float | None = Field(None, description="piezo position read while no test runs [µm]")
     ticks: int | None = Field(None, description="ticks the loop has done since it started")
