@@ -102,6 +102,9 @@ def test_the_rig_panel_jogs_tares_unloads_and_finds_the_slack(page_of: Any, api:
     page.click("#return-btn")
     _op_done(page, "return")
     assert _rig(api)["x_p_um"] == pytest.approx(s["slack_x_p_um"], abs=0.01)
+    page.goto(f"{console.url}/#/samples/{sid}")  # the sample's page shows its slack
+    page.wait_for_selector("#sample-slack[data-measured=true]")
+    assert f"L0 {float(format(s['slack_length_um'], '.5g')):g} µm" in page.text_content("#sample-slack")
 
 
 def test_a_script_started_run_shows_its_own_sample_and_protocol_and_holds_from_the_page(

@@ -358,7 +358,8 @@ export function liveView() {
   function showSample() {
     const s = ui.samples && ui.samples[sampleSel.value];
     sampleErr.textContent = "";
-    sampleInfo.textContent = s ? `L0 ${fmt(s.length_um, "µm")} · d ${fmt(s.diameter_nm, "nm")} · ${s.run_count} runs` : "";
+    sampleInfo.textContent = s ? `L0 ${fmt(s.length_um, "µm")} · d ${fmt(s.diameter_nm, "nm")} · ${s.run_count} runs`
+      + (s.slack_length_um ? ` · slack L0 ${fmt(s.slack_length_um, "µm", 5)}` : "") + (s.ruptured ? " · RUPTURED" : "") : "";
     if (s && !s.length_um) sampleErr.textContent = "this sample has no measured length; set it on the sample's page";
     if (sampleSel.value) localStorage.setItem(SAMPLE_KEY, sampleSel.value);
   }

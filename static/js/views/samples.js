@@ -112,6 +112,7 @@ export function samplesView() {
 export function sampleView(id) {
   const head = el("h2", { text: `Sample ${id}` });
   const meta = el("div", { class: "muted" });
+  const state = el("div", { id: "sample-state" });
   const formBox = el("div", { class: "schema-form sample-fields" });
   const saveErr = el("div", { class: "form-error", role: "alert" });
   const saved = el("span", { class: "muted", role: "status" });
@@ -125,6 +126,13 @@ export function sampleView(id) {
     const [doc, s] = await Promise.all([schema(), api(`/api/samples/${id}`)]);
     head.textContent = `Sample ${s.label}`;
     meta.textContent = `id ${s.id} · registered ${fmtTime(s.created_at)} · updated ${fmtTime(s.updated_at)} · ${s.run_count} runs`;
+    const slack = s.slack_x_p_um !== null && s.slack_x_p_um !== undefined
+      ? `slack at x_p ${fmt(s.slack_x_p_um, "µm", 5)} · L0 ${fmt(s.slack_length_um, "µm", 5)} ± ${fmt(s.slack_uncertainty_um, "µm", 2)} (found ${fmtTime(s.slack_found_at)}; runs measure strain from it)`
+      : "slack not measured (runs measure strain from their start)";
+    state.replaceChildren(
+      s.ruptured ? el("span", { class: "badge", "data-state": "ruptured", id: "sample-ruptured",
+        text: `ruptured ${s.ruptured_run_id ? `in run ${s.ruptured_run_id}` : "(marked by hand)"} · ${fmtTime(s.ruptured_at)}` }) : "",
+      el("span", { id: "sample-slack", "data-measured": String(Boolean(s.slack_x_p_um !== null && s.slack_x_p_um !== undefined)), text: ` ${slack}` }));
     if (!form) {
       form = new SchemaForm(doc, doc.components.schemas.SampleUpdate, { prefix: "edit-sample", omit: ["ruptured"], keepEmpty: true, nullPlaceholder: "not recorded" });
       const label = form.field("label");
@@ -151,7 +159,7 @@ export function sampleView(id) {
   }
 
   const root = el("div", { class: "page sample-page" },
-    el("section", { class: "card" }, head, meta, el("div", { class: "actions" }, runBtn, el("a", { href: "#/samples", text: "all samples" }))),
+    el("section", { class: "card" }, head, meta, state, el("div", { class: "actions" }, runBtn, el("a", { href: "#/samples", text: "all samples" }))),
     el("section", { class: "card" }, el("h3", { text: "Runs" }),
       el("table", { class: "list", id: "sample-runs-table" },
         el("thead", {}, el("tr", {}, ...["run", "protocol", "controller", "status", "started", "ticks", "key results"].map((h) => el("th", { text: h })))),
