@@ -374,7 +374,7 @@ class LoopThread(StatusReadings, threading.Thread):
                 f, x = rig.read()  # this tick's one read and command: the rig must answer and take a command again
                 rig.command(x)
                 self._hold_x = x
-                self._last_reading = (f, x)
+                self._last_reading = (f - self._force_offset, x)
                 self._io_done = True
         except Exception as exc:  # noqa: BLE001 — a rig that cannot come back keeps the console in FAULT
             reason = f"re-arm failed: {type(exc).__name__}: {exc}"
