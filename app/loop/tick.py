@@ -13,12 +13,14 @@ from numpy.typing import NDArray
 
 from controller import ForceController, Program
 from controller.safety import OK, RUPTURE, UNTRUSTED, LimitMonitor, RuptureDetector
+from controller.strain import StrainController
 from hardware import ClockPaced, Rig
 
 from .columns import COL, NCOL
 from .ring import Ring, pack_row
 
 _ROW_BYTES = 8 * NCOL
+_NAN = float("nan")
 
 
 @dataclass(frozen=True)
@@ -36,7 +38,8 @@ class LoopPlan:
     Plain picklable objects, so a plan can travel to a loop running in another process.
     """
 
-    controller: ForceController
+    controller: ForceController | StrainController
+    """a force controller, or the strain controller (then `program` is a strain program, docs/controllers.md)."""
     program: Program
     strain: StrainReference
     monitor: LimitMonitor | None = None
@@ -57,7 +60,7 @@ class ClosedLoop:
     def __init__(
         self,
         rig: Rig,
-        controller: ForceController,
+        controller: ForceController | StrainController,
         program: Program,
         ring: Ring,
         strain: StrainReference,
@@ -68,6 +71,9 @@ class ClosedLoop:
         self.monitor = monitor
         self.rupture = rupture
         self._mec = controller.use_mec
+        self._strain_mode = isinstance(controller, StrainController)
+        """The program is a strain reference: no force command is recorded (NaN), the rupture detector watches
+        the controller's `f_watch`."""
         self._refusable = hasattr(controller, "refused")
         """`auto` may refuse to go on after its probe (`on_untrusted="refuse"`)."""
         self.controller = controller
@@ -145,7 +151,8 @@ class ClosedLoop:
             if self._refusable and ctrl.refused is not None:
                 code = UNTRUSTED
                 u = last
-            elif rupture is not None and rupture.update(f, f_cmd, ctrl.f_cmp if self._mec else None):
+            elif rupture is not None and rupture.update(f, ctrl.f_watch if self._strain_mode else f_cmd,  # type: ignore[union-attr]
+                                                        ctrl.f_cmp if self._mec else None):
                 code = RUPTURE
                 u = last
             elif monitor is not None:
@@ -160,7 +167,7 @@ class ClosedLoop:
         ring = self.ring
         head = ring.head
         pack_row(ring.data, (head % ring.capacity) * _ROW_BYTES,
-                 k, t, f_cmd, f, u, x, strain, ctrl.x_ff, ctrl.x_fb, ctrl.f_cmp, late_s)
+                 k, t, _NAN if self._strain_mode else f_cmd, f, u, x, strain, ctrl.x_ff, ctrl.x_fb, ctrl.f_cmp, late_s)
         ring.head = head + 1
         self.k = k + 1
         if code != OK:
