@@ -11,7 +11,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, model_validator
 
-from controller import Program, commands
+from controller import Hold, Program, Ramp, Segment, commands
+from controller.strain import StrainTuning
 
 UN = 1e-6
 MAX_DURATION_S = 24 * 3600.0
@@ -137,10 +138,62 @@ class RampProtocol(_Base):
         return self.end_uN
 
 
-Protocol = Annotated[StepProtocol | CreepProtocol | DmaProtocol | RampProtocol, Field(discriminator="kind")]
-protocol_adapter: TypeAdapter[StepProtocol | CreepProtocol | DmaProtocol | RampProtocol] = TypeAdapter(Protocol)
+PCT = 1e-2
 
-AnyProtocol = StepProtocol | CreepProtocol | DmaProtocol | RampProtocol
+
+class RelaxationProtocol(_Base):
+    """Stress relaxation under strain control: a baseline at the start's strain, then a strain step (or a ramp at a
+    rate) to each level in turn, each held while the force decays; one level is a single relaxation, several a
+    stepwise (ladder) relaxation. Strains are from the start of the run: ε = (x_f − x_f0)/L0, x_f = x_p − f/K_c."""
+
+    kind: Literal["relaxation"] = "relaxation"
+    baseline_s: float = Field(0.5, gt=0, le=3600, description="hold at strain 0 before the first level; the strain zero is its mean [s]")
+    levels_pct: list[Annotated[float, Field(gt=0, le=100)]] = Field(
+        default_factory=lambda: [2.0], min_length=1, max_length=20,
+        description="strain levels [%] from the start, increasing (one: single relaxation; several: a ladder)")
+    rate_pct_per_s: float | None = Field(
+        None, gt=0, le=1e4, description="strain rate of the ramp to each level [%/s] (null: a step, shaped over ~10 ms)")
+    hold_s: float = Field(60.0, gt=0, le=MAX_DURATION_S, description="hold at each level [s]")
+    control: StrainTuning = Field(StrainTuning(), description="tuning of the strain controller (docs/controllers.md)")
+
+    @model_validator(mode="after")
+    def _order(self) -> RelaxationProtocol:
+        if any(b <= a for a, b in zip(self.levels_pct, self.levels_pct[1:])):
+            raise ValueError("levels_pct must increase from one level to the next")
+        if self.program().duration_s > MAX_DURATION_S:
+            raise ValueError(f"the test would last more than {MAX_DURATION_S:.0f} s")
+        return self
+
+    def program(self) -> Program:
+        """The strain program (values are strains, fractions; a strain program, not a force one)."""
+        segs: list[Segment] = [Hold(0.0, self.baseline_s, "baseline")]
+        prev = 0.0
+        for i, level_pct in enumerate(self.levels_pct, 1):
+            level = level_pct * PCT
+            if self.rate_pct_per_s is not None:
+                segs.append(Ramp(prev, level, (level_pct - prev / PCT) / self.rate_pct_per_s, f"load {i}"))
+            segs.append(Hold(level, self.hold_s, f"relaxation {i}"))
+            prev = level
+        return Program(segs)
+
+    def peak_force_uN(self) -> float:
+        """0: a strain protocol commands no force (the force limit is watched every tick)."""
+        return 0.0
+
+    def peak_strain_pct(self) -> float:
+        return max(self.levels_pct)
+
+
+StrainProtocol = RelaxationProtocol
+"""The protocols run under strain control (`controller.strain`): their programs are strains, not forces."""
+STRAIN_KINDS = ("relaxation",)
+
+Protocol = Annotated[StepProtocol | CreepProtocol | DmaProtocol | RampProtocol | RelaxationProtocol,
+                     Field(discriminator="kind")]
+protocol_adapter: TypeAdapter[StepProtocol | CreepProtocol | DmaProtocol | RampProtocol | RelaxationProtocol] = \
+    TypeAdapter(Protocol)
+
+AnyProtocol = StepProtocol | CreepProtocol | DmaProtocol | RampProtocol | RelaxationProtocol
 
 MIN_TICKS_PER_CYCLE = 20
 MIN_PHASE_TICKS = 10  # a hold, a recovery or a ramp shorter than this many ticks has nothing to measure
@@ -171,6 +224,15 @@ def check_for_rig(p: AnyProtocol, force_max_n: float, period_s: float, loc: tupl
         if 0 < p.recovery_s < shortest:
             raise ProtocolError(loc + ("recovery_s",),
                                 f"recovery_s is shorter than {MIN_PHASE_TICKS} loop periods ({shortest:g} s); use 0 for none")
+    if isinstance(p, RelaxationProtocol):
+        if p.strain_limit_pct is not None and p.peak_strain_pct() > p.strain_limit_pct:
+            i = p.levels_pct.index(p.peak_strain_pct())
+            raise ProtocolError(loc + ("levels_pct", i), f"the level {p.peak_strain_pct():g} % is above strain_limit_pct "
+                                f"{p.strain_limit_pct:g} %")
+        if p.baseline_s < shortest:
+            raise ProtocolError(loc + ("baseline_s",), f"baseline_s is shorter than {MIN_PHASE_TICKS} loop periods ({shortest:g} s)")
+        if p.hold_s < shortest:
+            raise ProtocolError(loc + ("hold_s",), f"hold_s is shorter than {MIN_PHASE_TICKS} loop periods ({shortest:g} s)")
     if isinstance(p, RampProtocol) and not p.rate_uN_per_s * UN > 0:
         raise ProtocolError(loc + ("rate_uN_per_s",), f"rate_uN_per_s {p.rate_uN_per_s:g} is too small to run")
     if isinstance(p, RampProtocol) and (p.end_uN - p.start_uN) / p.rate_uN_per_s < shortest:

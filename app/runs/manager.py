@@ -188,8 +188,8 @@ class RunManager:
                 proto_doc = protocol.model_dump(mode="json")
                 run = Run(
                     sample_id=sample.id, kind=protocol.kind, status=RunStatus.PENDING.value,
-                    controller_kind=controller.kind.value, protocol=proto_doc,
-                    controller=controller.model_dump(mode="json"), rig=rig_info, sample_snapshot=sample_snapshot(sample),
+                    controller_kind=planned.controller_kind, protocol=proto_doc,
+                    controller=planned.controller_document(), rig=rig_info, sample_snapshot=sample_snapshot(sample),
                     columns=list(COLUMNS), period_s=self.rig.period_s, expected_ticks=n_ticks, stored_ticks=0,
                 )
                 s.add(run)

@@ -27,13 +27,14 @@ from controller import (
 )
 from controller.prediction import Admission, admit
 from controller.robust import AutoController
+from controller.strain import StrainController
 from controller.stability import Compliance, fibril_stiffness_n_per_m, kelvin_voigt_compliance
 
 from .. import calibrations
 from ..control_plan import MODULUS_RANGE_PA, plan_controller, probe_note
 from ..errors import Conflict, NotFound, Unprocessable
 from ..loop import RigInfo
-from ..protocols import AnyProtocol, ProtocolError, check_for_rig, protocol_adapter
+from ..protocols import AnyProtocol, ProtocolError, StrainProtocol, check_for_rig, protocol_adapter
 from ..storage.models import Sample, SavedProtocol
 from ..units import PA_PER_MPA
 
@@ -63,7 +64,7 @@ class RunPlan:
     program: Program
     controller: ControllerSettings
     """the planned settings (auto's prior and probe placed), as stored with the run."""
-    built: TwoDofController | AutoController
+    built: TwoDofController | AutoController | StrainController
     kc_n_per_m: float
     calibration: dict[str, Any]
     admission: dict[str, Any] | None
@@ -71,6 +72,17 @@ class RunPlan:
     """what the operator should know about the controller (a probe that cannot run, auto given way on the paper twin)."""
     override: dict[str, Any] | None = None
     """set when the sample is marked ruptured and the request said allow_ruptured: what was overridden (stored as an event)."""
+
+    @property
+    def controller_kind(self) -> str:
+        """What the run stores as its controller: "strain" for a strain protocol, else the force controller's kind."""
+        return "strain" if isinstance(self.built, StrainController) else self.controller.kind.value
+
+    def controller_document(self) -> dict[str, Any]:
+        """The controller as stored with the run: the strain controller's tuning, or the force controller's settings."""
+        if isinstance(self.built, StrainController):
+            return {"kind": "strain", "strain": self.built.tuning.model_dump(mode="json")}
+        return self.controller.model_dump(mode="json")
 
 
 def sample_snapshot(s: Sample) -> dict[str, Any]:
@@ -163,6 +175,8 @@ class RunPlanner:
             raise Unprocessable(exc.loc, exc.message) from exc
         info = self.rig.describe()
         kc, calibration = calibrations.snapshot(s, self.rig_name, info)
+        if isinstance(protocol, StrainProtocol):
+            return self._plan_strain(sample, protocol, program, controller, kc, calibration, loc, override)
         note = None
         paper = paper_twin_fibril(info)
         if controller.kind is ControllerKind.AUTO and paper is not None:
@@ -175,6 +189,26 @@ class RunPlanner:
         admission = self._admit(sample, controller, kc, paper, loc + ("controller",))
         return RunPlan(sample, protocol, program, controller, built, kc, calibration, admission,
                        note or probe_note(controller, program), override)
+
+    def _plan_strain(self, sample: Sample, protocol: StrainProtocol, program: Program, controller: ControllerSettings,
+                     kc: float, calibration: dict[str, Any], loc: Loc, override: dict[str, Any] | None) -> RunPlan:
+        """A strain protocol's plan: the strain controller on the calibrated K_c and the sample's L0; no admission
+        (its loops are stable at every K_c/K_f ratio, docs/controllers.md#strain-control)."""
+        assert sample.length_m
+        peak = protocol.peak_strain_pct() / 100.0
+        if peak > self.safety.strain_max:
+            raise Unprocessable(loc + ("protocol", "levels_pct"),
+                                f"the protocol reaches {peak * 100:g} % strain, above the console's strain limit of "
+                                f"{self.safety.strain_max * 100:g} %")
+        try:
+            built = StrainController(protocol.control, kc, sample.length_m, self.rig.period_s,
+                                     self.rig.limits.x_min_m, self.rig.limits.x_max_m)
+        except ValueError as exc:
+            raise Unprocessable(loc + ("protocol", "control"), f"refused: {exc}") from exc
+        note = "strain control: the piezo holds the fibril's extension x_p − f/K_c; the force controller is not used"
+        if controller.kind is not ControllerKind.AUTO:
+            note += f" (the request named {controller.kind.value})"
+        return RunPlan(sample, protocol, program, controller, built, kc, calibration, None, note, override)
 
     def _admit(self, sample: Sample, controller: ControllerSettings, kc_n_per_m: float, paper: Compliance | None,
                loc: Loc) -> dict[str, Any] | None:
