@@ -23,6 +23,7 @@ class RunKind(str, Enum):
     CREEP = "creep"
     DMA = "dma"
     RAMP = "ramp"
+    RELAXATION = "relaxation"
 
 
 @dataclass(frozen=True)

@@ -83,13 +83,41 @@ def _ramp_row(a: dict[str, Any], protocol: dict[str, Any]) -> dict[str, Any]:
     return {"rate_uN_per_s": protocol.get("rate_uN_per_s"), "ruptured": a.get("ruptured"), **ramp_key_results(a)}
 
 
+def _relaxation_rows(a: dict[str, Any], protocol: dict[str, Any]) -> list[dict[str, Any]]:
+    """One row per level: the held strain, E(t) at the decade times, the relaxed fraction and the Prony fit."""
+    rows = []
+    for lv in a.get("levels") or []:
+        fit = lv.get("prony") or {}
+        row: dict[str, Any] = {
+            "level": lv.get("index"), "levels": len(a.get("levels") or []),
+            "rate_pct_per_s": protocol.get("rate_pct_per_s"), "hold_s": lv.get("hold_s"),
+            "strain_commanded_pct": scaled(lv.get("strain_commanded"), PCT_PER_FRACTION),
+            "strain_held_pct": scaled(lv.get("strain_held"), PCT_PER_FRACTION),
+            "strain_step_pct": scaled(lv.get("strain_step"), PCT_PER_FRACTION),
+            "stress_peak_MPa": scaled(lv.get("stress_peak_pa"), MPA_PER_PA),
+            "stress_end_MPa": scaled(lv.get("stress_end_pa"), MPA_PER_PA),
+            "relaxed_fraction": lv.get("relaxed_fraction"),
+        }
+        for t, e in (lv.get("modulus_at") or {}).items():
+            row[f"relaxation_modulus_{t}s_MPa"] = scaled(e, MPA_PER_PA)
+        row["prony_terms"] = fit.get("n_terms")
+        row["prony_e_inf_MPa"] = scaled(fit.get("e_inf_pa"), MPA_PER_PA)
+        for k, (lam, ek) in enumerate(zip(fit.get("times_s") or [], fit.get("moduli_pa") or []), 1):
+            row[f"prony_time_{k}_s"] = lam
+            row[f"prony_modulus_{k}_MPa"] = scaled(ek, MPA_PER_PA)
+        row["prony_rms_MPa"] = scaled(fit.get("rms_pa"), MPA_PER_PA)
+        row["prony_r2"] = fit.get("r2")
+        rows.append(row)
+    return rows
+
+
 ResultStatus = Literal["completed", "aborted", "failed", "interrupted", "any"]
 
 
 @router.get("", response_model=None)
 def results(
     session: SessionDep,
-    kind: Annotated[Literal["step", "creep", "dma", "ramp"], Query(description="which analysis")],
+    kind: Annotated[Literal["step", "creep", "dma", "ramp", "relaxation"], Query(description="which analysis")],
     where: Annotated[SampleFilter, Depends(sample_filter)],
     sample_id: Annotated[int | None, Query(ge=1, le=DB_ID_MAX)] = None,
     controller: Annotated[ControllerKind | None, Query(description="only runs with this controller")] = None,
@@ -98,7 +126,7 @@ def results(
         description="only runs that ended so (default completed: a run aborted, failed or interrupted is left out "
                     "unless asked for; any: every run)")] = "completed",
 ) -> Any:
-    """Per-run (DMA: per run and frequency) analysed values in display units, with the sample's fields."""
+    """Per-run (DMA: per run and frequency; relaxation: per run and level) analysed values in display units, with the sample's fields."""
     q = select(Run, Sample).join(Sample, Run.sample_id == Sample.id).where(Run.kind == kind)
     if status != "any":
         q = q.where(Run.status == status)
@@ -119,6 +147,8 @@ def results(
             rows.append(base | _creep_row(a))
         elif kind == "ramp":
             rows.append(base | _ramp_row(a, run.protocol or {}))
+        elif kind == "relaxation":
+            rows.extend(base | r for r in _relaxation_rows(a, run.protocol or {}))
         else:
             rows.append(base | _step_row(a))
     if format == "json":

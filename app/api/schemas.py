@@ -207,6 +207,29 @@ def ramp_key_results(a: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def relaxation_key_results(a: dict[str, Any]) -> dict[str, Any]:
+    """Headline figures of a relaxation run's first level in display units (its E(t), Prony fit, relaxed fraction)."""
+    levels = a.get("levels") or []
+    lv = levels[0] if levels else {}
+    at = lv.get("modulus_at") or {}
+    fit = lv.get("prony") or {}
+    out: dict[str, Any] = {
+        "levels": len(levels),
+        "strain_held_pct": scaled(lv.get("strain_held"), PCT_PER_FRACTION),
+        "stress_peak_MPa": scaled(lv.get("stress_peak_pa"), MPA_PER_PA),
+        "stress_end_MPa": scaled(lv.get("stress_end_pa"), MPA_PER_PA),
+        "relaxed_fraction": lv.get("relaxed_fraction"),
+    }
+    for t in ("0.1", "1", "10", "100"):
+        out[f"relaxation_modulus_{t}s_MPa"] = scaled(at.get(t), MPA_PER_PA)
+    out["prony_terms"] = fit.get("n_terms")
+    out["prony_e_inf_MPa"] = scaled(fit.get("e_inf_pa"), MPA_PER_PA)
+    out["prony_times_s"] = fit.get("times_s")
+    out["prony_moduli_MPa"] = None if fit.get("moduli_pa") is None else [scaled(v, MPA_PER_PA) for v in fit["moduli_pa"]]
+    out["prony_rms_MPa"] = scaled(fit.get("rms_pa"), MPA_PER_PA)
+    return out
+
+
 def key_results(run: Run) -> dict[str, Any]:
     """Headline figures of a run in display units (from its results document, any version)."""
     r = RunResults.model_validate(run.results or {})
@@ -224,6 +247,10 @@ def key_results(run: Run) -> dict[str, Any]:
     a = r.analysis or {}
     if run.kind == "ramp" and a.get("modulus_pa") is not None:
         out.update(ramp_key_results(a))
+    elif run.kind == "relaxation" and a.get("levels"):
+        out.update(relaxation_key_results(a))
+        if r.rupture_point() is not None:
+            out.update(rupture_key_results(r.rupture_point()))
     elif r.rupture_point() is not None:
         out.update(rupture_key_results(r.rupture_point()))
     return out

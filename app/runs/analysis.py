@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 
 from ..analysis import ANALYSIS_VERSION, AnalysisError, analyze_creep, analyze_dma, analyze_step, analyze_tensile
 from ..analysis._common import to_jsonable
+from ..analysis.relaxation import analyze_relaxation
 from ..analysis.step import force_step_metrics
 from ..analysis.tensile import record_strain, rupture_point
 from ..loop import COL
@@ -50,6 +51,9 @@ def analyze_run(kind: str, protocol: dict[str, Any], rows: NDArray[np.float64], 
         if kind == "ramp":
             result: Any = analyze_tensile(t, f, x, program, diameter_m=float(d), length_m=float(length),
                                           kc_n_per_m=kc_n_per_m, rupture_seq=rupture_seq)
+        elif kind == "relaxation":
+            result = analyze_relaxation(t, f, x, program, diameter_m=float(d), length_m=float(length),
+                                        kc_n_per_m=kc_n_per_m)
         elif kind in ("step", "creep", "dma"):
             analyse = {"step": analyze_step, "creep": analyze_creep, "dma": analyze_dma}[kind]
             result = analyse(t, f, x, program, **geometry)  # type: ignore[operator]
