@@ -28,7 +28,7 @@ extension:
   √(K_i T/2) ≈ 0.14 of the measurement noise.
 - Anti-windup: conditional integration at the travel ends (the `PI`).
 
-`f_watch` is what the rupture detector takes for a command: the largest force since the extension
+`f_watch` is what the rupture detector takes for a command: the largest force since the shaped extension
 reference last fell. While the reference holds or rises a force that falls by half within a few
 ticks is a break; while it falls (unloading on purpose) the force falls with it and is not.
 """
@@ -40,6 +40,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from .commands import Program
 from .pi import PI
 from .robust import piezo_wn, shaping_matrices
 
@@ -55,7 +56,7 @@ class StrainTuning(BaseModel):
     piezo_bandwidth_hz: float = Field(150.0, gt=0, le=1e4, description="piezo −3 dB bandwidth the feed-forward inverts [Hz]")
     piezo_damping: float = Field(0.7, gt=0, le=5, description="piezo damping ratio the feed-forward inverts")
     deflection_filter_hz: float = Field(
-        50.0, gt=0, le=1e4, description="corner of the first-order low-pass on the measured deflection f/K_c [Hz]")
+        100.0, gt=0, le=1e4, description="corner of the first-order low-pass on the measured deflection f/K_c [Hz]")
     zero_average_s: float = Field(
         0.2, ge=0, le=60, description="longest the strain zero is averaged over while the program holds strain 0 [s]")
     settled_band_m: float = Field(
@@ -71,10 +72,11 @@ class StrainController:
 
     __slots__ = ("tuning", "period_s", "x_min", "x_max", "kc", "length_m", "pi", "_a", "_b", "_ah", "_bh", "c1", "c2", "_band",
                  "_alpha", "_xd", "_inv_kc", "_z", "_zn", "_zn_max", "_zeroing",
-                 "x_p0", "f0", "_s1", "_s2", "_s3", "_r_last", "x_ff", "x_fb", "f_cmp", "f_hat", "f_watch", "x_f_err")
+                 "_lead_s", "_program", "_n",
+                 "x_p0", "f0", "_s1", "_s2", "_s3", "x_ff", "x_fb", "f_cmp", "f_hat", "f_watch", "x_f_err")
 
     def __init__(self, tuning: StrainTuning, kc_n_per_m: float, length_m: float, period_s: float,
-                 x_min_m: float, x_max_m: float) -> None:
+                 x_min_m: float, x_max_m: float, program: Program | None = None) -> None:
         if not x_min_m < x_max_m:
             raise ValueError("x_min_m must be below x_max_m")
         if not (kc_n_per_m > 0 and length_m > 0 and period_s > 0):
@@ -98,6 +100,10 @@ class StrainController:
         self._alpha = math.exp(-2.0 * math.pi * tuning.deflection_filter_hz * period_s)
         self._inv_kc = 1.0 / kc_n_per_m
         self._zn_max = max(1, int(round(tuning.zero_average_s / period_s)))
+        # The program read 3τ ahead (M(s) delays a ramp by 3τ, its mean delay): steps are centred on their time and
+        # ramps arrive on time. Its own copy, so that its cursor does not move the loop's.
+        self._lead_s = 3.0 * tuning.shaping_time_s
+        self._program = None if program is None else Program(program.segments)
         self.reset(0.0, 0.0)
 
     def reset(self, x_p0: float, f0: float) -> None:
@@ -105,7 +111,6 @@ class StrainController:
         self.x_p0 = x_p0
         self.f0 = f0
         self._s1 = self._s2 = self._s3 = 0.0
-        self._r_last = 0.0
         self.pi.reset()
         self.x_ff = self.x_fb = self.f_cmp = 0.0
         self.f_hat = f0
@@ -115,6 +120,7 @@ class StrainController:
         self._z = 0.0
         self._zn = 0
         self._zeroing = True
+        self._n = 0
 
     def report(self) -> dict[str, Any] | None:
         """The law and its tuning, stored with the run."""
@@ -123,7 +129,10 @@ class StrainController:
 
     def step(self, eps_ref: float, f_res: float, x_p_res: float) -> float:
         """Piezo position command [m] for this tick, holding the strain `eps_ref` (a fraction, from the start)."""
-        r = eps_ref * self.length_m
+        n = self._n
+        self._n = n + 1
+        prog = self._program
+        r = (eps_ref if prog is None else prog.value(n * self.period_s + self._lead_s)) * self.length_m
         s1, s2, s3 = self._s1, self._s2, self._s3
         a, b, ah, bh = self._a, self._b, self._ah, self._bh
         y = ah[0] * s1 + ah[1] * s2 + ah[2] * s3 + bh[0] * r
@@ -137,17 +146,21 @@ class StrainController:
         x_f = x_p_res - x_p0 - (f_res - self.f0) * self._inv_kc
         if self._zeroing:
             if r == 0.0 and self._zn < self._zn_max:
-                # Strain zero: the mean measured extension while the program still holds zero (not one noisy reading).
+                # Strain zero: the piezo holds still at the start while the extension it holds is averaged (one
+                # noisy reading would offset the whole test by up to 3σ).
                 self._zn = n = self._zn + 1
                 self._z += (x_f - self._z) / n
-            else:
-                self._zeroing = False
+                if f_res > self.f_watch:
+                    self.f_watch = f_res
+                self.x_ff = self.x_fb = 0.0
+                return x_p0
+            self._zeroing = False
         z = self._z
         self.x_f_err = e = s1 + z - x_f
-        # The PI acts once the shaped reference has caught up with the program's (a hold, or a ramp slower than
-        # band/3τ): on a step's edge the error is the piezo's and the deflection's transient, which the
+        # The PI acts once the shaped reference has caught up with the program's (on a hold, or a ramp at its rate:
+        # r − y − 3τẏ is 0 on both): on a step's edge the error is the piezo's and the deflection's transient, which the
         # feed-forward and x_d carry out by themselves, and integrating it would leave a slow tail.
-        if not -self._band <= r - s1 <= self._band:
+        if not -self._band <= r - s1 - self._lead_s * s2 <= self._band:
             e = 0.0
         self._s1 = a[0] * s1 + a[1] * s2 + a[2] * s3 + b[0] * r
         self._s2 = a[3] * s1 + a[4] * s2 + a[5] * s3 + b[1] * r
@@ -157,9 +170,8 @@ class StrainController:
         x_max = self.x_max
         self.x_fb = x_fb = self.pi.step(e, x_min - base, x_max - base)
         self.x_ff = base - x_p0
-        if r < self._r_last or f_res > self.f_watch:
+        if self._s1 < s1 - 1e-12 or f_res > self.f_watch:  # the shaped reference fell this tick (by over 1 pm)
             self.f_watch = f_res
-        self._r_last = r
         u = base + x_fb
         if u > x_max:
             return x_max

@@ -133,6 +133,10 @@ _PAPER_NOTE = ("the paper's twin runs the paper's 2dof-mec in place of auto (aut
                "elastic spring at any frequency; this one has a damper in parallel)")
 
 
+STRAIN_KF_PER_KC_MAX = 2.0
+"""Strain control refuses a fibril that may be stiffer than this many cantilevers (docs/controllers.md#strain-control)."""
+
+
 class RunPlanner:
     """Turns run requests into `RunPlan`s for one rig, under the console's safety defaults."""
 
@@ -200,9 +204,16 @@ class RunPlanner:
             raise Unprocessable(loc + ("protocol", "levels_pct"),
                                 f"the protocol reaches {peak * 100:g} % strain, above the console's strain limit of "
                                 f"{self.safety.strain_max * 100:g} %")
+        if sample.diameter_m:
+            kf_max = fibril_stiffness_n_per_m(sample.diameter_m, sample.length_m, self.safety.modulus_range_pa[1])
+            if kf_max > STRAIN_KF_PER_KC_MAX * kc:
+                raise Unprocessable(loc + ("protocol",), f"refused: this fibril may be up to {kf_max:.3g} N/m stiff (E up to "
+                                    f"{self.safety.modulus_range_pa[1] / PA_PER_MPA:.0f} MPa), more than "
+                                    f"{STRAIN_KF_PER_KC_MAX:g} × the cantilever's {kc:.3g} N/m: strain control's deflection "
+                                    "loop would overshoot a strain step by more than about 3 %. Use a stiffer cantilever")
         try:
             built = StrainController(protocol.control, kc, sample.length_m, self.rig.period_s,
-                                     self.rig.limits.x_min_m, self.rig.limits.x_max_m)
+                                     self.rig.limits.x_min_m, self.rig.limits.x_max_m, program)
         except ValueError as exc:
             raise Unprocessable(loc + ("protocol", "control"), f"refused: {exc}") from exc
         note = "strain control: the piezo holds the fibril's extension x_p − f/K_c; the force controller is not used"
