@@ -3,10 +3,11 @@
 Definitions (docs/analysis.md, Stress relaxation):
 
 - zero reference: mean force F_ref and elongation X_ref over the last half (at most 1 s) of the
-  baseline; strain ε(t) = (X(t) − X_ref)/L0 with X = x_p − F/K_c, stress σ(t) = (F(t) − F_ref)/A;
+  baseline, up to 20 ms before its end (the strain controller centres a step on its time, so the rise
+  begins a few ms early); strain ε(t) = (X(t) − X_ref)/L0 with X = x_p − F/K_c, stress σ(t) = (F(t) − F_ref)/A;
 - each level i: its held strain ε_i is the mean measured strain over its hold (from 50 ms in), its
   time origin t0_i the centroid of the strain's rise to it: the time of the ideal step of the same
-  size with the same area under the strain from the segment's start to 50 ms into the hold (for a
+  size with the same area under the strain from 20 ms before the segment's start to 50 ms into the hold (for a
   ramp at a rate, close to its midpoint; Zapas–Phillips, as the creep analysis does);
 - E_i(t) = (σ(t) − σ_{i−1})/(ε_i − ε_{i−1}), t from t0_i: for the first level (from the zero) this is
   the relaxation modulus E(t) = σ(t)/ε0; for a later level of a ladder it is the incremental one,
@@ -41,6 +42,8 @@ from .creep import DECADE_TIMES_S, log_resample
 
 RISE_SETTLE_S = 0.05
 """From this far into a hold on, the strain counts as held (the step's shaping reaches it in ~20 ms)."""
+RISE_LEAD_S = 0.02
+"""The strain controller centres a step on its time, so its rise begins up to this long before it."""
 
 
 @dataclass(frozen=True)
@@ -223,10 +226,11 @@ def analyze_relaxation(
     t, f, x = as_arrays(t_s, f_n, x_p_m)
     area = check_geometry(diameter_m, length_m, kc_n_per_m)
     base_start, base_end, levels = relaxation_levels(program)
-    ref_from = max(base_start, base_end - min(1.0, 0.5 * (base_end - base_start)))
-    f_ref = _mean(t, f, ref_from, base_end)
+    ref_to = base_end - min(RISE_LEAD_S, 0.25 * (base_end - base_start))
+    ref_from = max(base_start, ref_to - min(1.0, 0.5 * (base_end - base_start)))
+    f_ref = _mean(t, f, ref_from, ref_to)
     x_el = elongation_m(f, x, kc_n_per_m)
-    x_ref = _mean(t, x_el, ref_from, base_end)
+    x_ref = _mean(t, x_el, ref_from, ref_to)
     eps = (x_el - x_ref) / length_m
     sigma = (f - f_ref) / area
     dt = float(np.median(np.diff(t)))
@@ -246,10 +250,10 @@ def analyze_relaxation(
         d_eps = eps_i - eps_prev
         if not abs(d_eps) > 0:
             raise AnalysisError(f"level {i + 1}: the strain did not change")
-        rise = (t >= lv.rise_start_s) & (t < held_from)
+        rise = (t >= lv.rise_start_s - RISE_LEAD_S) & (t < held_from)
         area_rise = float(np.sum(eps[rise] - eps_prev) * dt)
         t0 = held_from - area_rise / d_eps
-        sel = (t >= lv.rise_start_s) & (t < lv.hold_end_s)
+        sel = (t >= lv.rise_start_s - RISE_LEAD_S) & (t < lv.hold_end_s)
         tau = t[sel] - t0
         e_t = (sigma[sel] - sig_prev) / d_eps
         hold_len = lv.hold_end_s - t0

@@ -145,25 +145,28 @@ def relaxation_modulus_pa(params: RealisticFibrilParams, t_s: ArrayLike) -> NDAr
 
 def relaxation_stress_pa(params: RealisticFibrilParams, strain_t_s: ArrayLike, strain: ArrayLike,
                          t_s: ArrayLike) -> NDArray[np.float64]:
-    """σ(t) [Pa] for a strain history given at increasing times (linear between them, 0 before the first),
-    by Boltzmann superposition σ(t) = Σ E(t − t_j) Δε_j over the history's increments (t ≥ the history's end)."""
+    """σ(t) [Pa] for a strain history given at increasing times (linear between them, a step to its first value at
+    its first time, 0 before), by Boltzmann superposition σ(t) = ∫ E(t − s) dε(s), each linear piece in closed form."""
     th = np.asarray(strain_t_s, dtype=float)
     eh = np.asarray(strain, dtype=float)
     t = np.asarray(t_s, dtype=float)
-    # Each linear piece ε̇ (t_j, t_j+1] contributes ε̇ ∫ E(t − s) ds, done in closed form per exponential.
     e_inf, terms = relaxation_spectrum(params)
     out = np.zeros_like(t)
-    out += e_inf * eh[0] + sum(ek * eh[0] * np.exp(-(t - th[0]) / lam) for lam, ek in terms)
+    on = t >= th[0]
+    out[on] += eh[0] * (e_inf + sum(ek * np.exp(-(t[on] - th[0]) / lam) for lam, ek in terms))
     for j in range(len(th) - 1):
-        dt = th[j + 1] - th[j]
+        a, b = th[j], th[j + 1]
         de = eh[j + 1] - eh[j]
-        if de == 0.0:
+        if de == 0.0 or b <= a:
             continue
-        if dt <= 0.0:
-            out += e_inf * de + sum(ek * de * np.exp(-(t - th[j]) / lam) for lam, ek in terms)
+        sel = t > a
+        if not np.any(sel):
             continue
-        rate = de / dt
-        out += e_inf * de
+        ts = t[sel]
+        u = np.minimum(ts, b)  # the piece up to t: ∫_a^u E(t − s) ε̇ ds
+        rate = de / (b - a)
+        add = e_inf * rate * (u - a)
         for lam, ek in terms:
-            out += ek * rate * lam * (np.exp(-(t - th[j + 1]) / lam) - np.exp(-(t - th[j]) / lam))
+            add = add + ek * rate * lam * (np.exp(-(ts - u) / lam) - np.exp(-(ts - a) / lam))
+        out[sel] += add
     return out
