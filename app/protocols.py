@@ -184,16 +184,96 @@ class RelaxationProtocol(_Base):
         return max(self.levels_pct)
 
 
-StrainProtocol = RelaxationProtocol
-"""The protocols run under strain control (`controller.strain`): their programs are strains, not forces."""
-STRAIN_KINDS = ("relaxation",)
+class CyclicProtocol(_Base):
+    """Triangular cycles between two levels at a constant rate, in strain (strain control) or in force (the force
+    controller), with a rest at the lower level after each cycle; for hysteresis, loss and permanent set per cycle.
 
-Protocol = Annotated[StepProtocol | CreepProtocol | DmaProtocol | RampProtocol | RelaxationProtocol,
+    Strain mode: from strain 0 (the start) after the baseline, a ramp at the rate to `lower_pct`, then the cycles.
+    Force mode: `lower_uN` held for the baseline (the preload), then the cycles.
+    """
+
+    kind: Literal["cyclic"] = "cyclic"
+    mode: Literal["strain", "force"] = Field("strain", description="what the cycles command: the fibril's strain or the force")
+    baseline_s: float = Field(0.5, gt=0, le=3600, description="hold before the first cycle: strain 0 (strain mode) or lower_uN [s]")
+    cycles: int = Field(5, ge=1, le=10_000, description="number of cycles")
+    rest_s: float = Field(0.0, ge=0, le=3600, description="hold at the lower level after each cycle [s]")
+    lower_pct: float | None = Field(None, ge=0, le=100, description="strain mode: lower strain [%] from the start")
+    upper_pct: float | None = Field(None, gt=0, le=100, description="strain mode: upper strain [%] from the start")
+    rate_pct_per_s: float | None = Field(None, gt=0, le=1e4, description="strain mode: strain rate of each ramp [%/s]")
+    lower_uN: float | None = Field(None, ge=0, le=1000, description="force mode: lower force [µN]")
+    upper_uN: float | None = Field(None, gt=0, le=1000, description="force mode: upper force [µN]")
+    rate_uN_per_s: float | None = Field(None, gt=0, le=1000, description="force mode: loading rate of each ramp [µN/s]")
+    control: StrainTuning = Field(StrainTuning(), description="strain mode: tuning of the strain controller")
+
+    @model_validator(mode="after")
+    def _levels(self) -> CyclicProtocol:
+        strain = (self.lower_pct, self.upper_pct, self.rate_pct_per_s)
+        force = (self.lower_uN, self.upper_uN, self.rate_uN_per_s)
+        mine, other, names = ((strain, force, "lower_pct, upper_pct and rate_pct_per_s") if self.mode == "strain"
+                              else (force, strain, "lower_uN, upper_uN and rate_uN_per_s"))
+        if any(v is None for v in mine):
+            raise ValueError(f"mode {self.mode} needs {names}")
+        if any(v is not None for v in other):
+            raise ValueError(f"mode {self.mode} takes only {names} of the levels and rate")
+        lo, hi, _ = mine
+        assert lo is not None and hi is not None
+        if hi <= lo:
+            raise ValueError("the upper level must be above the lower one")
+        if self.program().duration_s > MAX_DURATION_S:
+            raise ValueError(f"the test would last more than {MAX_DURATION_S:.0f} s")
+        return self
+
+    def _levels_si(self) -> tuple[float, float, float]:
+        """(lower, upper, rate) in SI (strain fractions or N; per s)."""
+        if self.mode == "strain":
+            assert self.lower_pct is not None and self.upper_pct is not None and self.rate_pct_per_s is not None
+            return self.lower_pct * PCT, self.upper_pct * PCT, self.rate_pct_per_s * PCT
+        assert self.lower_uN is not None and self.upper_uN is not None and self.rate_uN_per_s is not None
+        return self.lower_uN * UN, self.upper_uN * UN, self.rate_uN_per_s * UN
+
+    def program(self) -> Program:
+        """The strain program (strain mode) or the force program (force mode)."""
+        lo, hi, rate = self._levels_si()
+        if self.mode == "strain":
+            segs: list[Segment] = [Hold(0.0, self.baseline_s, "baseline")]
+            if lo > 0:
+                segs.append(Ramp(0.0, lo, lo / rate, "approach"))
+        else:
+            segs = [Hold(lo, self.baseline_s, "preload")]
+        ramp_s = (hi - lo) / rate
+        for i in range(1, self.cycles + 1):
+            segs.append(Ramp(lo, hi, ramp_s, f"load {i}"))
+            segs.append(Ramp(hi, lo, ramp_s, f"unload {i}"))
+            if self.rest_s > 0:
+                segs.append(Hold(lo, self.rest_s, f"rest {i}"))
+        return Program(segs)
+
+    @property
+    def strain_controlled(self) -> bool:
+        return self.mode == "strain"
+
+    def peak_force_uN(self) -> float:
+        """The upper force in force mode; 0 in strain mode (no force is commanded; the limit is watched every tick)."""
+        return 0.0 if self.mode == "strain" or self.upper_uN is None else self.upper_uN
+
+    def peak_strain_pct(self) -> float:
+        return self.upper_pct if self.mode == "strain" and self.upper_pct is not None else 0.0
+
+
+StrainProtocol = RelaxationProtocol | CyclicProtocol
+"""The protocols that can run under strain control (`controller.strain`): their programs are strains, not forces."""
+
+
+def strain_controlled(p: object) -> bool:
+    """Whether `p` runs under strain control (a relaxation, or cycles in strain)."""
+    return isinstance(p, RelaxationProtocol) or (isinstance(p, CyclicProtocol) and p.mode == "strain")
+
+Protocol = Annotated[StepProtocol | CreepProtocol | DmaProtocol | RampProtocol | RelaxationProtocol | CyclicProtocol,
                      Field(discriminator="kind")]
-protocol_adapter: TypeAdapter[StepProtocol | CreepProtocol | DmaProtocol | RampProtocol | RelaxationProtocol] = \
-    TypeAdapter(Protocol)
+protocol_adapter: TypeAdapter[
+    StepProtocol | CreepProtocol | DmaProtocol | RampProtocol | RelaxationProtocol | CyclicProtocol] = TypeAdapter(Protocol)
 
-AnyProtocol = StepProtocol | CreepProtocol | DmaProtocol | RampProtocol | RelaxationProtocol
+AnyProtocol = StepProtocol | CreepProtocol | DmaProtocol | RampProtocol | RelaxationProtocol | CyclicProtocol
 
 MIN_TICKS_PER_CYCLE = 20
 MIN_PHASE_TICKS = 10  # a hold, a recovery or a ramp shorter than this many ticks has nothing to measure
@@ -207,7 +287,8 @@ def check_for_rig(p: AnyProtocol, force_max_n: float, period_s: float, loc: tupl
         raise ProtocolError(loc + ("force_limit_uN",), f"force_limit_uN {p.force_limit_uN:g} is above the rig's limit of {limit_uN:g} µN")
     cap = min(limit_uN, p.force_limit_uN or limit_uN)
     if p.peak_force_uN() > cap:
-        field = {"step": "step_uN", "creep": "hold_uN", "dma": "amplitude_uN", "ramp": "end_uN"}[p.kind]
+        field = {"step": "step_uN", "creep": "hold_uN", "dma": "amplitude_uN", "ramp": "end_uN",
+                 "cyclic": "upper_uN"}[p.kind]
         raise ProtocolError(loc + (field,), f"the protocol reaches {p.peak_force_uN():g} µN, above the force limit of {cap:g} µN")
     if isinstance(p, DmaProtocol):
         f_max = 1.0 / (MIN_TICKS_PER_CYCLE * period_s)
@@ -233,6 +314,17 @@ def check_for_rig(p: AnyProtocol, force_max_n: float, period_s: float, loc: tupl
             raise ProtocolError(loc + ("baseline_s",), f"baseline_s is shorter than {MIN_PHASE_TICKS} loop periods ({shortest:g} s)")
         if p.hold_s < shortest:
             raise ProtocolError(loc + ("hold_s",), f"hold_s is shorter than {MIN_PHASE_TICKS} loop periods ({shortest:g} s)")
+    if isinstance(p, CyclicProtocol):
+        if p.mode == "strain" and p.strain_limit_pct is not None and p.peak_strain_pct() > p.strain_limit_pct:
+            raise ProtocolError(loc + ("upper_pct",), f"upper_pct {p.peak_strain_pct():g} is above strain_limit_pct "
+                                f"{p.strain_limit_pct:g} %")
+        if p.baseline_s < shortest:
+            raise ProtocolError(loc + ("baseline_s",), f"baseline_s is shorter than {MIN_PHASE_TICKS} loop periods ({shortest:g} s)")
+        lo, hi, rate = p._levels_si()
+        if (hi - lo) / rate < shortest:
+            field = "rate_pct_per_s" if p.mode == "strain" else "rate_uN_per_s"
+            raise ProtocolError(loc + (field,), f"a ramp between the levels at this rate lasts less than {MIN_PHASE_TICKS} "
+                                f"loop periods ({shortest:g} s); lower the rate")
     if isinstance(p, RampProtocol) and not p.rate_uN_per_s * UN > 0:
         raise ProtocolError(loc + ("rate_uN_per_s",), f"rate_uN_per_s {p.rate_uN_per_s:g} is too small to run")
     if isinstance(p, RampProtocol) and (p.end_uN - p.start_uN) / p.rate_uN_per_s < shortest:

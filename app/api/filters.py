@@ -24,6 +24,7 @@ class RunKind(str, Enum):
     DMA = "dma"
     RAMP = "ramp"
     RELAXATION = "relaxation"
+    CYCLIC = "cyclic"
 
 
 @dataclass(frozen=True)

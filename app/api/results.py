@@ -17,7 +17,7 @@ from ..units import MPA_PER_PA, NM_PER_M, PA_PER_MPA, PCT_PER_FRACTION, UM_PER_M
 from .deps import SessionDep
 from .filters import SampleFilter, sample_filter
 from .problems import DB_ID_MAX
-from .schemas import ramp_key_results, step_key_results
+from .schemas import cycle_row, ramp_key_results, step_key_results
 
 router = APIRouter(prefix="/api/results", tags=["results"])
 
@@ -111,13 +111,20 @@ def _relaxation_rows(a: dict[str, Any], protocol: dict[str, Any]) -> list[dict[s
     return rows
 
 
+def _cyclic_rows(a: dict[str, Any], protocol: dict[str, Any]) -> list[dict[str, Any]]:
+    """One row per cycle, after the protocol's mode and levels."""
+    head = {k: protocol.get(k) for k in ("mode", "lower_pct", "upper_pct", "rate_pct_per_s", "lower_uN", "upper_uN",
+                                         "rate_uN_per_s")}
+    return [head | cycle_row(c) for c in a.get("cycles") or []]
+
+
 ResultStatus = Literal["completed", "aborted", "failed", "interrupted", "any"]
 
 
 @router.get("", response_model=None)
 def results(
     session: SessionDep,
-    kind: Annotated[Literal["step", "creep", "dma", "ramp", "relaxation"], Query(description="which analysis")],
+    kind: Annotated[Literal["step", "creep", "dma", "ramp", "relaxation", "cyclic"], Query(description="which analysis")],
     where: Annotated[SampleFilter, Depends(sample_filter)],
     sample_id: Annotated[int | None, Query(ge=1, le=DB_ID_MAX)] = None,
     controller: Annotated[ControllerKind | None, Query(description="only runs with this controller")] = None,
@@ -126,7 +133,7 @@ def results(
         description="only runs that ended so (default completed: a run aborted, failed or interrupted is left out "
                     "unless asked for; any: every run)")] = "completed",
 ) -> Any:
-    """Per-run (DMA: per run and frequency; relaxation: per run and level) analysed values in display units, with the sample's fields."""
+    """Per-run (DMA: per run and frequency; relaxation: per run and level; cyclic: per run and cycle) analysed values in display units, with the sample's fields."""
     q = select(Run, Sample).join(Sample, Run.sample_id == Sample.id).where(Run.kind == kind)
     if status != "any":
         q = q.where(Run.status == status)
@@ -149,6 +156,8 @@ def results(
             rows.append(base | _ramp_row(a, run.protocol or {}))
         elif kind == "relaxation":
             rows.extend(base | r for r in _relaxation_rows(a, run.protocol or {}))
+        elif kind == "cyclic":
+            rows.extend(base | r for r in _cyclic_rows(a, run.protocol or {}))
         else:
             rows.append(base | _step_row(a))
     if format == "json":

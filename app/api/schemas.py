@@ -230,6 +230,31 @@ def relaxation_key_results(a: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def cycle_row(c: dict[str, Any]) -> dict[str, Any]:
+    """One cycle's figures in display units."""
+    return {
+        "cycle": c.get("index"),
+        "loop_area_MJ_per_m3": scaled(c.get("loop_area_j_per_m3"), MJ_PER_M3_PER_J_PER_M3),
+        "loading_work_MJ_per_m3": scaled(c.get("loading_work_j_per_m3"), MJ_PER_M3_PER_J_PER_M3),
+        "hysteresis": c.get("hysteresis"), "loss_coefficient": c.get("loss_coefficient"),
+        "peak_stress_MPa": scaled(c.get("peak_stress_pa"), MPA_PER_PA),
+        "peak_strain_pct": scaled(c.get("peak_strain"), PCT_PER_FRACTION),
+        "set_strain_pct": scaled(c.get("set_strain"), PCT_PER_FRACTION),
+    }
+
+
+def cyclic_key_results(a: dict[str, Any]) -> dict[str, Any]:
+    """Headline figures of a cyclic run in display units: the first and the steady (last) cycle, and their ratios."""
+    cycles = a.get("cycles") or []
+    out: dict[str, Any] = {"cycles": len(cycles), "steady_from_cycle": a.get("steady_from_cycle"),
+                           "first_to_steady_loop_area": a.get("first_to_steady_loop_area"),
+                           "first_to_steady_peak_stress": a.get("first_to_steady_peak_stress")}
+    if cycles:
+        out.update({f"first_{k}": v for k, v in cycle_row(cycles[0]).items() if k != "cycle"})
+        out.update({f"steady_{k}": v for k, v in cycle_row(cycles[-1]).items() if k != "cycle"})
+    return out
+
+
 def key_results(run: Run) -> dict[str, Any]:
     """Headline figures of a run in display units (from its results document, any version)."""
     r = RunResults.model_validate(run.results or {})
@@ -247,6 +272,10 @@ def key_results(run: Run) -> dict[str, Any]:
     a = r.analysis or {}
     if run.kind == "ramp" and a.get("modulus_pa") is not None:
         out.update(ramp_key_results(a))
+    elif run.kind == "cyclic" and a.get("cycles"):
+        out.update(cyclic_key_results(a))
+        if r.rupture_point() is not None:
+            out.update(rupture_key_results(r.rupture_point()))
     elif run.kind == "relaxation" and a.get("levels"):
         out.update(relaxation_key_results(a))
         if r.rupture_point() is not None:

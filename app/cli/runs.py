@@ -28,7 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("runs", help="list runs (the filters of GET /api/runs), newest first",
                        description="List the console's runs with their key results, newest first.")
     p.add_argument("--sample", metavar="LABEL|ID", help="runs of this sample (its exact label, or its id)")
-    p.add_argument("--kind", choices=("step", "creep", "dma", "ramp", "relaxation"))
+    p.add_argument("--kind", choices=("step", "creep", "dma", "ramp", "relaxation", "cyclic"))
     p.add_argument("--status", choices=STATUSES)
     p.add_argument("--limit", type=int, default=200, help="at most this many (default 200, up to 1000)")
     p.add_argument("--offset", type=int, default=0, help="skip this many newest")

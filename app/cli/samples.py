@@ -9,7 +9,7 @@ import sys
 from ..client import ConsoleError
 from . import _remote
 
-KINDS = ("step", "creep", "dma", "ramp", "relaxation")
+KINDS = ("step", "creep", "dma", "ramp", "relaxation", "cyclic")
 CSV_COLUMNS = ("id", "label", "species", "tissue", "donor_age", "diameter_nm", "length_um", "run_count",
                "created_at", "updated_at", "notes")
 TABLE_COLUMNS = (("id", "id"), ("label", "label"), ("species", "species"), ("tissue", "tissue"),

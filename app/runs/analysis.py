@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 
 from ..analysis import ANALYSIS_VERSION, AnalysisError, analyze_creep, analyze_dma, analyze_step, analyze_tensile
 from ..analysis._common import to_jsonable
+from ..analysis.cyclic import analyze_cyclic
 from ..analysis.relaxation import analyze_relaxation
 from ..analysis.step import force_step_metrics
 from ..analysis.tensile import record_strain, rupture_point
@@ -51,6 +52,9 @@ def analyze_run(kind: str, protocol: dict[str, Any], rows: NDArray[np.float64], 
         if kind == "ramp":
             result: Any = analyze_tensile(t, f, x, program, diameter_m=float(d), length_m=float(length),
                                           kc_n_per_m=kc_n_per_m, rupture_seq=rupture_seq)
+        elif kind == "cyclic":
+            result = analyze_cyclic(t, f, x, program, mode=str(protocol.get("mode", "strain")), diameter_m=float(d),
+                                    length_m=float(length), kc_n_per_m=kc_n_per_m)
         elif kind == "relaxation":
             result = analyze_relaxation(t, f, x, program, diameter_m=float(d), length_m=float(length),
                                         kc_n_per_m=kc_n_per_m)

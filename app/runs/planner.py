@@ -34,7 +34,7 @@ from .. import calibrations
 from ..control_plan import MODULUS_RANGE_PA, plan_controller, probe_note
 from ..errors import Conflict, NotFound, Unprocessable
 from ..loop import RigInfo
-from ..protocols import AnyProtocol, ProtocolError, StrainProtocol, check_for_rig, protocol_adapter
+from ..protocols import AnyProtocol, ProtocolError, StrainProtocol, check_for_rig, protocol_adapter, strain_controlled
 from ..storage.models import Sample, SavedProtocol
 from ..units import PA_PER_MPA
 
@@ -179,7 +179,8 @@ class RunPlanner:
             raise Unprocessable(exc.loc, exc.message) from exc
         info = self.rig.describe()
         kc, calibration = calibrations.snapshot(s, self.rig_name, info)
-        if isinstance(protocol, StrainProtocol):
+        if strain_controlled(protocol):
+            assert isinstance(protocol, StrainProtocol)
             return self._plan_strain(sample, protocol, program, controller, kc, calibration, loc, override)
         note = None
         paper = paper_twin_fibril(info)
@@ -201,7 +202,7 @@ class RunPlanner:
         assert sample.length_m
         peak = protocol.peak_strain_pct() / 100.0
         if peak > self.safety.strain_max:
-            raise Unprocessable(loc + ("protocol", "levels_pct"),
+            raise Unprocessable(loc + ("protocol", "levels_pct" if protocol.kind == "relaxation" else "upper_pct"),
                                 f"the protocol reaches {peak * 100:g} % strain, above the console's strain limit of "
                                 f"{self.safety.strain_max * 100:g} %")
         if sample.diameter_m:
