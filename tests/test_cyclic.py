@@ -24,7 +24,7 @@ from controller.strain import StrainController
 from hardware.sim.fibril_analytic import relaxation_stress_pa
 from hardware.sim.twin import SimulatedRig, TwinParams, sample_twin_params
 
-D, L0, T = 200e-9, 50e-6, 1e-3
+D, L0, T = 300e-9, 50e-6, 1e-3
 TWO_UNITS = {"prony_tau_s": (0.3, 3.0), "prony_compliance_ratio": (0.2, 0.3), "flow_viscosity_pa_s": None}
 
 

@@ -28,7 +28,7 @@ from hardware.sim.fibril_analytic import relaxation_modulus_pa, relaxation_spect
 from hardware.sim.fibril_plant import FibrilPlant, RealisticFibrilParams
 from hardware.sim.twin import SensorParams, SimulatedRig, TwinParams, sample_twin_params
 
-D, L0, T = 200e-9, 50e-6, 1e-3
+D, L0, T = 300e-9, 50e-6, 1e-3
 AREA = math.pi * D ** 2 / 4
 TWO_UNITS = {"prony_tau_s": (0.3, 3.0), "prony_compliance_ratio": (0.2, 0.3), "flow_viscosity_pa_s": None}
 """A fibril whose relaxation times (≈ 0.25 and 2.4 s) lie well inside a 20 s hold."""

@@ -16,10 +16,11 @@ Definitions (docs/analysis.md, Stress relaxation):
 - E at 0.1, 1, 10, 100, 1000 s (those inside the fitted part of the hold), each from a straight-line
   fit over ±5 % of the time;
 - Prony fit E(t) = E_∞ + Σ_k E_k e^{−t/λ_k}, k = 1..N, on E(t) resampled to `points_per_decade`
-  log-spaced bins from `fit_from_s` to the hold's end (bin means): for a given set of λ the fit is
+  log-spaced bins from `fit_from_s` (0.05 s, five times the step's rise) to the hold's end (bin means): for a given set of λ the fit is
   linear and non-negative (NNLS), and the λ are found by minimising the residual over log λ (Nelder–Mead
   from times spread evenly in log over the record). Selection rule for N: every N from 1 to
-  min(`max_terms`, decades spanned + 1) is fitted, a fit counts only if all its E_k > 0 and its λ lie
+  min(`max_terms`, decades spanned + 1) is fitted, a fit counts only if each E_k carries at least 1 % of
+  E_∞ + Σ E_k and its λ lie
   inside [t_first/2, 2 t_last] and apart by more than a factor 1.5, and the valid N with the lowest
   BIC = m ln(RSS/m) + (2N + 1) ln m (m bins) is kept. Residuals (bin times, residuals in Pa) come with
   the fit;
@@ -42,6 +43,8 @@ from .creep import DECADE_TIMES_S, log_resample
 
 RISE_SETTLE_S = 0.05
 """From this far into a hold on, the strain counts as held (the step's shaping reaches it in ~20 ms)."""
+MIN_TERM_FRACTION = 0.01
+"""A Prony term carrying less than this fraction of the fitted instantaneous modulus E_∞ + Σ E_k is not resolved."""
 RISE_LEAD_S = 0.02
 """The strain controller centres a step on its time, so its rise begins up to this long before it."""
 
@@ -182,7 +185,7 @@ def fit_prony_relaxation(t: NDArray[np.float64], e: NDArray[np.float64], max_ter
         lams = lams[order]
         coef, rss = _nnls_fit(t, e, lams)
         amps = coef[1:]
-        ok = bool(np.all(amps > 1e-9 * max(float(np.max(np.abs(e))), 1e-300))
+        ok = bool(np.all(amps > MIN_TERM_FRACTION * float(np.sum(coef)))
                   and lams[0] >= t_first / 2 and lams[-1] <= 2 * t_last
                   and np.all(lams[1:] / lams[:-1] > 1.5))
         if not ok:
@@ -218,7 +221,7 @@ def analyze_relaxation(
     diameter_m: float,
     length_m: float,
     kc_n_per_m: float,
-    fit_from_s: float = 0.02,
+    fit_from_s: float = 0.05,
     points_per_decade: int = 20,
     max_terms: int = 4,
 ) -> RelaxationResult:
