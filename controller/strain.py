@@ -3,29 +3,30 @@
 The paper's controllers and `auto` hold a force. A stress-relaxation or strain-cycling test holds
 the fibril's extension instead: the piezo position minus the cantilever's deflection,
 
-    x_f = x_p − f/K_c,    strain ε = (x_f − x_f0)/L0,    x_f0 = x_p0 − f0/K_c (the start of the test).
+    x_f = x_p − f/K_c,    strain ε = (x_f − x_f0)/L0.
 
-The law, per tick, in deviations from the start (x_p0, f0), with r = L0·ε_ref the commanded
-extension:
+The law, per tick, in deviations from the start (x_p0, f0), with r = L0·ε_ref(t + 3τ) the program's
+extension read 3τ ahead (docs/controllers.md#strain-control):
 
-    shaped reference   y = M(s) r,   M(s) = 1/(τs + 1)³                       (a smooth step, no overshoot)
-    feed-forward       x_ff = P̂⁻¹(s) y = y + 2ζ/ω_n ẏ + ÿ/ω_n²               (the piezo inverted, half a period ahead)
-    deflection         x_d = (f − f0)/K_c                                     (the cantilever's share of x_p, measured)
-    PI                 x_fb = (K_p + K_i T z/(z − 1)) (y − (x_p − x_p0 − x_d))  (on the measured extension error)
-    command            x_p^cmd = x_p0 + x_ff + x_d + x_fb
+    zero               z = mean of x_p − x_p0 − (f − f0)/K_c while the program still holds 0 (at most 0.2 s),
+                       the piezo held at x_p0 meanwhile
+    shaped reference   y = M(s) r,   M(s) = 1/(τs + 1)³, τ = 1.5 ms              (its mean delay 3τ is the lead)
+    feed-forward       x_ff = P̂⁻¹(s) y = y + 2ζ/ω_n ẏ + ÿ/ω_n²                  (the piezo inverted, half a period ahead)
+    deflection         x_d = L(z⁻¹) (f − f0)/K_c,   L first-order low-pass at 100 Hz  (the cantilever's share of x_p)
+    PI                 x_fb = K_i T z/(z − 1) (y + z − (x_p − x_p0 − (f − f0)/K_c)),   K_i = 40 s⁻¹, K_p = 0,
+                       integrating only while |r − y − 3τẏ| ≤ 1 nm (a hold, or a ramp at its rate)
+    command            x_p^cmd = x_p0 + z + x_ff + x_d + x_fb
 
 - With the deflection term the loop from x_fb to the extension has DC gain 1 whatever the fibril:
-  x_f = (1 − g) P x_fb/(1 − g P), g = K_f/(K_c + K_f) < 1, P the piezo's closed loop (|P| ≤ 1 for
-  ζ ≥ 1/√2), so the deflection loop is stable by the small-gain theorem at every K_c/K_f ratio.
+  x_f = (1 − g) P x_fb/(1 − g L P), g = K_f/(K_c + K_f) < 1, P the piezo's closed loop (|P| ≤ 1 for
+  ζ ≥ 1/√2, |L| ≤ 1), so the deflection loop is stable by the small-gain theorem at every K_c/K_f
+  ratio; its lag makes a step overshoot once g passes ~0.5 (K_f ≳ K_c), 3 % at K_f = 2 K_c, which
+  the planner refuses beyond.
 - The feed-forward inverts the piezo's closed loop (second order, 150 Hz, ζ 0.7 by default), so
-  the extension follows the shaped reference without the piezo's lag: a strain step reaches 95 %
-  in about 10 ms and is exact (to the noise) from about 20 ms on.
-- The PI removes what the feed-forward leaves (a piezo gain off 1, the deflection's one-tick lag
-  while the fibril relaxes). K_i = 40 s⁻¹ puts its crossover near 6 Hz, a decade and a half below
-  the piezo; K_p = 0 by default, because the measured extension carries the position noise and
-  the force noise over K_c (≈ 0.67 nm with the twin's sensors) and a proportional path would put
-  it on the piezo unfiltered. The integral averages it: its share of the noise is
-  √(K_i T/2) ≈ 0.14 of the measurement noise.
+  the extension follows the shaped reference without the piezo's lag.
+- K_p = 0: the measured extension carries the position noise and the force noise over K_c
+  (≈ 0.67 nm with the twin's sensors), a proportional path would put it on the piezo unfiltered;
+  the integral (crossover ≈ 6 Hz, far below the piezo) averages it.
 - Anti-windup: conditional integration at the travel ends (the `PI`).
 
 `f_watch` is what the rupture detector takes for a command: the largest force since the shaped extension

@@ -109,7 +109,7 @@ def test_the_plant_held_at_a_strain_relaxes_as_the_closed_form_says() -> None:
     late = t >= 0.25
     want = relaxation_stress_pa(p.realistic, t, eps, t[late])
     rel = np.abs(sigma[late] / want - 1)
-    assert np.max(rel) < 2e-4, f"worst {np.max(rel):.2e}"
+    assert np.max(rel) < 1e-6, f"worst {np.max(rel):.2e}"
     # and the stress did relax, towards E_∞/E_lin = 2/3 of its instantaneous value
     assert 0.66 < sigma[-1] / np.max(sigma) < 0.7
 
