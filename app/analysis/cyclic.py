@@ -64,6 +64,7 @@ class CyclicResult:
     """Cycles of a cyclic run and the first against the steady (last) one."""
 
     mode: str
+    diameter_m: float
     area_m2: float
     length_m: float
     reference_force_n: float
@@ -186,7 +187,7 @@ def analyze_cyclic(
     steady = next((c.index for c in cycles if last.loop_area_j_per_m3 > 0
                    and abs(c.loop_area_j_per_m3 / last.loop_area_j_per_m3 - 1) <= STEADY_BAND), None)
     return CyclicResult(
-        mode=mode, area_m2=area, length_m=length_m, reference_force_n=f_ref, force_noise_n=noise, cycles=cycles,
+        mode=mode, diameter_m=diameter_m, area_m2=area, length_m=length_m, reference_force_n=f_ref, force_noise_n=noise, cycles=cycles,
         first_to_steady_loop_area=(cycles[0].loop_area_j_per_m3 / last.loop_area_j_per_m3
                                    if len(cycles) > 1 and last.loop_area_j_per_m3 != 0 else None),
         first_to_steady_peak_stress=(cycles[0].peak_stress_pa / last.peak_stress_pa

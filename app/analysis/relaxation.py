@@ -130,6 +130,7 @@ class LevelResult:
 class RelaxationResult:
     """Stress relaxation of a strain-controlled run (SI)."""
 
+    diameter_m: float
     area_m2: float
     length_m: float
     reference_force_n: float
@@ -287,4 +288,4 @@ def analyze_relaxation(
             relaxed_fraction=1.0 - (end - sig_prev) / (peak - sig_prev) if peak != sig_prev else math.nan,
             modulus_at=at, prony=prony, prony_error=err))
         eps_prev, sig_prev = eps_i, end
-    return RelaxationResult(area_m2=area, length_m=length_m, reference_force_n=f_ref, levels=out, fit_from_s=fit_from_s)
+    return RelaxationResult(diameter_m=diameter_m, area_m2=area, length_m=length_m, reference_force_n=f_ref, levels=out, fit_from_s=fit_from_s)

@@ -97,8 +97,8 @@ export function table(rows, cls = "kv") {
   return el("table", { class: cls }, el("tbody", {}, rows.map(([k, v]) => el("tr", {}, el("th", { text: k }), el("td", { text: v })))));
 }
 
-export const CONTROLLER_LABELS = { auto: "auto (robust)", fb: "FB only", "2dof": "2-DOF", "2dof-mec": "2-DOF + MEC" };
-export const KIND_LABELS = { step: "Step", creep: "Creep", dma: "DMA (sinusoidal)", ramp: "Ramp" };
+export const CONTROLLER_LABELS = { auto: "auto (robust)", fb: "FB only", "2dof": "2-DOF", "2dof-mec": "2-DOF + MEC", strain: "strain control" };
+export const KIND_LABELS = { step: "Step", creep: "Creep", dma: "DMA (sinusoidal)", ramp: "Ramp", relaxation: "Stress relaxation", cyclic: "Cyclic" };
 
 /** The badge of a run's end: its status, or "ruptured" for a run that completed because its fibril broke. */
 export function runBadge(run, id = null) {

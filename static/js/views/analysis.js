@@ -329,6 +329,108 @@ function rampSection(run, a, data, charts) {
   };
 }
 
+// -- stress relaxation ------------------------------------------------------------------------
+
+/** E(t) of a Prony fit {e_inf_pa, times_s, moduli_pa} at times t [s], in MPa. */
+function pronyModulusMpa(fit, t) {
+  return t.map((tt) => (fit.e_inf_pa + fit.times_s.reduce((acc, lam, k) => acc + fit.moduli_pa[k] * Math.exp(-tt / lam), 0)) * MPA);
+}
+
+function relaxationSection(run, a, charts) {
+  const mpa = (v) => fmt(sc(v, MPA), "MPa");
+  const pct = (v) => fmt(sc(v, 100), "%");
+  const levels = a.levels || [];
+  const rows = levels.map((lv) => {
+    const f = lv.prony;
+    const terms = f ? f.times_s.map((lam, k) => `${mpa(f.moduli_pa[k])} at λ ${fmt(lam, "s")}`).join(" · ") : (lv.prony_error || "–");
+    return [[String(lv.index), `level_${lv.index}`], [pct(lv.strain_held), `strain_${lv.index}`],
+      [mpa((lv.modulus_at || {})["0.1"]), `e01_${lv.index}`], [mpa((lv.modulus_at || {})["1"]), `e1_${lv.index}`],
+      [mpa((lv.modulus_at || {})["10"]), `e10_${lv.index}`], [mpa(lv.stress_peak_pa), `peak_${lv.index}`],
+      [mpa(lv.stress_end_pa), `end_${lv.index}`], [fmt(sc(lv.relaxed_fraction, 100), "%", 3), `relaxed_${lv.index}`],
+      [f ? String(f.n_terms) : "–", `prony_n_${lv.index}`], [f ? mpa(f.e_inf_pa) : "–", `prony_einf_${lv.index}`], terms,
+      [f ? mpa(f.rms_pa) : "–", `prony_rms_${lv.index}`]];
+  });
+  const table = grid("analysis-relaxation-levels",
+    ["level", "strain held", "E(0.1 s)", "E(1 s)", "E(10 s)", "σ peak", "σ end", "relaxed", "Prony N", "E∞", "Prony terms", "residual rms"], rows);
+  const chartBox = box("analysis-relaxation-chart", "chart-box analysis-chart wide");
+  const root = el("div", { class: "analysis-body" },
+    el("div", { class: "analysis-charts" }, chartBox),
+    el("div", { class: "result-tables" },
+      el("div", { class: "grow" }, el("h4", { text: "Relaxation modulus E(t) per level (a later level: incremental), Prony fit E∞ + Σ E_k e^(−t/λ_k)" }), table)));
+  return {
+    root,
+    draw() {
+      const parts = [];
+      const series = [];
+      levels.forEach((lv, i) => {
+        const f = lv.prony;
+        if (!f || !f.residual_t_s.length) return;
+        const color = LOOP_COLORS[i % LOOP_COLORS.length];
+        const t = f.residual_t_s;
+        const fitted = pronyModulusMpa(f, t);
+        // the log-bin means the fit saw: the fit plus its residual
+        parts.push({ x: t, y: fitted.map((v, k) => v + f.residual_pa[k] * MPA) });
+        series.push({ label: `level ${lv.index}: E(t), log-bin means`, unit: "MPa", color, points: true });
+        const g = logspace(t[0], t[t.length - 1], 200);
+        parts.push({ x: g, y: pronyModulusMpa(f, g) });
+        series.push({ label: `level ${lv.index}: Prony fit (N = ${f.n_terms})`, unit: "MPa", color, dash: [6, 4] });
+      });
+      if (!parts.length) return;
+      const c = logXChart(chartBox, { title: "Relaxation modulus E(t) = Δσ(t)/Δε", xLabel: "t since the step's centroid [s]", yLabel: "E [MPa]", series });
+      c.setData(mergeOnX(parts));
+      charts.push(c);
+    },
+  };
+}
+
+// -- cyclic loading ---------------------------------------------------------------------------
+
+function cyclicSection(run, a, data, charts) {
+  const mpa = (v) => fmt(sc(v, MPA), "MPa");
+  const pct = (v) => fmt(sc(v, 100), "%");
+  const cycles = a.cycles || [];
+  const rows = cycles.map((c) => [[String(c.index), `cycle_${c.index}`],
+    [fmt(sc(c.loop_area_j_per_m3, 1e-6), "MJ/m³"), `loop_area_${c.index}`], [fmt(c.hysteresis, "", 3), `hysteresis_${c.index}`],
+    [fmt(c.loss_coefficient, "", 3), `loss_${c.index}`], [mpa(c.peak_stress_pa), `peak_stress_${c.index}`],
+    [pct(c.peak_strain), `peak_strain_${c.index}`], [c.set_strain === null ? "–" : pct(c.set_strain), `set_${c.index}`]]);
+  const summary = kv("analysis-cyclic-summary", [
+    ["mode", a.mode, "mode"],
+    ["cycles", String(cycles.length), "cycles"],
+    ["first / steady (last) loop area", fmt(a.first_to_steady_loop_area, "", 4), "first_to_steady_area"],
+    ["first / steady peak stress", fmt(a.first_to_steady_peak_stress, "", 4), "first_to_steady_peak"],
+    ["steady (within 5 % of the last loop) from cycle", a.steady_from_cycle === null ? "–" : String(a.steady_from_cycle), "steady_from"],
+  ]);
+  const table = grid("analysis-cyclic-cycles", ["cycle", "loop area", "hysteresis", "loss coefficient", "peak σ", "peak ε", "set strain"], rows);
+  const chartBox = box("analysis-cyclic-loops", "chart-box analysis-chart wide");
+  const root = el("div", { class: "analysis-body" },
+    el("div", { class: "analysis-charts" }, chartBox),
+    el("div", { class: "result-tables" },
+      el("div", {}, el("h4", { text: "Cycles" }), summary),
+      el("div", { class: "grow" }, el("h4", { text: "Per cycle (loop area: energy dissipated per volume)" }), table)));
+  return {
+    root,
+    draw() {
+      if (!data || !cycles.length) return;
+      const d = data.data;
+      // ε from the record's first tick (the analysis's zero is the baseline's mean: a shift of the loops, no change of their area)
+      const x = elongationUm(d.x_p_um, d.f_uN, kcOf(run, a));
+      const l0Um = a.length_m * 1e6;
+      const f0 = a.mode === "strain" ? a.reference_force_n * 1e6 : 0;
+      const series = [];
+      const parts = [];
+      cycles.slice(0, LOOP_COLORS.length).forEach((c, i) => {
+        const idx = [];
+        d.t_s.forEach((t, k) => { if (t >= c.start_s && t < c.end_s) idx.push(k); });
+        parts.push([idx.map((k) => ((x[k] - x[0]) / l0Um) * 100), idx.map((k) => ((d.f_uN[k] - f0) * 1e-12) / a.area_m2)]);
+        series.push({ label: `cycle ${c.index}`, color: LOOP_COLORS[i], width: 1.25 });
+      });
+      const ch = stressStrainChart(chartBox, { title: "Hysteresis loops σ(ε)", xLabel: "strain [%]", yLabel: "stress [MPa]", series });
+      ch.setData([null, ...parts]);
+      charts.push(ch);
+    },
+  };
+}
+
 // -- the panel --------------------------------------------------------------------------------
 
 /** The analysis card of run `id`: show(run, data) draws it; the Re-analyse button redoes it. */
@@ -377,6 +479,8 @@ export function analysisPanel(id) {
     else if (run.kind === "dma") section = dmaSection(run, a, data, charts);
     else if (run.kind === "step") section = stepSection(run, a, data, charts);
     else if (run.kind === "ramp") section = rampSection(run, a, data, charts);
+    else if (run.kind === "relaxation") section = relaxationSection(run, a, charts);
+    else if (run.kind === "cyclic") section = cyclicSection(run, a, data, charts);
     else {
       body.append(el("p", { class: "muted", text: `No analysis view for ${run.kind} runs.` }));
       return;
