@@ -248,3 +248,24 @@ def test_a_bad_relaxation_protocol_is_422_naming_its_field(realistic_client: Any
     assert r.status_code == 422, r.text
     assert any(loc[-len(loc_tail):] == loc_tail for loc in locs(r)), locs(r)
     assert all(e["msg"] for e in r.json()["detail"])
+
+
+def test_sequence_files_carry_relaxation_and_cycles_and_name_a_bad_level() -> None:
+    import json
+
+    from app.protocols import CyclicProtocol
+    from app.sequence_files import SequenceFileError, parse_sequence
+
+    doc = {"runs": [
+        {"protocol": {"kind": "cyclic", "mode": "strain", "lower_pct": 0, "upper_pct": 3, "rate_pct_per_s": 2, "cycles": 5}},
+        {"protocol": {"kind": "relaxation", "levels_pct": [2, 4, 6], "rate_pct_per_s": 10, "hold_s": 30}},
+    ]}
+    seq = parse_sequence(json.dumps(doc, indent=2), "lab.json")
+    assert [type(r.protocol) for r in seq.runs] == [CyclicProtocol, RelaxationProtocol]
+    relax = seq.runs[1].protocol
+    assert isinstance(relax, RelaxationProtocol)
+    names = [s.name for s in relax.program().segments]
+    assert names == ["baseline", "load 1", "relaxation 1", "load 2", "relaxation 2", "load 3", "relaxation 3"]
+    bad = {"runs": [{"protocol": {"kind": "relaxation", "levels_pct": [2, 1], "hold_s": 30}}]}
+    with pytest.raises(SequenceFileError, match=r"runs\[0\]\.protocol \(line \d+\): levels_pct must increase"):
+        parse_sequence(json.dumps(bad, indent=2), "bad.json")
