@@ -22,7 +22,7 @@ from app.protocols import CyclicProtocol
 from controller import Program
 from controller.strain import StrainController
 from hardware.sim.fibril_analytic import relaxation_stress_pa
-from hardware.sim.twin import SimulatedRig, TwinParams, sample_twin_params
+from hardware.sim.twin import SensorParams, SimulatedRig, TwinParams, sample_twin_params
 
 D, L0, T = 300e-9, 50e-6, 1e-3
 TWO_UNITS = {"prony_tau_s": (0.3, 3.0), "prony_compliance_ratio": (0.2, 0.3), "flow_viscosity_pa_s": None}
@@ -89,7 +89,8 @@ def test_loop_area_per_cycle_within_2_pct_of_the_models_dissipation(seed: int) -
     assert len(res.cycles) == len(model) == 4
     for c, (w_model, _) in zip(res.cycles, model):
         assert w_model > 0
-        assert c.loop_area_j_per_m3 == pytest.approx(w_model, rel=0.02), c.index
+
+        assert c.loop_area_j_per_m3 == pytest.approx(w_model, rel=1e-4), c.index
         assert c.set_strain is None, "the stress stays above zero between 1 and 4 %"
         assert c.peak_strain == pytest.approx(0.04, rel=0.005)
         assert 0 < c.hysteresis < 1 and 0 < c.loss_coefficient < 1
@@ -167,3 +168,64 @@ def test_a_bad_cyclic_protocol_is_422_naming_its_field(realistic_client: Any, pr
     r = c.post("/api/runs", json={"sample_id": s["id"], "protocol": {"kind": "cyclic", **protocol}})
     assert r.status_code == 422, r.text
     assert any(loc[-len(loc_tail):] == loc_tail for loc in locs(r)), locs(r)
+
+
+def test_force_cycles_residual_strain_and_loop_area_follow_the_creep_compliance() -> None:
+    """Force mode: the residual strain at the lower force and each loop's area, against the creep compliance J(t)
+    superposed over the stress the plant actually carried (ε(t) = Σ J(t − t_j) Δσ_j, independent of the analysis).
+
+    Noise-free sensors: with the twin's force noise a tight force loop answers the noise within a tick, which
+    correlates the next tick's strain with this tick's force reading and biases the measured loop area by −2 to
+    −3 % (docs/analysis.md, Cyclic loading); strain-controlled cycles keep within 2 % with the noise on."""
+    from fibril_runs import tracking_settings
+
+    from controller import build_controller
+    from hardware.sim.fibril_analytic import creep_compliance_per_pa
+
+    p = _twin(6).model_copy(update={"sensors": SensorParams(force_noise_n=0, force_lsb_n=0, position_noise_m=0,
+                                                            position_lsb_m=0)})
+    fib = p.realistic
+    proto = CyclicProtocol(mode="force", lower_uN=0.2, upper_uN=1.0, rate_uN_per_s=2.0, cycles=3, baseline_s=0.5, rest_s=0.3)
+    program = proto.program()
+    ctrl = build_controller(tracking_settings(fib), T, p.limits.x_min_m, p.limits.x_max_m)
+    rig = SimulatedRig(p)
+    rig.open()
+    n = int(round(program.duration_s / T))
+    loop = ClosedLoop(rig, ctrl, program, Ring(n + 10), StrainReference(L0, p.kc_n_per_m))
+    loop.start()
+    plant = rig.plant
+    sig_true = [plant.stress_pa]  # type: ignore[union-attr]
+    first = loop.ring.head
+    for _ in range(n):
+        loop.tick()
+        sig_true.append(plant.stress_pa)  # type: ignore[union-attr]
+    rows = loop.ring.rows(first, loop.ring.head)
+    res = analyze_cyclic(rows[:, COL["t_s"]], rows[:, COL["f_n"]], rows[:, COL["x_p_m"]], program, mode="force",
+                         diameter_m=D, length_m=L0, kc_n_per_m=p.kc_n_per_m)
+    # The stress the plant carried at the end of each tick k (time (k + 1)T; index 0 is the start), taken as
+    # linear between ticks: superposing J over its increments at the midpoints is second-order accurate.
+    s = np.asarray(sig_true)
+    ts = np.arange(s.size) * T
+    ds = np.diff(s, prepend=0.0)
+    tj = np.concatenate([[0.0], ts[1:] - T / 2])
+
+    def eps_model(t: np.ndarray) -> np.ndarray:
+        out = np.zeros_like(t)
+        for i, tt in enumerate(t):
+            m = tj <= tt
+            out[i] = float(np.sum(creep_compliance_per_pa(fib, tt - tj[m]) * ds[m]))
+        return out
+
+    assert len(res.cycles) == 3
+    start = res.cycles[0].start_s
+    for c in res.cycles:
+        # record tick k is read at kT and shows the state the previous tick left: the plant's state at kT
+        k = np.arange(int(round(c.start_s / T)), int(round(c.end_s / T)))
+        e_m = eps_model(k * T)
+        w_model = loop_integral(s[k], e_m)
+
+        assert c.loop_area_j_per_m3 == pytest.approx(w_model, rel=1e-4), c.index
+        end_k = np.arange(int(round(c.end_s / T)) - max(2, int(round(0.05 * (c.end_s - program.starts[[x.name for x in program.segments].index(f"unload {c.index}")]) / T))), int(round(c.end_s / T)))
+        set_model = float(np.mean(eps_model(end_k * T)) - eps_model(np.asarray([start]))[0])
+        assert c.set_strain == pytest.approx(set_model, abs=1e-4), c.index  # within 0.01 % strain
+        assert c.set_strain > 0.002, "the creep units keep part of the strain at the lower force"
