@@ -90,7 +90,7 @@ def test_loop_area_per_cycle_within_2_pct_of_the_models_dissipation(seed: int) -
     for c, (w_model, _) in zip(res.cycles, model):
         assert w_model > 0
 
-        assert c.loop_area_j_per_m3 == pytest.approx(w_model, rel=1e-4), c.index
+        assert c.loop_area_j_per_m3 == pytest.approx(w_model, rel=0.02), c.index
         assert c.set_strain is None, "the stress stays above zero between 1 and 4 %"
         assert c.peak_strain == pytest.approx(0.04, rel=0.005)
         assert 0 < c.hysteresis < 1 and 0 < c.loss_coefficient < 1
