@@ -89,7 +89,6 @@ def test_loop_area_per_cycle_within_2_pct_of_the_models_dissipation(seed: int) -
     assert len(res.cycles) == len(model) == 4
     for c, (w_model, _) in zip(res.cycles, model):
         assert w_model > 0
-
         assert c.loop_area_j_per_m3 == pytest.approx(w_model, rel=0.02), c.index
         assert c.set_strain is None, "the stress stays above zero between 1 and 4 %"
         assert c.peak_strain == pytest.approx(0.04, rel=0.005)
@@ -223,9 +222,11 @@ def test_force_cycles_residual_strain_and_loop_area_follow_the_creep_compliance(
         k = np.arange(int(round(c.start_s / T)), int(round(c.end_s / T)))
         e_m = eps_model(k * T)
         w_model = loop_integral(s[k], e_m)
-
         assert c.loop_area_j_per_m3 == pytest.approx(w_model, rel=1e-4), c.index
-        end_k = np.arange(int(round(c.end_s / T)) - max(2, int(round(0.05 * (c.end_s - program.starts[[x.name for x in program.segments].index(f"unload {c.index}")]) / T))), int(round(c.end_s / T)))
+        # the residual strain: the mean over the last 5 % of the unload, less the strain where the first load starts
+        unload_s = c.end_s - program.starts[[seg.name for seg in program.segments].index(f"unload {c.index}")]
+        end = int(round(c.end_s / T))
+        end_k = np.arange(end - max(2, int(round(0.05 * unload_s / T))), end)
         set_model = float(np.mean(eps_model(end_k * T)) - eps_model(np.asarray([start]))[0])
         assert c.set_strain == pytest.approx(set_model, abs=1e-4), c.index  # within 0.01 % strain
         assert c.set_strain > 0.002, "the creep units keep part of the strain at the lower force"
