@@ -23,6 +23,8 @@ class RunKind(str, Enum):
     CREEP = "creep"
     DMA = "dma"
     RAMP = "ramp"
+    RELAXATION = "relaxation"
+    CYCLIC = "cyclic"
 
 
 @dataclass(frozen=True)

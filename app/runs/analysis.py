@@ -16,6 +16,8 @@ from pydantic import ValidationError
 from ..analysis import ANALYSIS_VERSION, AnalysisError, analyze_creep, analyze_dma, analyze_step, analyze_tensile
 from ..analysis._common import to_jsonable
 from ..analysis.uncertainty import UncertaintyInputs, propagate
+from ..analysis.cyclic import analyze_cyclic
+from ..analysis.relaxation import analyze_relaxation
 from ..analysis.step import force_step_metrics
 from ..analysis.tensile import rupture_point
 from ..loop import COL
@@ -96,6 +98,12 @@ def analyze_run(kind: str, protocol: dict[str, Any], rows: NDArray[np.float64], 
         if kind == "ramp":
             result: Any = analyze_tensile(t, f, x, program, diameter_m=float(d), length_m=float(length),
                                           kc_n_per_m=kc_n_per_m, rupture_seq=rupture_seq, strain=rows[:, COL["strain"]])
+        elif kind == "cyclic":
+            result = analyze_cyclic(t, f, x, program, mode=str(protocol.get("mode", "strain")), diameter_m=float(d),
+                                    length_m=float(length), kc_n_per_m=kc_n_per_m)
+        elif kind == "relaxation":
+            result = analyze_relaxation(t, f, x, program, diameter_m=float(d), length_m=float(length),
+                                        kc_n_per_m=kc_n_per_m)
         elif kind in ("step", "creep", "dma"):
             analyse = {"step": analyze_step, "creep": analyze_creep, "dma": analyze_dma}[kind]
             result = analyse(t, f, x, program, **geometry)  # type: ignore[operator]

@@ -227,8 +227,11 @@ class RunManager:
                 strain, rig_info["strain_reference"] = strain_reference(sample, kc)
                 rate = self.approach_rate_n_per_s(sample)
                 f_now = self.loop.latest[0]
-                approach = approach_ticks_for(f_now, program, rate, self.rig.period_s)
-                rig_info["approach"] = {"rate_n_per_s": rate, "ticks": approach, "from_n": _finite_or_none(f_now),
+                # The gentle start ramps the force to the first setpoint; a strain-controlled programme starts from
+                # the extension at rest by its own shaped reference.
+                strain_mode = planned.controller_kind == "strain"
+                approach = 0 if strain_mode else approach_ticks_for(f_now, program, rate, self.rig.period_s)
+                rig_info["approach"] = None if strain_mode else {"rate_n_per_s": rate, "ticks": approach, "from_n": _finite_or_none(f_now),
                                         "to_n": program.value(0.0),
                                         "note": "from the force at the start to the first setpoint by a ramp"}
                 rig_info["tare"] = self.recorder.tare_snapshot()
@@ -239,8 +242,8 @@ class RunManager:
                 proto_doc = protocol.model_dump(mode="json")
                 run = Run(
                     sample_id=sample.id, kind=protocol.kind, status=RunStatus.PENDING.value, rig_name=self.rig_name,
-                    controller_kind=controller.kind.value, protocol=proto_doc,
-                    controller=controller.model_dump(mode="json"), rig=rig_info, sample_snapshot=sample_snapshot(sample),
+                    controller_kind=planned.controller_kind, protocol=proto_doc,
+                    controller=planned.controller_document(), rig=rig_info, sample_snapshot=sample_snapshot(sample),
                     columns=list(COLUMNS), period_s=self.rig.period_s, expected_ticks=n_ticks, stored_ticks=0,
                 )
                 s.add(run)
@@ -254,7 +257,7 @@ class RunManager:
                 self.mounted_sample_id = sample.id
             self.slot.active = ActiveRun(run_id, protocol.kind, proto_doc, n_ticks, sample_snapshot(sample), kc,
                                          program, self.rig.period_s, calibration=planned.calibration,
-                                         controller=controller.kind.value, approach_ticks=plan.approach_ticks)
+                                         controller=planned.controller_kind, approach_ticks=plan.approach_ticks)
             self.loop.submit(StartRun(run_id, plan, protocol.on_limit, self.safety.retract_m_per_s))
         return run_id
 
