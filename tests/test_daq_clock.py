@@ -193,20 +193,25 @@ def test_ten_minutes_paced_by_a_daq_clock_50_ppm_off_miss_no_sample(monkeypatch:
     assert np.mean(f) == pytest.approx(1e-6, rel=1e-3)
 
 
-def test_host_deadlines_on_a_fast_daq_clock_miss_samples(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The contrast: sleeping to host deadlines and then waiting for a clock 50 ppm fast loses one sample
-    every 20 s, as the card counts it."""
+def _host_paced_hold(monkeypatch: pytest.MonkeyPatch, ppm: float, seconds: float = 120.0) -> tuple[DaqRig, fake.FakeCard, LoopThread]:
+    """A hold of `seconds` on a card `ppm` off the host, with the loop sleeping to host deadlines (simulated time)."""
     clock = fake.SimClock()
-    c = card(clock, ppm=50.0)
+    c = card(clock, ppm=ppm)
     rig = daq_rig(monkeypatch, c)
-    ring = Ring(200_000)
-    loop = start_loop(HostPacedDaq(rig), clock, ring)
+    loop = start_loop(HostPacedDaq(rig), clock, Ring(int(seconds / PERIOD_S) + 80_000))
     try:
-        hold_run(loop, 1, 1e-6, 120.0)
+        hold_run(loop, 1, 1e-6, seconds)
         until(lambda: bool(events(loop, "ended")), timeout=300)
     finally:
         loop.shutdown()
         rig.close()
+    return rig, c, loop
+
+
+def test_host_deadlines_on_a_fast_daq_clock_miss_samples(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The contrast: sleeping to host deadlines and then waiting for a clock 50 ppm fast loses one sample
+    every 20 s, as the card counts it."""
+    rig, c, _ = _host_paced_hold(monkeypatch, 50.0)
     assert rig.missed_samples >= 5  # 120 s × 50e-6 / 1 ms = 6
     assert np.count_nonzero(np.diff(np.array(c.read_edges)) > 1) >= 5
 
@@ -214,19 +219,9 @@ def test_host_deadlines_on_a_fast_daq_clock_miss_samples(monkeypatch: pytest.Mon
 def test_host_deadlines_on_a_slow_daq_clock_fall_behind_for_good(monkeypatch: pytest.MonkeyPatch) -> None:
     """A clock 50 ppm slow: each read waits for an edge after the host's deadline, so the loop's lateness
     against its own deadlines grows by 50 µs a second."""
-    clock = fake.SimClock()
-    c = card(clock, ppm=-50.0)
-    rig = daq_rig(monkeypatch, c)
-    ring = Ring(200_000)
-    loop = start_loop(HostPacedDaq(rig), clock, ring)
-    try:
-        hold_run(loop, 1, 1e-6, 120.0)
-        until(lambda: bool(events(loop, "ended")), timeout=300)
-    finally:
-        loop.shutdown()
-        rig.close()
+    _, _, loop = _host_paced_hold(monkeypatch, -50.0)
     started = events(loop, "started")[0]
-    late = ring.rows(started.ring_head, started.ring_head + 120_000)[:, COL["late_s"]]
+    late = loop.ring.rows(started.ring_head, started.ring_head + 120_000)[:, COL["late_s"]]
     assert late[-1000:].min() > 4e-3  # 120 s × 50e-6 = 6 ms behind at the end
 
 
