@@ -30,6 +30,7 @@ _DESCRIPTIONS = {
     404: "the resource does not exist",
     409: "the request conflicts with the present state (rig busy, name taken, run not running)",
     413: "request body larger than the limit",
+    500: "the stored data of the run cannot be read back (the message names the run and the chunk)",
 }
 
 

@@ -154,7 +154,10 @@ def _cyclic_rows(a: dict[str, Any], protocol: dict[str, Any]) -> list[dict[str, 
 ResultStatus = Literal["completed", "aborted", "failed", "interrupted", "any"]
 
 
-@router.get("", response_model=None)
+@router.get("", response_model=None, responses={
+    200: {"description": "the rows as JSON (default) or CSV",
+          "content": {"application/json": {"schema": {"type": "object"}}, "text/csv": {"schema": {"type": "string"}}}},
+})
 def results(
     session: SessionDep,
     kind: Annotated[Literal["step", "creep", "dma", "ramp", "relaxation", "cyclic"], Query(description="which analysis")],

@@ -125,7 +125,7 @@ def analyze(run_id: RunId, console: ConsoleDep, session: SessionDep) -> RunRead:
 
 
 @router.get("/{run_id}/data", response_model=None, responses={
-    **responses(404),
+    **responses(404, 500),
     200: {"description": "the ticks as CSV (default) or JSON columns",
           "content": {"text/csv": {"schema": {"type": "string"}},
                       "application/json": {"schema": {"type": "object"}}}},
