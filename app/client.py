@@ -18,6 +18,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, fields
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import httpx
@@ -116,6 +117,11 @@ def _raise_for(r: httpx.Response) -> None:
         raise InvalidRequest(f"{where}: {text}", code, detail, errors)
     cls = {401: AuthError, 403: AuthError, 404: NotFoundError, 409: ConflictError}.get(code, ConsoleError)
     raise cls(f"{where}: {detail if isinstance(detail, str) else orjson.dumps(detail).decode()} (HTTP {code})", code, detail)
+
+
+def _window_params(fmt: str, t0_s: float | None, t1_s: float | None, max_points: int | None) -> dict[str, Any]:
+    params: dict[str, Any] = {"format": fmt, "t0_s": t0_s, "t1_s": t1_s, "max_points": max_points}
+    return {k: v for k, v in params.items() if v is not None}
 
 
 @dataclass(frozen=True)
@@ -310,14 +316,39 @@ class Console:
         """
         return dict(self.run(run_id)["key_results"])
 
-    def data(self, run_id: int) -> RunData:
-        """Every stored tick of a run as numpy arrays."""
-        r = self.request("GET", f"/api/runs/{int(run_id)}/data", params={"format": "json"})
+    def data(self, run_id: int, t0_s: float | None = None, t1_s: float | None = None,
+             max_points: int | None = None) -> RunData:
+        """The stored ticks of a run (or of its window t0_s … t1_s, both included) as numpy arrays.
+
+        With `max_points` a window of more ticks comes back as at most that many points per column, each
+        bucket of ticks giving its minimum and maximum of every column (so no spike is lost).
+        """
+        r = self.request("GET", f"/api/runs/{int(run_id)}/data",
+                         params=_window_params("json", t0_s, t1_s, max_points))
         return RunData.from_export(orjson.loads(r.content))
 
-    def data_csv(self, run_id: int) -> str:
-        """The run's ticks as the CSV export (for a spreadsheet)."""
-        return self.request("GET", f"/api/runs/{int(run_id)}/data", params={"format": "csv"}).text
+    def data_csv(self, run_id: int, t0_s: float | None = None, t1_s: float | None = None,
+                 max_points: int | None = None) -> str:
+        """The run's ticks as the CSV export (for a spreadsheet): `# key: JSON` metadata lines, then the columns."""
+        return self.request("GET", f"/api/runs/{int(run_id)}/data",
+                            params=_window_params("csv", t0_s, t1_s, max_points)).text
+
+    def data_parquet(self, run_id: int, path: str | Path, t0_s: float | None = None, t1_s: float | None = None,
+                     max_points: int | None = None) -> Path:
+        """Write the run's ticks as a Parquet file at `path` (the metadata under `fibril` in its schema); returns it."""
+        out = Path(path)
+        params = _window_params("parquet", t0_s, t1_s, max_points)
+        try:
+            with self._http.stream("GET", f"/api/runs/{int(run_id)}/data", params=params) as r:
+                if not r.is_success:
+                    r.read()
+                    _raise_for(r)
+                with out.open("wb") as fh:
+                    for piece in r.iter_bytes():
+                        fh.write(piece)
+        except httpx.TransportError as exc:
+            raise ConsoleError(f"cannot reach the console at {self.url}: {exc}") from exc
+        return out
 
     # -- queues ------------------------------------------------------------------------------
     def queue_body(self, sequence: SequenceFile, sample: SampleRef | None = None,

@@ -42,7 +42,7 @@ CASES: list[tuple[str, str, str, bytes | None, str, int, str]] = [
     ("missing run", "POST", "/api/runs/2147483647/abort", None, "", 404, "does not exist"),
     ("NaN query", "GET", "/api/samples?diameter_min_nm=nan", None, "", 422, "finite number"),
     ("NUL in query", "GET", "/api/samples?label=%00", None, "", 422, "control characters"),
-    ("bad export format", "GET", "/api/runs/1/data?format=xlsx", None, "", 422, "'csv' or 'json'"),
+    ("bad export format", "GET", "/api/runs/1/data?format=xlsx", None, "", 422, "'json' or 'parquet'"),
     ("negative duration", "POST", "/api/protocols", orjson.dumps({"name": "neg", "protocol": _step(duration_s=-1)}),
      "application/json", 422, "duration_s"),
     ("step after the end", "POST", "/api/protocols", orjson.dumps({"name": "late", "protocol": _step(step_at_s=9)}),

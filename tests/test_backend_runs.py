@@ -24,7 +24,7 @@ from app.analysis import RESULTS_VERSION
 from conftest import ServerProcess, start_server
 
 EXPORT_HEADER = ["seq", "t_s", "f_cmd_uN", "f_uN", "x_p_cmd_um", "x_p_um", "strain", "x_ff_um", "x_fb_um",
-                 "f_cmp_uN", "late_us"]
+                 "f_cmp_uN", "late_us", "strain_pct", "stress_MPa"]
 STORED_COLUMNS = 11  # seq, t_s, f_cmd, f, x_p_cmd, x_p, strain, x_ff, x_fb, f_cmp, late (SI)
 FINISHED = {"completed", "aborted", "failed", "interrupted"}
 
@@ -93,7 +93,7 @@ def get_data(c: httpx.Client, run_id: int) -> tuple[dict[str, np.ndarray], dict[
     assert doc["n"] == js["seq"].size
     r = c.get(f"/api/runs/{run_id}/data", params={"format": "csv"})
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
-    rows = list(csv.reader(io.StringIO(r.text)))
+    rows = [x for x in csv.reader(io.StringIO(r.text)) if not (x and x[0].startswith("#"))]  # past the metadata
     assert rows[0] == EXPORT_HEADER
     table = np.array(rows[1:], dtype=float)
     cs = {k: table[:, i] for i, k in enumerate(EXPORT_HEADER)}

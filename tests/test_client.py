@@ -93,9 +93,9 @@ def test_a_run_started_with_the_models_returns_its_data_as_arrays(con: Console, 
     assert np.array_equal(data.seq, np.arange(len(data)))
     assert np.allclose(np.diff(data.t_s), run["period_s"])
     # The arrays are the CSV export, column for column (parsed here independently of the client).
-    rows = list(csv.reader(io.StringIO(con.data_csv(run["id"]))))
-    assert tuple(rows[0]) == RunData.columns()
-    table = np.array(rows[1:], dtype=float)
+    rows = [r for r in csv.reader(io.StringIO(con.data_csv(run["id"]))) if not (r and r[0].startswith("#"))]
+    assert tuple(rows[0][:11]) == RunData.columns()  # then the derived strain_pct, stress_MPa
+    table = np.array(rows[1:], dtype=float)[:, :11]
     np.testing.assert_allclose(data.as_array(), table, rtol=1e-8, atol=1e-12)
     # Key results agree with figures computed here from the arrays.
     hold = (data.t_s >= CREEP.preload_s + CREEP.ramp_s) & (data.t_s < CREEP.preload_s + CREEP.ramp_s + CREEP.hold_s)

@@ -207,7 +207,7 @@ def test_register_sample_run_a_step_and_find_it(tabs: Any, api: httpx.Client) ->
     assert "lateness p99" in metrics and "max force" in metrics
     with page.expect_download() as dl:
         page.click("#download-csv")
-    rows = list(csv.reader(io.StringIO(Path(dl.value.path()).read_text())))
+    rows = [r for r in csv.reader(io.StringIO(Path(dl.value.path()).read_text())) if not (r and r[0].startswith("#"))]
     assert rows[0][:3] == ["seq", "t_s", "f_cmd_uN"] and len(rows) == run["stored_ticks"] + 1
 
 

@@ -56,7 +56,7 @@ def test_creep_three_loads_example_runs_and_plots(tmp_path: Path) -> None:
         area_m2 = math.pi * (sample["diameter_nm"] * 1e-9) ** 2 / 4
         for run in runs:
             p = run["protocol"]
-            rows = list(csv.DictReader(exports[run["id"]].splitlines()))
+            rows = list(csv.DictReader(x for x in exports[run["id"]].splitlines() if not x.startswith("#")))
             t = np.array([float(x["t_s"]) for x in rows])
             f = np.array([float(x["f_uN"]) for x in rows]) * 1e-6
             strain = np.array([float(x["strain"]) for x in rows])

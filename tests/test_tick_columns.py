@@ -52,9 +52,10 @@ def test_a_live_frame_and_the_exports_carry_exactly_the_served_columns(app_clien
 
     export = app_client.get(f"/api/runs/{run_id}/data")
     assert export.status_code == 200, export.text
-    rows = list(csv.reader(io.StringIO(export.text)))
-    assert rows[0] == names
-    assert app_client.get(f"/api/runs/{run_id}/data", params={"format": "json"}).json()["columns"] == names
+    rows = [r for r in csv.reader(io.StringIO(export.text)) if not (r and r[0].startswith("#"))]  # the metadata header
+    derived = ["strain_pct", "stress_MPa"]  # the exports' columns after the tick table's
+    assert rows[0] == names + derived
+    assert app_client.get(f"/api/runs/{run_id}/data", params={"format": "json"}).json()["columns"] == names + derived
     body = np.array([[float(v) for v in r] for r in rows[1:] if r])
     assert body.shape[0] == n > 300
     # The live hub and the export each scale the stored SI ticks by the table: they agree tick by tick.

@@ -2,20 +2,16 @@
 
 from __future__ import annotations
 
-import io
-from collections.abc import Iterator
 from typing import Annotated, Any, Literal
 
-import numpy as np
-import orjson
 from fastapi import APIRouter, Path, Query, status
 from fastapi.responses import Response, StreamingResponse
 from sqlalchemy import select
 from sqlalchemy.orm import selectinload
 
-from ..errors import Conflict, NotFound
-from ..loop import COL, DISPLAY_COLUMNS
+from ..errors import Conflict, NotFound, Unprocessable
 from ..runs.analysis import analyze_run
+from ..runs import data, export
 from ..runs.manager import read_rows
 from ..runs.state import RunStatus
 from ..storage.models import Run, RunEvent
@@ -27,8 +23,6 @@ from .schemas import RunCreate, RunRead, run_read
 router = APIRouter(prefix="/api/runs", tags=["runs"])
 
 RunId = Annotated[int, Path(ge=1, le=DB_ID_MAX, description="run id")]
-
-EXPORT_COLUMNS = DISPLAY_COLUMNS
 
 
 @router.post("", response_model=RunRead, status_code=status.HTTP_201_CREATED, responses=responses(404, 409))
@@ -111,37 +105,47 @@ def analyze(run_id: RunId, console: ConsoleDep, session: SessionDep) -> RunRead:
 
 @router.get("/{run_id}/data", response_model=None, responses={
     **responses(404),
-    200: {"description": "the ticks as CSV (default) or JSON columns",
+    200: {"description": "the ticks as CSV (default), JSON columns or a Parquet file, each with the run's metadata",
           "content": {"text/csv": {"schema": {"type": "string"}},
-                      "application/json": {"schema": {"type": "object"}}}},
+                      "application/json": {"schema": {"type": "object"}},
+                      "application/vnd.apache.parquet": {"schema": {"type": "string", "format": "binary"}}}},
 })
 def run_data(
     run_id: RunId,
     console: ConsoleDep,
     session: SessionDep,
-    format: Annotated[Literal["csv", "json"], Query(description="csv or json")] = "csv",
+    format: Annotated[Literal["csv", "json", "parquet"], Query(description="csv, json or parquet")] = "csv",
+    t0_s: Annotated[float | None, Query(ge=0, le=1e9, allow_inf_nan=False,
+                                        description="window start [s] (default: the run's first tick)")] = None,
+    t1_s: Annotated[float | None, Query(ge=0, le=1e9, allow_inf_nan=False,
+                                        description="window end [s], included (default: the run's last tick)")] = None,
+    max_points: Annotated[int | None, Query(ge=2, le=10_000_000, description=(
+        "at most this many points per column: a window of more ticks is cut into buckets that each keep "
+        "every column's minimum and maximum; default: every tick"))] = None,
 ) -> Response:
-    """Every stored tick of a run in display units: seq, t_s, f_cmd_uN, f_uN, x_p_cmd_um, x_p_um, strain, x_ff_um, x_fb_um, f_cmp_uN, late_us."""
+    """The stored ticks of a run (or of the window t0_s … t1_s) in display units, with the run's metadata.
+
+    Columns: seq, t_s, f_cmd_uN, f_uN, x_p_cmd_um, x_p_um, strain (a fraction), x_ff_um, x_fb_um, f_cmp_uN,
+    late_us, strain_pct, stress_MPa. With `max_points` the answer says how many ticks each point stands for.
+    """
+    if t0_s is not None and t1_s is not None and t1_s < t0_s:
+        raise Unprocessable(("query", "t1_s"), f"the window ends (t1_s = {t1_s:g} s) before it starts (t0_s = {t0_s:g} s)")
     run = _get(session, run_id)
     assert console.sessions is not None
-    rows = read_rows(console.sessions, run.id)
-    names = [c[0] for c in EXPORT_COLUMNS]
-    table = np.column_stack([rows[:, COL[c]] * k for _, c, k in EXPORT_COLUMNS]) if rows.size else np.empty((0, len(names)))
+    sessions = console.sessions
+    w = data.window(run.period_s, run.stored_ticks, t0_s, t1_s)
+    dec = data.MinMax(w.ticks, max_points if max_points is not None else max(2, w.ticks))
+    area = export.area_m2(run)
+    meta = export.metadata(run)
+    meta["window"] = {"t0_s": w.t0_s, "t1_s": w.t1_s, "ticks": w.ticks, "max_points": max_points,
+                      "decimated": dec.decimated, "bucket_ticks": dec.bucket}
+    blocks = (export.display_block(b, area) for b in dec.blocks(data.window_blocks(sessions, run.id, w)))
+    name = f"run-{run.id}" + (f"-{w.t0_s:g}-{w.t1_s:g}s" if t0_s is not None or t1_s is not None else "")
     if format == "json":
-        data: dict[str, Any] = {n: np.ascontiguousarray(table[:, i]) for i, n in enumerate(names)}
-        data["seq"] = table[:, 0].astype(np.int64)
-        doc = {"run_id": run.id, "status": run.status, "n": int(rows.shape[0]), "columns": names, "data": data}
-        return Response(orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY), media_type="application/json")
-
-    def csv_lines() -> Iterator[bytes]:
-        yield (",".join(names) + "\n").encode()
-        for start in range(0, table.shape[0], 5000):
-            buf = io.StringIO()
-            block = table[start:start + 5000]
-            np.savetxt(buf, block[:, 1:], delimiter=",", fmt="%.9g")
-            lines = buf.getvalue().splitlines()
-            seqs = block[:, 0].astype(np.int64)
-            yield "".join(f"{s},{line}\n" for s, line in zip(seqs, lines)).encode()
-
-    return StreamingResponse(csv_lines(), media_type="text/csv",
-                             headers={"Content-Disposition": f'attachment; filename="run-{run.id}.csv"'})
+        head = {"run_id": run.id, "status": run.status, "metadata": meta, "window": meta["window"]}
+        return StreamingResponse(export.stream_json(head, blocks), media_type="application/json")
+    if format == "parquet":
+        return StreamingResponse(export.stream_parquet(meta, blocks), media_type="application/vnd.apache.parquet",
+                                 headers={"Content-Disposition": f'attachment; filename="{name}.parquet"'})
+    return StreamingResponse(export.stream_csv(meta, blocks), media_type="text/csv",
+                             headers={"Content-Disposition": f'attachment; filename="{name}.csv"'})

@@ -37,7 +37,8 @@ from ..protocols import AnyProtocol
 from ..storage.models import Run, RunChunk, RunEvent, utcnow
 from ..units import N_PER_UN, PCT_PER_FRACTION
 from .planner import RunPlanner, SafetyDefaults, controller_for_rig, sample_snapshot
-from .recorder import ActiveRun, LiveFeed, Recorder, RunSlot, read_rows
+from .data import read_rows
+from .recorder import ActiveRun, LiveFeed, Recorder, RunSlot
 from .state import RunStatus
 
 __all__ = ["LiveFeed", "RunManager", "SafetyDefaults", "controller_for_rig", "read_rows", "sample_snapshot"]

@@ -19,15 +19,16 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
-from sqlalchemy import select, update
+from sqlalchemy import update
 from sqlalchemy.orm import Session, sessionmaker
 
 from controller import Program
 
-from ..loop import NCOL, AbortRun, EventKind, Loop, LoopEvent, Ring
+from ..loop import AbortRun, EventKind, Loop, LoopEvent, Ring
 from ..storage import chunks
 from ..storage.models import Run, RunChunk, RunEvent, Sample, utcnow
 from .analysis import analyze_run
+from .data import read_rows
 from .results import run_results, timing_figures
 from .state import RunStatus, check_transition
 
@@ -272,21 +273,3 @@ def _guarded(what: str, fn: Callable[..., dict[str, Any]], *args: Any) -> dict[s
     except Exception as exc:  # noqa: BLE001 — logged with its traceback, stored as the figure's error
         log.exception("%s failed", what)
         return {"error": f"{type(exc).__name__}: {exc}"}
-
-
-def read_rows(sessions: sessionmaker[Session], run_id: int) -> NDArray[np.float64]:
-    """Every stored tick of a run, in order; raises if the chunks leave a gap."""
-    with sessions() as s:
-        blobs = s.execute(select(RunChunk.seq0, RunChunk.n, RunChunk.data).where(RunChunk.run_id == run_id)
-                          .order_by(RunChunk.seq0)).all()
-    parts = []
-    expect = 0
-    for seq0, n, data in blobs:
-        if seq0 != expect:
-            raise RuntimeError(f"run {run_id}: stored ticks jump from {expect} to {seq0}")
-        part = chunks.unpack(data, NCOL)
-        if part.shape[0] != n:
-            raise RuntimeError(f"run {run_id}: chunk at {seq0} holds {part.shape[0]} ticks, not {n}")
-        parts.append(part)
-        expect += n
-    return np.concatenate(parts) if parts else np.empty((0, NCOL))

@@ -1,0 +1,224 @@
+"""Windowed and decimated run data (GET /api/runs/{id}/data?t0_s=&t1_s=&max_points=) on a long stored run.
+
+The run is written straight into the database as the recorder writes it (chunks of uneven length),
+so a run of minutes costs no minutes; every expectation is recomputed here from the same rows.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from typing import Any
+
+import numpy as np
+import pytest
+
+from app.loop import COL, NCOL
+from app.runs import data as run_data
+from app.storage import chunks
+from app.storage.models import Run, RunChunk, Sample
+from api_util import stored
+
+PERIOD_S = 1e-3
+N_TICKS = 240_000  # 4 minutes at 1 kHz
+SPIKE_SEQ = 123_457
+SPIKE_N = 7.5e-6  # one tick at 7.5 µN in a record that never leaves ±1.2 µN
+DIP_SEQ = 200_003
+
+
+def _rows(n: int) -> np.ndarray:
+    rng = np.random.default_rng(18)
+    seq = np.arange(n, dtype=np.float64)
+    rows = np.zeros((n, NCOL))
+    rows[:, COL["seq"]] = seq
+    rows[:, COL["t_s"]] = seq * PERIOD_S
+    f = 1e-6 * (1 - np.exp(-seq / 5000.0)) + 2e-8 * rng.standard_normal(n)
+    rows[:, COL["f_cmd_n"]] = 1e-6
+    rows[:, COL["f_n"]] = f
+    rows[:, COL["x_p_m"]] = 2e-6 + 1e-7 * np.sin(seq / 777.0)
+    rows[:, COL["x_p_cmd_m"]] = rows[:, COL["x_p_m"]] + 1e-9
+    rows[:, COL["strain"]] = 0.1 * (1 - np.exp(-seq / 30000.0)) + 1e-4 * rng.standard_normal(n)
+    rows[:, COL["late_s"]] = 2e-5 * rng.random(n)
+    rows[SPIKE_SEQ, COL["f_n"]] = SPIKE_N
+    rows[DIP_SEQ, COL["strain"]] = -0.5
+    return rows
+
+
+def _chunk_sizes(n: int) -> list[int]:
+    """Mostly the recorder's 100 ticks, with late cycles of more and short ones, as a loaded host writes them."""
+    rng = np.random.default_rng(7)
+    sizes: list[int] = []
+    while sum(sizes) < n:
+        sizes.append(int(rng.choice([100, 100, 100, 37, 263, 1])))
+    sizes[-1] -= sum(sizes) - n
+    return [s for s in sizes if s > 0]
+
+
+@pytest.fixture()
+def long_run(db_app_client: Any) -> tuple[Any, int, np.ndarray, list[int]]:
+    c = db_app_client
+    rows = _rows(N_TICKS)
+    sizes = _chunk_sizes(N_TICKS)
+    sessions = c.app.state.console.sessions
+    with sessions() as s:
+        sample = Sample(label="long creep", diameter_m=200e-9, length_m=40e-6)
+        s.add(sample)
+        s.flush()
+        run = Run(sample_id=sample.id, kind="creep", status="completed", controller_kind="2dof", protocol={"kind": "creep"},
+                  controller={}, rig={"kc_n_per_m": 0.5}, columns=[],
+                  sample_snapshot={"id": sample.id, "label": sample.label, "diameter_m": 200e-9, "length_m": 40e-6},
+                  period_s=PERIOD_S, expected_ticks=N_TICKS, stored_ticks=N_TICKS)
+        s.add(run)
+        s.flush()
+        seq0 = 0
+        starts = []
+        for n in sizes:
+            s.add(RunChunk(run_id=run.id, seq0=seq0, n=n, data=chunks.pack(rows[seq0:seq0 + n])))
+            starts.append(seq0)
+            seq0 += n
+        s.commit()
+        run_id = run.id
+    return c, run_id, rows, starts
+
+
+def _get(c: Any, run_id: int, **params: Any) -> dict[str, Any]:
+    r = c.get(f"/api/runs/{run_id}/data", params={"format": "json", **params})
+    assert r.status_code == 200, r.text
+    doc: dict[str, Any] = r.json()
+    return doc
+
+
+def _display(rows: np.ndarray) -> dict[str, np.ndarray]:
+    """The display columns of SI rows, computed here from the scale factors by hand."""
+    return {"seq": rows[:, COL["seq"]], "t_s": rows[:, COL["t_s"]], "f_uN": rows[:, COL["f_n"]] * 1e6,
+            "x_p_um": rows[:, COL["x_p_m"]] * 1e6, "strain": rows[:, COL["strain"]],
+            "late_us": rows[:, COL["late_s"]] * 1e6, "stress_MPa": rows[:, COL["f_n"]] / (np.pi * (200e-9) ** 2 / 4) / 1e6}
+
+
+def test_decimation_keeps_every_buckets_extremes(long_run: Any) -> None:
+    c, run_id, rows, _ = long_run
+    doc = _get(c, run_id, max_points=2000)
+    win = doc["window"]
+    assert win["decimated"] and win["ticks"] == N_TICKS and doc["n"] <= 2000
+    m = win["bucket_ticks"]
+    assert m == int(np.ceil(N_TICKS / 1000))
+    d = doc["data"]
+    assert all(len(d[k]) == doc["n"] for k in doc["columns"]), "one length for every column"
+    # The single-tick spike and dip are in the decimated view, at their own values.
+    assert max(d["f_uN"]) == pytest.approx(SPIKE_N * 1e6, rel=1e-12)
+    assert min(d["strain"]) == -0.5
+    # Every bucket gives two points holding exactly its minimum and maximum, for every column, in time order.
+    full = _display(rows)
+    n_buckets = -(-N_TICKS // m)
+    assert doc["n"] == 2 * n_buckets
+    for name, col in full.items():
+        got = np.asarray(d[name], dtype=float).reshape(n_buckets, 2)
+        pad = np.full(n_buckets * m, np.nan)
+        pad[:N_TICKS] = col
+        b = pad.reshape(n_buckets, m)
+        lo, hi = np.nanmin(b, axis=1), np.nanmax(b, axis=1)
+        assert np.allclose(got.min(axis=1), lo, rtol=1e-12, atol=0), name
+        assert np.allclose(got.max(axis=1), hi, rtol=1e-12, atol=0), name
+        first_is_min = np.nanargmin(b, axis=1) <= np.nanargmax(b, axis=1)
+        assert np.allclose(np.where(first_is_min, got[:, 0], got[:, 1]), lo, rtol=1e-12, atol=0), f"{name}: in time order"
+    # seq and t_s run from each bucket's first tick to its last.
+    assert d["seq"][:4] == [0, m - 1, m, 2 * m - 1] and d["seq"][-1] == N_TICKS - 1
+
+
+def test_decimated_csv_is_the_json_view(long_run: Any) -> None:
+    c, run_id, _, _ = long_run
+    doc = _get(c, run_id, max_points=600, t0_s=10, t1_s=70)
+    r = c.get(f"/api/runs/{run_id}/data", params={"max_points": 600, "t0_s": 10, "t1_s": 70})
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
+    body = [row for row in csv.reader(io.StringIO(r.text)) if row and not row[0].startswith("#")]
+    assert body[0] == doc["columns"]
+    table = np.array(body[1:], dtype=float)
+    assert table.shape[0] == doc["n"] <= 600
+    for i, name in enumerate(doc["columns"]):
+        assert np.allclose(table[:, i], doc["data"][name], rtol=1e-8, atol=0), name
+
+
+def test_small_window_is_every_tick(long_run: Any) -> None:
+    c, run_id, rows, _ = long_run
+    doc = _get(c, run_id, t0_s=123.45, t1_s=123.46, max_points=2000)  # 10 ms around the spike: every tick
+    assert not doc["window"]["decimated"] and doc["window"]["bucket_ticks"] == 1
+    assert doc["data"]["seq"] == list(range(123450, 123461))
+    assert doc["data"]["f_uN"][7] == pytest.approx(SPIKE_N * 1e6, rel=1e-12)
+    doc = _get(c, run_id, t0_s=1.0, t1_s=2.999, max_points=2000)  # 2000 ticks, exactly the limit: still every tick
+    assert doc["n"] == 2000 and not doc["window"]["decimated"]
+
+
+def test_windows_at_chunk_boundaries_are_exact(long_run: Any) -> None:
+    c, run_id, rows, starts = long_run
+    bounds = starts + [N_TICKS]
+    for k in (0, 1, 57, len(starts) // 2, len(starts) - 2, len(starts) - 1):
+        a, b = bounds[k], bounds[k + 1]
+        # exactly one chunk
+        doc = _get(c, run_id, t0_s=a * PERIOD_S, t1_s=(b - 1) * PERIOD_S)
+        assert doc["data"]["seq"] == list(range(a, b)), f"chunk {k}"
+        # one tick past its end: the next chunk's first tick, and no other
+        if b < N_TICKS:
+            doc = _get(c, run_id, t0_s=a * PERIOD_S, t1_s=b * PERIOD_S)
+            assert doc["data"]["seq"] == list(range(a, b + 1))
+        # starting on the chunk's last tick
+        doc = _get(c, run_id, t0_s=(b - 1) * PERIOD_S, t1_s=(b + 2) * PERIOD_S)
+        assert doc["data"]["seq"] == list(range(b - 1, min(b + 3, N_TICKS)))
+
+
+def test_window_equals_the_slice_of_the_full_read(long_run: Any) -> None:
+    c, run_id, rows, _ = long_run
+    full = _get(c, run_id)
+    assert full["n"] == N_TICKS and not full["window"]["decimated"]
+    t = np.asarray(full["data"]["t_s"])
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        t0, t1 = np.sort(rng.uniform(0, N_TICKS * PERIOD_S, 2))
+        doc = _get(c, run_id, t0_s=float(t0), t1_s=float(t1))
+        keep = (t >= t0) & (t <= t1)
+        assert doc["n"] == int(keep.sum()) > 0
+        for name in full["columns"]:
+            assert doc["data"][name] == list(np.asarray(full["data"][name])[keep]), name
+    # and the full read is the stored rows, computed by hand
+    for name, col in _display(rows).items():
+        assert np.allclose(full["data"][name], col, rtol=1e-15, atol=0), name
+
+
+def test_a_window_reads_only_its_chunks(long_run: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    c, run_id, _, starts = long_run
+    unpacked: list[int] = []
+    real = chunks.unpack
+
+    def counting(blob: bytes, n_columns: int) -> np.ndarray:
+        unpacked.append(1)
+        return real(blob, n_columns)
+
+    monkeypatch.setattr(chunks, "unpack", counting)
+    doc = _get(c, run_id, t0_s=200.0, t1_s=210.0)
+    assert doc["n"] == 10_001
+    inside = sum(1 for s in starts if 200_000 <= s <= 210_000)
+    assert inside <= len(unpacked) <= inside + 1, f"{len(unpacked)} chunks unpacked for a window that spans {inside + 1}"
+
+
+def test_stream_reader_joins_rows_as_stored(long_run: Any) -> None:
+    c, run_id, rows, _ = long_run
+    sessions = c.app.state.console.sessions
+    for s0, s1 in ((0, 1), (99, 101), (5_000, 70_123), (N_TICKS - 3, N_TICKS + 50)):
+        got = run_data.read_rows(sessions, run_id, s0, s1)
+        assert np.array_equal(got, rows[s0:min(s1, N_TICKS)])
+
+
+@pytest.mark.parametrize(("params", "loc", "words"), [
+    ({"t0_s": 5, "t1_s": 4}, ["query", "t1_s"], "before it starts"),
+    ({"max_points": 1}, ["query", "max_points"], "greater than or equal to 2"),
+    ({"t0_s": "nan"}, ["query", "t0_s"], "finite number"),
+    ({"t1_s": -1}, ["query", "t1_s"], "greater than or equal to 0"),
+    ({"format": "xlsx"}, ["query", "format"], "'parquet'"),
+])
+def test_bad_windows_are_refused_naming_the_field(long_run: Any, params: dict[str, Any], loc: list[str], words: str) -> None:
+    c, run_id, _, _ = long_run
+    before = stored(c)
+    r = c.get(f"/api/runs/{run_id}/data", params=params)
+    assert r.status_code == 422, r.text
+    detail = r.json()["detail"]
+    assert [e["loc"] for e in detail] == [loc] and words in detail[0]["msg"], detail
+    assert stored(c) == before
