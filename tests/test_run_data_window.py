@@ -13,72 +13,23 @@ from typing import Any
 import numpy as np
 import pytest
 
-from app.loop import COL, NCOL
+import long_runs
+from api_util import stored
+from app.loop import COL
 from app.runs import data as run_data
 from app.storage import chunks
-from app.storage.models import Run, RunChunk, Sample
-from api_util import stored
+from long_runs import PERIOD_S
 
-PERIOD_S = 1e-3
 N_TICKS = 240_000  # 4 minutes at 1 kHz
-SPIKE_SEQ = 123_457
-SPIKE_N = 7.5e-6  # one tick at 7.5 µN in a record that never leaves ±1.2 µN
-DIP_SEQ = 200_003
-
-
-def _rows(n: int) -> np.ndarray:
-    rng = np.random.default_rng(18)
-    seq = np.arange(n, dtype=np.float64)
-    rows = np.zeros((n, NCOL))
-    rows[:, COL["seq"]] = seq
-    rows[:, COL["t_s"]] = seq * PERIOD_S
-    f = 1e-6 * (1 - np.exp(-seq / 5000.0)) + 2e-8 * rng.standard_normal(n)
-    rows[:, COL["f_cmd_n"]] = 1e-6
-    rows[:, COL["f_n"]] = f
-    rows[:, COL["x_p_m"]] = 2e-6 + 1e-7 * np.sin(seq / 777.0)
-    rows[:, COL["x_p_cmd_m"]] = rows[:, COL["x_p_m"]] + 1e-9
-    rows[:, COL["strain"]] = 0.1 * (1 - np.exp(-seq / 30000.0)) + 1e-4 * rng.standard_normal(n)
-    rows[:, COL["late_s"]] = 2e-5 * rng.random(n)
-    rows[SPIKE_SEQ, COL["f_n"]] = SPIKE_N
-    rows[DIP_SEQ, COL["strain"]] = -0.5
-    return rows
-
-
-def _chunk_sizes(n: int) -> list[int]:
-    """Mostly the recorder's 100 ticks, with late cycles of more and short ones, as a loaded host writes them."""
-    rng = np.random.default_rng(7)
-    sizes: list[int] = []
-    while sum(sizes) < n:
-        sizes.append(int(rng.choice([100, 100, 100, 37, 263, 1])))
-    sizes[-1] -= sum(sizes) - n
-    return [s for s in sizes if s > 0]
+SPIKE_SEQ = long_runs.spike_seq(N_TICKS)
+SPIKE_N = long_runs.SPIKE_N
+DIP_SEQ = long_runs.dip_seq(N_TICKS)
 
 
 @pytest.fixture()
 def long_run(db_app_client: Any) -> tuple[Any, int, np.ndarray, list[int]]:
-    c = db_app_client
-    rows = _rows(N_TICKS)
-    sizes = _chunk_sizes(N_TICKS)
-    sessions = c.app.state.console.sessions
-    with sessions() as s:
-        sample = Sample(label="long creep", diameter_m=200e-9, length_m=40e-6)
-        s.add(sample)
-        s.flush()
-        run = Run(sample_id=sample.id, kind="creep", status="completed", controller_kind="2dof", protocol={"kind": "creep"},
-                  controller={}, rig={"kc_n_per_m": 0.5}, columns=[],
-                  sample_snapshot={"id": sample.id, "label": sample.label, "diameter_m": 200e-9, "length_m": 40e-6},
-                  period_s=PERIOD_S, expected_ticks=N_TICKS, stored_ticks=N_TICKS)
-        s.add(run)
-        s.flush()
-        seq0 = 0
-        starts = []
-        for n in sizes:
-            s.add(RunChunk(run_id=run.id, seq0=seq0, n=n, data=chunks.pack(rows[seq0:seq0 + n])))
-            starts.append(seq0)
-            seq0 += n
-        s.commit()
-        run_id = run.id
-    return c, run_id, rows, starts
+    run_id, rows, starts = long_runs.store(db_app_client.app.state.console.sessions, N_TICKS)
+    return db_app_client, run_id, rows, starts
 
 
 def _get(c: Any, run_id: int, **params: Any) -> dict[str, Any]:
