@@ -31,6 +31,7 @@ export function runView(id) {
   };
   const csvBtn = el("a", { href: `/api/runs/${id}/data?format=csv`, class: "button", id: "download-csv", text: "Download CSV" });
   const jsonBtn = el("a", { href: `/api/runs/${id}/data?format=json`, class: "button", id: "download-json", text: "Download JSON" });
+  const parquetBtn = el("a", { href: `/api/runs/${id}/data?format=parquet`, class: "button", id: "download-parquet", text: "Download Parquet" });
   const charts = [];
   const analysis = analysisPanel(id);
 
@@ -112,8 +113,13 @@ export function runView(id) {
   }
 
   function showWhole() {
+    // After uPlot's own double-click (it resets the zoom to the data it holds, which would ask for that window).
     asked++;
-    if (wholeView) setView(wholeView, null);
+    setTimeout(() => {
+      clearTimeout(timer);
+      asked++;
+      if (wholeView) setView(wholeView, null);
+    }, 0);
   }
 
   function setView(doc, range) {
@@ -164,7 +170,7 @@ export function runView(id) {
   }
 
   const root = el("div", { class: "page run-page" },
-    el("section", { class: "card" }, head, meta, el("div", { class: "actions" }, csvBtn, jsonBtn), status),
+    el("section", { class: "card" }, head, meta, el("div", { class: "actions" }, csvBtn, jsonBtn, parquetBtn), status),
     analysis.root,
     el("section", { class: "run-charts" }, ...Object.values(boxes)),
     el("section", { class: "card" }, metrics),
@@ -177,6 +183,7 @@ export function runView(id) {
     mounted() {
       csvBtn.addEventListener("click", (ev) => dl(ev, "csv"));
       jsonBtn.addEventListener("click", (ev) => dl(ev, "json"));
+      parquetBtn.addEventListener("click", (ev) => dl(ev, "parquet"));
       load().catch((e) => (status.textContent = `Cannot load run ${id}: ${e.message}`));
     },
     destroy() {
