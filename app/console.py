@@ -15,6 +15,7 @@ from hardware.sim import SimulatedRig, TwinParams
 from . import calibrations
 from .live import Hub
 from .loop import Loop, RigInfo, Ring
+from .loop.clock import ScaledClock
 from .loop.priority import raise_process_priority
 from .loop.process import LoopProcess
 from .loop.thread import LoopThread, configure_interpreter
@@ -73,9 +74,12 @@ class Console:
         self.sessions: sessionmaker[Session] | None = None
         capacity = int(settings.ring_seconds / settings.loop_period_s)
         # The loop's own process (settings.loop_process) writes the ring in memory shared with this one.
+        self.clock = ScaledClock(settings.twin_time_scale) if settings.twin_time_scale != 1.0 else None
+        """the twin's virtual clock when it runs faster than real time (FIBRIL_TWIN_TIME_SCALE), else None"""
         self._loop_process = LoopProcess(capacity, settings.loop_period_s, settings.realtime_priority,
                                          settings.console_priority, settings.loop_priority,
-                                         settings.loop_spin_ns, settings.resolved_loop_cpu()) if settings.loop_process else None
+                                         settings.loop_spin_ns, settings.resolved_loop_cpu(),
+                                         self.clock) if settings.loop_process else None
         self.ring: Ring = self._loop_process.ring if self._loop_process is not None else Ring(capacity)
         self.loop: Loop | None = None
         self.watchdog: Watchdog | None = None
@@ -128,7 +132,7 @@ class Console:
         self.interrupted_runs = self.manager.recover()
         self.queue = QueueRunner(self.sessions, self.manager, self.hub.publish, safety.retract_m_per_s)
         self.queue.recover()
-        self.watchdog = Watchdog(self.loop, st.watchdog_s)
+        self.watchdog = Watchdog(self.loop, st.watchdog_s, clock=self.clock)
         self.watchdog.start()
         self.manager.start_recorder()
         self.queue.start()
@@ -144,8 +148,12 @@ class Console:
             what = "the control loop's process did not report ready within 30 s"
         else:
             rig.open()
-            thread = LoopThread(rig, self.ring, st.loop_period_s, st.realtime_priority,
-                                fifo_priority=st.loop_priority, spin_ns=st.loop_spin_ns)
+            if self.clock is not None:
+                thread = LoopThread(rig, self.ring, st.loop_period_s, st.realtime_priority, fifo_priority=st.loop_priority,
+                                    spin_ns=st.loop_spin_ns, clock=self.clock.now_ns, sleep=self.clock.sleep)
+            else:
+                thread = LoopThread(rig, self.ring, st.loop_period_s, st.realtime_priority,
+                                    fifo_priority=st.loop_priority, spin_ns=st.loop_spin_ns)
             thread.start()
             loop = thread
             what = "the control loop did not take its first reading of the rig within 5 s"

@@ -75,6 +75,11 @@ class Settings(BaseSettings):
     viser_host: str = Field("127.0.0.1", description="address the 3D view binds")
     viser_port: int = Field(8081, ge=0, le=65535, description="port of the 3D view (0 = any free port)")
     twin_seed: int = Field(0, ge=0, description="noise seed of the simulated twin")
+    twin_time_scale: float = Field(
+        1.0, ge=1.0, le=100.0, allow_inf_nan=False,
+        description="run the twin on a virtual clock this many times faster than real time (1 = real time): the "
+                    "console's whole path (loop, ring, recorder, database, live hub) at that pace, for long test runs; "
+                    "the twin only (refused with a real rig)")
     twin_model: Literal["paper", "realistic"] = Field(
         "realistic", description="fibril of the twin: the nonlinear viscoelastic one with rupture (built from each run's "
                                  "sample diameter and length), or the paper's linear model for reproducing the paper (its "
@@ -134,6 +139,13 @@ class Settings(BaseSettings):
         lo, hi = self.admission_modulus_mpa
         if not 0 < lo <= hi <= 1e6:
             raise ValueError(f"admission_modulus_mpa ({lo:g}, {hi:g}): give 0 < low ≤ high ≤ 1e6 MPa")
+        return self
+
+    @model_validator(mode="after")
+    def _time_scale_only_with_the_twin(self) -> Settings:
+        if self.twin_time_scale != 1.0 and self.rig_backend != "sim":
+            raise ValueError(f"twin_time_scale {self.twin_time_scale:g}: only the twin (rig_backend 'sim') runs faster than "
+                             f"real time; a {self.rig_backend} rig runs in real time (unset FIBRIL_TWIN_TIME_SCALE or set it to 1)")
         return self
 
     @model_validator(mode="after")

@@ -117,6 +117,10 @@ class ChildStart:
     spin_ns: int | None
     helper_priority: int
     cpu: int | None
+    time_scale: float = 1.0
+    """> 1: the loop paces itself on a virtual clock this many times faster (`clock.ScaledClock`; the twin only)"""
+    clock_origin_ns: int = 0
+    """the virtual clock's origin on CLOCK_MONOTONIC, shared with the console's watchdog"""
 
 
 @dataclass(frozen=True)

@@ -46,6 +46,7 @@ from typing import Any
 
 from hardware import FibrilMount, Rig
 
+from .clock import ScaledClock
 from .messages import (
     ChildFailed,
     ChildReady,
@@ -127,8 +128,10 @@ class LoopProcess(StatusReadings):
     """Parent side of the loop's process: the same interface as `LoopThread` for the console."""
 
     def __init__(self, capacity: int, period_s: float, realtime_priority: bool = True, helper_priority: int = 0,
-                 loop_priority: int = 80, spin_ns: int | None = None, cpu: int | None = None) -> None:
+                 loop_priority: int = 80, spin_ns: int | None = None, cpu: int | None = None,
+                 clock: ScaledClock | None = None) -> None:
         self.capacity = capacity
+        self.clock = clock
         self.period_s = period_s
         self.realtime_priority = realtime_priority
         self.helper_priority = helper_priority
@@ -168,8 +171,10 @@ class LoopProcess(StatusReadings):
             pass_fds=(theirs.fileno(), self._fd), env=env, stdin=subprocess.DEVNULL)
         theirs.close()
         self._conn = Connection(ours.detach())
+        clock = self.clock
         self._send(ChildStart(self.capacity, rig, self.period_s, self.realtime_priority, self.loop_priority,
-                              self.spin_ns, self.helper_priority, self.cpu))
+                              self.spin_ns, self.helper_priority, self.cpu,
+                              clock.scale if clock else 1.0, clock.origin_ns if clock else 0))
         if self.cpu is not None:
             # The console's own threads keep off the loop's core (one core may be all they have:
             # no BLAS pool spinning there).
@@ -369,8 +374,13 @@ def _run_child(conn: Connection, buf: mmap.mmap, start: ChildStart) -> None:
     helper = raise_process_priority(start.helper_priority) if realtime_priority else not_asked
     memory = lock_memory() if realtime_priority else not_asked
     try:
-        loop = LoopThread(rig, ring, start.period_s, realtime_priority, status, start.loop_priority, start.spin_ns,
-                          _WakingDeque(wake_w))
+        if start.time_scale != 1.0:
+            scaled = ScaledClock(start.time_scale, start.clock_origin_ns)
+            loop = LoopThread(rig, ring, start.period_s, realtime_priority, status, start.loop_priority, start.spin_ns,
+                              _WakingDeque(wake_w), clock=scaled.now_ns, sleep=scaled.sleep)
+        else:
+            loop = LoopThread(rig, ring, start.period_s, realtime_priority, status, start.loop_priority, start.spin_ns,
+                              _WakingDeque(wake_w))
         loop.start()
         if not loop.wait_ready():
             loop.shutdown()

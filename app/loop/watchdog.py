@@ -6,6 +6,7 @@ import threading
 import time
 from typing import Protocol
 
+from .clock import ScaledClock
 from .status import RigState
 
 
@@ -30,9 +31,12 @@ class Watchdog(threading.Thread):
     and sends the fault, which the loop takes before it commands the rig again.
     """
 
-    def __init__(self, loop: Watched, deadline_s: float = 0.02, poll_s: float = 0.002) -> None:
+    def __init__(self, loop: Watched, deadline_s: float = 0.02, poll_s: float = 0.002,
+                 clock: ScaledClock | None = None) -> None:
+        """`clock`: the loop's virtual clock when it runs faster than real time (its heartbeat is in that time)."""
         super().__init__(name="fibril-watchdog", daemon=True)
         self.loop = loop
+        self.clock = clock
         self.deadline_ns = int(deadline_s * 1e9)
         self.poll_s = poll_s
         self.trips = 0
@@ -45,7 +49,8 @@ class Watchdog(threading.Thread):
             if loop.state is not RigState.RUNNING:
                 armed = True
                 continue
-            stalled_ns = time.monotonic_ns() - loop.heartbeat_ns
+            beat = loop.heartbeat_ns
+            stalled_ns = time.monotonic_ns() - (beat if self.clock is None or not beat else self.clock.host_ns(beat))
             if armed and loop.heartbeat_ns and stalled_ns > self.deadline_ns:
                 armed = False
                 self.trips += 1
