@@ -195,12 +195,15 @@ def test_register_sample_run_a_step_and_find_it(tabs: Any, api: httpx.Client) ->
     assert f"settling (band ± {float(format(kr['settling_band_uN'] * 1e3, '.3g')):g} nN)" in text
     assert "overshoot (smoothed, 11 ms avg)" in text
 
-    # The run's page redraws every stored tick and downloads them.
+    # The run's page draws the stored run and downloads every tick.
     row.locator("a").first.click()
     page.wait_for_url(re.compile(rf"#/runs/{run_id}$"))
     page.wait_for_selector(f'#run-data-status[data-n="{run["stored_ticks"]}"]')
-    assert page.get_attribute("#run-chart-force", "data-points") == str(run["stored_ticks"])
-    assert page.get_attribute("#run-chart-force-strain", "data-points") == str(run["stored_ticks"])
+    # 3000 ticks: a 2000-point view of the whole run (each bucket's min and max), every tick once zoomed in.
+    points = page.get_attribute("#run-data-status", "data-points")
+    assert points is not None and int(points) <= 2000 and page.get_attribute("#run-data-status", "data-decimated") == "true"
+    assert page.get_attribute("#run-chart-force", "data-points") == points
+    assert page.get_attribute("#run-chart-force-strain", "data-points") == points
     # The suite's servers run the paper's twin, where the paper's MEC runs in place of auto.
     assert "Step" in page.text_content("h2") and "2-DOF + MEC" in page.text_content("h2")
     metrics = page.text_content("#run-metrics")
