@@ -10,6 +10,7 @@ import numpy as np
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.loop import COL, NCOL
+from app.runs.summary import SummaryWriter
 from app.storage import chunks
 from app.storage.models import Run, RunChunk, Sample
 
@@ -53,9 +54,12 @@ def chunk_sizes(n: int) -> list[int]:
     return [s for s in sizes if s > 0]
 
 
-def store(sessions: sessionmaker[Session], n: int, label: str = "long creep") -> tuple[int, np.ndarray, list[int]]:
-    """A completed creep run of n ticks on a new sample; returns (run id, its SI rows, each chunk's seq0)."""
+def store(sessions: sessionmaker[Session], n: int, label: str = "long creep",
+          summary: bool = True) -> tuple[int, np.ndarray, list[int]]:
+    """A completed creep run of n ticks on a new sample, with its summary as the recorder builds it (unless not
+    `summary`); returns (run id, its SI rows, each chunk's seq0)."""
     data = rows(n)
+    writer = SummaryWriter()
     starts: list[int] = []
     with sessions() as s:
         sample = Sample(label=label, diameter_m=DIAMETER_M, length_m=LENGTH_M)
@@ -70,7 +74,17 @@ def store(sessions: sessionmaker[Session], n: int, label: str = "long creep") ->
         seq0 = 0
         for k in chunk_sizes(n):
             s.add(RunChunk(run_id=run.id, seq0=seq0, n=k, data=chunks.pack(data[seq0:seq0 + k])))
+            if summary:
+                writer.add(data[seq0:seq0 + k])
+                for b in writer.take():
+                    b.run_id = run.id
+                    s.add(b)
             starts.append(seq0)
             seq0 += k
+        if summary:
+            writer.finish()
+            for b in writer.take(everything=True):
+                b.run_id = run.id
+                s.add(b)
         s.commit()
         return run.id, data, starts

@@ -15,9 +15,10 @@ import pytest
 
 import long_runs
 from api_util import stored
-from app.loop import COL
+from app.loop import COL, NCOL
 from app.runs import data as run_data
 from app.storage import chunks
+from conftest import wait_status
 from long_runs import PERIOD_S
 
 N_TICKS = 240_000  # 4 minutes at 1 kHz
@@ -173,3 +174,82 @@ def test_bad_windows_are_refused_naming_the_field(long_run: Any, params: dict[st
     detail = r.json()["detail"]
     assert [e["loc"] for e in detail] == [loc] and words in detail[0]["msg"], detail
     assert stored(c) == before
+
+
+def _check_aligned_buckets(doc: dict[str, Any], rows: np.ndarray, s0: int, s1: int) -> None:
+    """Every bucket (cut at multiples of its size from seq 0, within s0 … s1) gives its min and max of every column
+    in time order: recomputed here from the stored rows, one bucket at a time."""
+    m = doc["window"]["bucket_ticks"]
+    edges = sorted({s0, s1, *range((s0 // m + 1) * m, s1, m)})
+    full = _display(rows)
+    got = {name: np.asarray(doc["data"][name], dtype=float) for name in full}
+    i = 0
+    for a, b in zip(edges[:-1], edges[1:]):
+        k = 1 if b - a == 1 else 2
+        for name, col in full.items():
+            seg = col[a:b]
+            want = [seg[0]] if k == 1 else (
+                [seg.min(), seg.max()] if np.argmin(seg) <= np.argmax(seg) else [seg.max(), seg.min()])
+            assert np.allclose(got[name][i:i + k], want, rtol=1e-12, atol=0), (name, a, b)
+        i += k
+    assert i == doc["n"], "no point but the buckets'"
+
+
+def test_a_coarse_view_reads_the_summary_and_gives_the_ticks_decimation(long_run: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    c, run_id, rows, _ = long_run
+    unpacked: list[int] = []
+    real = chunks.unpack
+
+    def counting(blob: bytes, n_columns: int) -> np.ndarray:
+        unpacked.append(n_columns)
+        return real(blob, n_columns)
+
+    monkeypatch.setattr(chunks, "unpack", counting)
+    doc = _get(c, run_id, max_points=200)
+    w = doc["window"]
+    assert w["source"] == "summary of 1024-tick blocks" and w["bucket_ticks"] % 1024 == 0 and doc["n"] <= 200
+    tick_chunks = sum(1 for n in unpacked if n == NCOL)
+    assert tick_chunks <= 40, f"{tick_chunks} chunks of ticks read for a view from the summary"
+    assert max(doc["data"]["f_uN"]) == pytest.approx(SPIKE_N * 1e6, rel=1e-12) and min(doc["data"]["strain"]) == -0.5
+    _check_aligned_buckets(doc, rows, 0, N_TICKS)
+    # and it is what decimating the ticks into the same buckets gives
+    dec = run_data.MinMax(0, N_TICKS, 200, unit=1024)
+    assert dec.bucket == w["bucket_ticks"]
+    ticks_view = np.concatenate(list(dec.blocks(iter([rows]))))
+    assert np.array_equal(ticks_view[:, COL["f_n"]] * 1e6, np.asarray(doc["data"]["f_uN"]))
+    assert np.array_equal(ticks_view[:, COL["seq"]], np.asarray(doc["data"]["seq"]))
+
+
+@pytest.mark.parametrize(("t0", "t1", "points"), [(10.5, 200.3, 50), (0.0, 239.999, 60), (3.0, 9.0, 2), (100.0, 101.5, 2)])
+def test_windows_from_the_summary_are_exact_at_their_edges(long_run: Any, t0: float, t1: float, points: int) -> None:
+    c, run_id, rows, _ = long_run
+    doc = _get(c, run_id, t0_s=t0, t1_s=t1, max_points=points)
+    s0, s1 = round(t0 / PERIOD_S), round(t1 / PERIOD_S) + 1
+    assert doc["window"]["ticks"] == s1 - s0 and doc["n"] <= points
+    assert doc["data"]["seq"][0] == s0 and doc["data"]["seq"][-1] == s1 - 1
+    _check_aligned_buckets(doc, rows, s0, s1)
+
+
+def test_the_recorder_writes_the_summary_of_the_ticks_it_stores(db_app_client: Any) -> None:
+    from app.runs import summary
+
+    c = db_app_client
+    s = c.post("/api/samples", json={"label": "summarised", "diameter_nm": 200.0, "length_um": 50.0}).json()
+    r = c.post("/api/runs", json={"sample_id": s["id"], "protocol": {
+        "kind": "step", "preload_uN": 0.1, "step_uN": 0.3, "step_at_s": 0.5, "duration_s": 2.5}})
+    assert r.status_code == 201, r.text
+    run = wait_status(c, r.json()["id"], {"completed", "aborted", "failed"})
+    sessions = c.app.state.console.sessions
+    rows = run_data.read_rows(sessions, run["id"])
+    n = rows.shape[0]
+    assert n == run["stored_ticks"] == 2500
+    assert summary.complete_levels(sessions, run["id"], n) == set(summary.LEVELS)
+    for block in (1024, 4096):
+        got = summary.read_blocks(sessions, run["id"], block, 0, -(-n // block))
+        for j in range(got.shape[0]):
+            seg = rows[j * block:(j + 1) * block]
+            np.testing.assert_array_equal(got[j, summary.MIN], seg.min(axis=0))
+            np.testing.assert_array_equal(got[j, summary.MAX], seg.max(axis=0))
+            np.testing.assert_allclose(got[j, summary.MEAN], seg.mean(axis=0), rtol=1e-12, atol=1e-300)
+            np.testing.assert_array_equal(got[j, summary.SEQ_MIN], seg[np.argmin(seg, axis=0), 0])
+            np.testing.assert_array_equal(got[j, summary.SEQ_MAX], seg[np.argmax(seg, axis=0), 0])

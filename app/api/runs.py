@@ -134,12 +134,12 @@ def run_data(
     assert console.sessions is not None
     sessions = console.sessions
     w = data.window(run.period_s, run.stored_ticks, t0_s, t1_s)
-    dec = data.MinMax(w.ticks, max_points if max_points is not None else max(2, w.ticks))
+    v = data.view(sessions, run.id, run.stored_ticks, w, max_points if max_points is not None else max(2, w.ticks))
     area = export.area_m2(run)
     meta = export.metadata(run)
     meta["window"] = {"t0_s": w.t0_s, "t1_s": w.t1_s, "ticks": w.ticks, "max_points": max_points,
-                      "decimated": dec.decimated, "bucket_ticks": dec.bucket}
-    blocks = (export.display_block(b, area) for b in dec.blocks(data.window_blocks(sessions, run.id, w)))
+                      "decimated": v.decimation.decimated, "bucket_ticks": v.decimation.bucket, "source": v.source}
+    blocks = (export.display_block(b, area) for b in data.rebatch(v.rows, export.BLOCK))
     name = f"run-{run.id}" + (f"-{w.t0_s:g}-{w.t1_s:g}s" if t0_s is not None or t1_s is not None else "")
     if format == "json":
         head = {"run_id": run.id, "status": run.status, "metadata": meta, "window": meta["window"]}

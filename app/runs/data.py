@@ -27,6 +27,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from ..loop import NCOL
 from ..storage import chunks
 from ..storage.models import RunChunk
+from . import summary
 
 CHUNKS_PER_QUERY = 256
 """chunks fetched by one query while streaming (≈ 25 600 ticks, ≈ 2 MB of rows, at the defaults)."""
@@ -128,15 +129,32 @@ def window(period_s: float, stored_ticks: int, t0_s: float | None, t1_s: float |
     return Window(t0, t1, min(s0, stored_ticks), min(max(s1, s0), stored_ticks))
 
 
-class MinMax:
-    """Streaming min/max decimation of `ticks` consecutive rows to at most `max_points` rows (see the module)."""
+def bucket_ticks(s0: int, s1: int, max_points: int, unit: int = 1) -> int:
+    """Ticks per bucket (a multiple of `unit`) so the ticks s0 … s1 − 1, cut at multiples of it, make at most
+    ⌊max_points/2⌋ buckets; 1 when they are max_points or fewer (every tick as it is)."""
+    ticks = s1 - s0
+    if ticks <= max_points:
+        return 1
+    half = max_points // 2
+    m = math.ceil(math.ceil(ticks / half) / unit) * unit
+    while (s1 - 1) // m - s0 // m + 1 > half:
+        m += unit
+    return m
 
-    def __init__(self, ticks: int, max_points: int) -> None:
+
+class MinMax:
+    """Streaming min/max decimation of the ticks s0 … s1 − 1 to at most `max_points` rows (see the module).
+
+    Buckets are cut at multiples of `bucket` ticks from seq 0 (so the first and last may be partial), the same
+    cut the run's summary blocks make.
+    """
+
+    def __init__(self, s0: int, s1: int, max_points: int, unit: int = 1) -> None:
         if max_points < 2:
             raise ValueError("max_points must be at least 2")
-        self.ticks = ticks
+        self.s0, self.s1 = s0, s1
         self.max_points = max_points
-        self.bucket = 1 if ticks <= max_points else math.ceil(ticks / (max_points // 2))
+        self.bucket = bucket_ticks(s0, s1, max_points, unit)
         """ticks per bucket (1: every tick as it is)"""
 
     @property
@@ -144,29 +162,46 @@ class MinMax:
         return self.bucket > 1
 
     def blocks(self, rows: Iterator[NDArray[np.float64]]) -> Iterator[NDArray[np.float64]]:
-        """The decimated rows of the window's ticks `rows`, in order, in blocks."""
+        """The decimated rows of the window's ticks `rows` (from s0 on, in order), in blocks."""
         if self.bucket == 1:
             yield from rows
             return
         m = self.bucket
-        per = max(1, 65536 // m) * m  # whole buckets per step, ≈ 64 k ticks at most unless a bucket is larger
-        for block in rebatch(rows, per):
-            yield self.reduce(block)
+        per = max(m, 65536)
+        pending: list[NDArray[np.float64]] = []
+        have = 0
+        pos = self.s0
+        for b in rows:
+            pending.append(b)
+            have += b.shape[0]
+            if have >= per:
+                cut = ((pos + have) // m) * m - pos  # rows up to the last bucket boundary
+                if cut > 0:
+                    joined = np.concatenate(pending)
+                    yield self.reduce(joined[:cut], pos)
+                    pending, have, pos = [joined[cut:]], have - cut, pos + cut
+        if have:
+            yield self.reduce(np.concatenate(pending), pos)
 
-    def reduce(self, block: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Two rows per bucket of `self.bucket` rows of `block` (a last partial bucket of one row gives one)."""
+    def reduce(self, block: NDArray[np.float64], seq0: int) -> NDArray[np.float64]:
+        """Two rows per bucket of the ticks `block` from seq `seq0` (a bucket of one tick gives one)."""
         m = self.bucket
         n, ncol = block.shape
-        full = n // m
         out = []
+        head = min(n, (-seq0) % m)
+        if head:
+            out.append(_bucket(block[:head]))
+        full = (n - head) // m
         if full:
-            out.append(_pairs(block[: full * m].reshape(full, m, ncol)))
-        rest = block[full * m:]
-        if rest.shape[0] == 1:
-            out.append(rest)
-        elif rest.shape[0] > 1:
-            out.append(_pairs(rest.reshape(1, rest.shape[0], ncol)))
+            out.append(_pairs(block[head:head + full * m].reshape(full, m, ncol)))
+        rest = block[head + full * m:]
+        if rest.shape[0]:
+            out.append(_bucket(rest))
         return np.concatenate(out) if out else np.empty((0, ncol))
+
+
+def _bucket(rows: NDArray[np.float64]) -> NDArray[np.float64]:
+    return rows if rows.shape[0] == 1 else _pairs(rows.reshape(1, rows.shape[0], rows.shape[1]))
 
 
 def _pairs(buckets: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -187,3 +222,45 @@ def _pairs(buckets: NDArray[np.float64]) -> NDArray[np.float64]:
 def window_blocks(sessions: sessionmaker[Session], run_id: int, w: Window) -> Iterator[NDArray[np.float64]]:
     """The stored ticks of window `w`, in chunk-sized blocks."""
     return iter_blocks(sessions, run_id, w.s0, w.s1)
+
+
+@dataclass(frozen=True)
+class View:
+    """A window's decimation and its rows: read from the ticks, or from the run's summary blocks."""
+
+    decimation: MinMax
+    source: str
+    """"ticks" or "summary" (whole blocks of `block` ticks)"""
+    rows: Iterator[NDArray[np.float64]]
+
+
+def view(sessions: sessionmaker[Session], run_id: int, stored_ticks: int, w: Window, max_points: int) -> View:
+    """The window decimated to at most `max_points` rows, from the coarsest complete summary level that fits its
+    buckets (the same rows the ticks give), else from the ticks."""
+    raw_m = bucket_ticks(w.s0, w.s1, max_points)
+    fits = [b for b in summary.complete_levels(sessions, run_id, stored_ticks) if b <= raw_m] if raw_m > 1 else []
+    if not fits:
+        dec = MinMax(w.s0, w.s1, max_points)
+        return View(dec, "ticks", dec.blocks(window_blocks(sessions, run_id, w)))
+    block = max(fits)
+    dec = MinMax(w.s0, w.s1, max_points, unit=block)
+    return View(dec, f"summary of {block}-tick blocks", _from_summary(sessions, run_id, w, dec, block))
+
+
+def _from_summary(sessions: sessionmaker[Session], run_id: int, w: Window, dec: MinMax, block: int) -> Iterator[NDArray[np.float64]]:
+    m = dec.bucket
+    first = -(-w.s0 // m)  # the first whole bucket
+    end = w.s1 // m  # past the last whole bucket
+    if first >= end:  # no whole bucket: the ticks
+        yield from dec.blocks(window_blocks(sessions, run_id, w))
+        return
+    if w.s0 < first * m:
+        yield dec.reduce(read_rows(sessions, run_id, w.s0, first * m), w.s0)
+    group = m // block
+    step = max(1, 4096 // group)  # buckets per read: ≤ 4096 blocks
+    for j in range(first, end, step):
+        k = min(step, end - j)
+        stats = summary.read_blocks(sessions, run_id, block, j * group, (j + k) * group)
+        yield summary.pairs(summary.merge_groups(stats, group))
+    if end * m < w.s1:
+        yield dec.reduce(read_rows(sessions, run_id, end * m, w.s1), end * m)

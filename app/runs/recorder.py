@@ -14,7 +14,7 @@ import gc
 import logging
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
 
 import numpy as np
@@ -30,6 +30,7 @@ from ..storage.models import Run, RunChunk, RunEvent, Sample, utcnow
 from .analysis import analyze_run
 from .data import read_rows
 from .results import run_results, timing_figures
+from .summary import SummaryWriter
 from .state import RunStatus, check_transition
 
 log = logging.getLogger(__name__)
@@ -49,6 +50,8 @@ class ActiveRun:
     period_s: float
     ring_start: int | None = None
     written: int = 0
+    summary: SummaryWriter = field(default_factory=SummaryWriter)
+    """the run's summary blocks, built from each chunk as it is stored"""
 
 
 
@@ -175,8 +178,13 @@ class Recorder(threading.Thread):
     def _store_chunk(self, active: ActiveRun, rows: NDArray[np.float64]) -> None:
         n = rows.shape[0]
         blob = chunks.pack(rows)
+        active.summary.add(rows)
+        blocks = active.summary.take()
         with self.sessions() as s:
             s.add(RunChunk(run_id=active.run_id, seq0=active.written, n=n, data=blob))
+            for b in blocks:
+                b.run_id = active.run_id
+                s.add(b)
             s.execute(update(Run).where(Run.id == active.run_id).values(stored_ticks=active.written + n))
             s.commit()
         active.written += n
@@ -203,6 +211,12 @@ class Recorder(threading.Thread):
                    data: dict[str, Any]) -> NDArray[np.float64]:
         outcome = data.pop("outcome", None)
         controller_report = data.pop("controller", None)
+        active.summary.finish()
+        with self.sessions() as s:
+            for b in active.summary.take(everything=True):
+                b.run_id = active.run_id
+                s.add(b)
+            s.commit()
         rows = read_rows(self.sessions, active.run_id)
         results = _guarded(f"run {active.run_id}: results", run_results, rows)
         rupture_seq = int(data.get("seq", rows.shape[0] - 1)) if outcome == "ruptured" else None

@@ -116,6 +116,24 @@ class RunChunk(Base):
     run: Mapped[Run] = relationship(back_populates="chunks")
 
 
+class RunSummary(Base):
+    """Per-block figures of a run's ticks at one level (`block` ticks a block): blocks `block0` … `block0 + n − 1`.
+
+    The blob (`chunks.pack`) is an (n × 5·columns) float64 array: per block and column its minimum, maximum,
+    mean, and the seq of its minimum and of its maximum (`app/runs/summary.py`).
+    """
+
+    __tablename__ = "run_summaries"
+    __table_args__ = (UniqueConstraint("run_id", "block", "block0", name="uq_run_summaries_run_id_block_block0"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
+    block: Mapped[int] = mapped_column(Integer)
+    block0: Mapped[int] = mapped_column(Integer)
+    n: Mapped[int] = mapped_column(Integer)
+    data: Mapped[bytes] = mapped_column(LargeBinary)
+
+
 class RunEvent(Base):
     """Something that happened during a run (start, end, limit hit, rupture, abort), at a tick."""
 
