@@ -253,3 +253,20 @@ def test_the_recorder_writes_the_summary_of_the_ticks_it_stores(db_app_client: A
             np.testing.assert_allclose(got[j, summary.MEAN], seg.mean(axis=0), rtol=1e-12, atol=1e-300)
             np.testing.assert_array_equal(got[j, summary.SEQ_MIN], seg[np.argmin(seg, axis=0), 0])
             np.testing.assert_array_equal(got[j, summary.SEQ_MAX], seg[np.argmax(seg, axis=0), 0])
+
+
+def test_the_client_reads_windows_decimated_views_and_parquet(long_run: Any, tmp_path: Any) -> None:
+    import pyarrow.parquet as pq
+
+    from app.client import Console
+
+    c, run_id, rows, _ = long_run
+    con = Console("http://testserver", transport=c._transport)
+    win = con.data(run_id, t0_s=100.0, t1_s=100.5)
+    np.testing.assert_array_equal(win.seq, np.arange(100_000, 100_501))
+    np.testing.assert_allclose(win.f_uN, rows[100_000:100_501, COL["f_n"]] * 1e6, rtol=1e-15)
+    view = con.data(run_id, max_points=500)
+    assert len(view) <= 500 and view.f_uN.max() == pytest.approx(SPIKE_N * 1e6, rel=1e-12)
+    assert con.data_csv(run_id, t0_s=1, t1_s=1.002).splitlines()[-1].startswith("1002,")
+    path = con.data_parquet(run_id, tmp_path / "w.parquet", t0_s=200.0, t1_s=200.009)
+    assert pq.read_table(path).column("seq").to_pylist() == list(range(200_000, 200_010))
