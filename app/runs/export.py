@@ -133,14 +133,15 @@ def csv_header(meta: dict[str, Any]) -> bytes:
     return ("\n".join(lines) + "\n" + ",".join(COLUMN_NAMES) + "\n").encode()
 
 
+_CSV_ROW = "%d," + ",".join(["%.9g"] * (len(COLUMN_NAMES) - 1)) + "\n"
+
+
 def csv_body(table: NDArray[np.float64]) -> bytes:
-    """CSV lines of display rows: seq as an integer, the rest with 9 significant digits."""
+    """CSV lines of display rows: seq as an integer, the rest with 9 significant digits (`%.9g`, as `np.savetxt`
+    writes them; one formatting call per block, not one per row)."""
     if table.shape[0] == 0:
         return b""
-    buf = io.StringIO()
-    np.savetxt(buf, table[:, 1:], delimiter=",", fmt="%.9g")
-    seqs = table[:, 0].astype(np.int64)
-    return "".join(f"{s},{line}\n" for s, line in zip(seqs, buf.getvalue().splitlines())).encode()
+    return ((_CSV_ROW * table.shape[0]) % tuple(table.ravel().tolist())).encode()
 
 
 def stream_csv(meta: dict[str, Any] | None, blocks: Iterable[NDArray[np.float64]]) -> Iterator[bytes]:
