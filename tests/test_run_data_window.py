@@ -209,7 +209,8 @@ def test_a_coarse_view_reads_the_summary_and_gives_the_ticks_decimation(long_run
     w = doc["window"]
     assert w["source"] == "summary of 1024-tick blocks" and w["bucket_ticks"] % 1024 == 0 and doc["n"] <= 200
     tick_chunks = sum(1 for n in unpacked if n == NCOL)
-    assert tick_chunks <= 40, f"{tick_chunks} chunks of ticks read for a view from the summary"
+    assert tick_chunks == 0, f"{tick_chunks} chunks of ticks read for a whole-run view from the summary"
+    assert len(unpacked) <= 5, "235 blocks of one level, stored 64 a row (the last one read again for the tail)"
     assert max(doc["data"]["f_uN"]) == pytest.approx(SPIKE_N * 1e6, rel=1e-12) and min(doc["data"]["strain"]) == -0.5
     _check_aligned_buckets(doc, rows, 0, N_TICKS)
     # and it is what decimating the ticks into the same buckets gives

@@ -71,9 +71,19 @@ def iter_blocks(sessions: sessionmaker[Session], run_id: int, s0: int = 0, s1: i
 
 
 def read_rows(sessions: sessionmaker[Session], run_id: int, s0: int = 0, s1: int | None = None) -> NDArray[np.float64]:
-    """Every stored tick `s0 ≤ seq < s1` of a run in one array (all of them by default); raises if the chunks leave a gap."""
-    parts = list(iter_blocks(sessions, run_id, s0, s1))
-    return np.concatenate(parts) if parts else np.empty((0, NCOL))
+    """Every stored tick `s0 ≤ seq < s1` of a run in one array (all of them by default); raises if the chunks leave a gap.
+
+    The array is allocated once and filled chunk by chunk (no list of parts joined at the end: half the peak).
+    """
+    if s1 is None:
+        with sessions() as s:
+            s1 = int(s.scalar(select(func.max(RunChunk.seq0 + RunChunk.n)).where(RunChunk.run_id == run_id)) or 0)
+    out = np.empty((max(0, s1 - s0), NCOL))
+    at = 0
+    for block in iter_blocks(sessions, run_id, s0, s1):
+        out[at:at + block.shape[0]] = block
+        at += block.shape[0]
+    return out[:at]
 
 
 def rebatch(blocks: Iterator[NDArray[np.float64]], rows: int) -> Iterator[NDArray[np.float64]]:
@@ -244,10 +254,11 @@ def view(sessions: sessionmaker[Session], run_id: int, stored_ticks: int, w: Win
         return View(dec, "ticks", dec.blocks(window_blocks(sessions, run_id, w)))
     block = max(fits)
     dec = MinMax(w.s0, w.s1, max_points, unit=block)
-    return View(dec, f"summary of {block}-tick blocks", _from_summary(sessions, run_id, w, dec, block))
+    return View(dec, f"summary of {block}-tick blocks", _from_summary(sessions, run_id, w, dec, block, stored_ticks))
 
 
-def _from_summary(sessions: sessionmaker[Session], run_id: int, w: Window, dec: MinMax, block: int) -> Iterator[NDArray[np.float64]]:
+def _from_summary(sessions: sessionmaker[Session], run_id: int, w: Window, dec: MinMax, block: int,
+                  stored_ticks: int) -> Iterator[NDArray[np.float64]]:
     m = dec.bucket
     first = -(-w.s0 // m)  # the first whole bucket
     end = w.s1 // m  # past the last whole bucket
@@ -262,5 +273,8 @@ def _from_summary(sessions: sessionmaker[Session], run_id: int, w: Window, dec: 
         k = min(step, end - j)
         stats = summary.read_blocks(sessions, run_id, block, j * group, (j + k) * group)
         yield summary.pairs(summary.merge_groups(stats, group))
-    if end * m < w.s1:
+    if w.s1 - end * m > 1 and w.s1 == stored_ticks:  # the run's last, partial bucket: its blocks, the last partial
+        stats = summary.read_blocks(sessions, run_id, block, end * group, -(-w.s1 // block))
+        yield summary.pairs(summary.merge(stats, np.ones(stats.shape[0]))[None])  # (its mean is not shown)
+    elif end * m < w.s1:
         yield dec.reduce(read_rows(sessions, run_id, end * m, w.s1), end * m)
