@@ -55,9 +55,10 @@ def chunk_sizes(n: int) -> list[int]:
 
 
 def store(sessions: sessionmaker[Session], n: int, label: str = "long creep",
-          summary: bool = True) -> tuple[int, np.ndarray, list[int]]:
+          summary: bool = True, finished: bool = True) -> tuple[int, np.ndarray, list[int]]:
     """A completed creep run of n ticks on a new sample, with its summary as the recorder builds it (unless not
-    `summary`); returns (run id, its SI rows, each chunk's seq0)."""
+    `summary`; a run still recording, with only the summary blocks stored so far, unless `finished`); returns (run id,
+    its SI rows, each chunk's seq0)."""
     data = rows(n)
     writer = SummaryWriter()
     starts: list[int] = []
@@ -65,7 +66,7 @@ def store(sessions: sessionmaker[Session], n: int, label: str = "long creep",
         sample = Sample(label=label, diameter_m=DIAMETER_M, length_m=LENGTH_M)
         s.add(sample)
         s.flush()
-        run = Run(sample_id=sample.id, kind="creep", status="completed", controller_kind="2dof", protocol={"kind": "creep"},
+        run = Run(sample_id=sample.id, kind="creep", status="completed" if finished else "running", controller_kind="2dof", protocol={"kind": "creep"},
                   controller={}, rig={"kc_n_per_m": 0.5}, columns=[],
                   sample_snapshot={"id": sample.id, "label": label, "diameter_m": DIAMETER_M, "length_m": LENGTH_M},
                   period_s=PERIOD_S, expected_ticks=n, stored_ticks=n)
@@ -81,7 +82,7 @@ def store(sessions: sessionmaker[Session], n: int, label: str = "long creep",
                     s.add(b)
             starts.append(seq0)
             seq0 += k
-        if summary:
+        if summary and finished:
             writer.finish()
             for b in writer.take(everything=True):
                 b.run_id = run.id

@@ -271,3 +271,24 @@ def test_the_client_reads_windows_decimated_views_and_parquet(long_run: Any, tmp
     assert con.data_csv(run_id, t0_s=1, t1_s=1.002).splitlines()[-1].startswith("1002,")
     path = con.data_parquet(run_id, tmp_path / "w.parquet", t0_s=200.0, t1_s=200.009)
     assert pq.read_table(path).column("seq").to_pylist() == list(range(200_000, 200_010))
+
+
+def test_a_recording_runs_view_reads_its_summary_so_far_and_the_ticks_after(db_app_client: Any,
+                                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    c = db_app_client
+    run_id, rows, _ = long_runs.store(c.app.state.console.sessions, N_TICKS, label="still recording", finished=False)
+    unpacked: list[int] = []
+    real = chunks.unpack
+
+    def counting(blob: bytes, n_columns: int) -> np.ndarray:
+        unpacked.append(n_columns)
+        return real(blob, n_columns)
+
+    monkeypatch.setattr(chunks, "unpack", counting)
+    doc = _get(c, run_id, max_points=200)
+    assert doc["window"]["source"] == "summary of 1024-tick blocks" and doc["n"] <= 200
+    # 192 blocks of 1024 ticks stored so far (three rows of 64): the 43 392 ticks after them are read as they are
+    tick_chunks = sum(1 for n in unpacked if n == NCOL)
+    assert 0 < tick_chunks < 1000, tick_chunks
+    _check_aligned_buckets(doc, rows, 0, N_TICKS)
+    assert max(doc["data"]["f_uN"]) == pytest.approx(SPIKE_N * 1e6, rel=1e-12) and min(doc["data"]["strain"]) == -0.5

@@ -173,6 +173,10 @@ class MinMax:
 
     def blocks(self, rows: Iterator[NDArray[np.float64]]) -> Iterator[NDArray[np.float64]]:
         """The decimated rows of the window's ticks `rows` (from s0 on, in order), in blocks."""
+        return self.blocks_from(rows, self.s0)
+
+    def blocks_from(self, rows: Iterator[NDArray[np.float64]], pos: int) -> Iterator[NDArray[np.float64]]:
+        """The decimated rows of ticks `rows` from seq `pos` on, in order, in blocks."""
         if self.bucket == 1:
             yield from rows
             return
@@ -180,7 +184,6 @@ class MinMax:
         per = max(m, 65536)
         pending: list[NDArray[np.float64]] = []
         have = 0
-        pos = self.s0
         for b in rows:
             pending.append(b)
             have += b.shape[0]
@@ -244,25 +247,32 @@ class View:
     rows: Iterator[NDArray[np.float64]]
 
 
+RAW_TAIL_TICKS = 262_144
+"""a summary level serves a running run's view if its blocks stored so far leave at most this many ticks to read."""
+
+
 def view(sessions: sessionmaker[Session], run_id: int, stored_ticks: int, w: Window, max_points: int) -> View:
-    """The window decimated to at most `max_points` rows, from the coarsest complete summary level that fits its
-    buckets (the same rows the ticks give), else from the ticks."""
+    """The window decimated to at most `max_points` rows, from the coarsest summary level that fits its buckets
+    (the same rows the ticks give: the ticks past what the level's stored blocks cover are read as they are),
+    else from the ticks."""
     raw_m = bucket_ticks(w.s0, w.s1, max_points)
-    fits = [b for b in summary.complete_levels(sessions, run_id, stored_ticks) if b <= raw_m] if raw_m > 1 else []
+    covered = summary.covered_ticks(sessions, run_id, stored_ticks) if raw_m > 1 else {}
+    fits = [b for b, upto in covered.items() if b <= raw_m and w.s1 - upto <= RAW_TAIL_TICKS]
     if not fits:
         dec = MinMax(w.s0, w.s1, max_points)
         return View(dec, "ticks", dec.blocks(window_blocks(sessions, run_id, w)))
     block = max(fits)
     dec = MinMax(w.s0, w.s1, max_points, unit=block)
-    return View(dec, f"summary of {block}-tick blocks", _from_summary(sessions, run_id, w, dec, block, stored_ticks))
+    return View(dec, f"summary of {block}-tick blocks", _from_summary(sessions, run_id, w, dec, block,
+                                                                      stored_ticks, covered[block]))
 
 
 def _from_summary(sessions: sessionmaker[Session], run_id: int, w: Window, dec: MinMax, block: int,
-                  stored_ticks: int) -> Iterator[NDArray[np.float64]]:
+                  stored_ticks: int, covered: int) -> Iterator[NDArray[np.float64]]:
     m = dec.bucket
     first = -(-w.s0 // m)  # the first whole bucket
-    end = w.s1 // m  # past the last whole bucket
-    if first >= end:  # no whole bucket: the ticks
+    end = min(w.s1, covered) // m  # past the last whole bucket the stored blocks cover
+    if first >= end:  # no such bucket: the ticks
         yield from dec.blocks(window_blocks(sessions, run_id, w))
         return
     if w.s0 < first * m:
@@ -273,8 +283,8 @@ def _from_summary(sessions: sessionmaker[Session], run_id: int, w: Window, dec: 
         k = min(step, end - j)
         stats = summary.read_blocks(sessions, run_id, block, j * group, (j + k) * group)
         yield summary.pairs(summary.merge_groups(stats, group))
-    if w.s1 - end * m > 1 and w.s1 == stored_ticks:  # the run's last, partial bucket: its blocks, the last partial
+    if w.s1 - end * m > 1 and w.s1 == stored_ticks == covered:  # the run's last, partial bucket: its blocks
         stats = summary.read_blocks(sessions, run_id, block, end * group, -(-w.s1 // block))
         yield summary.pairs(summary.merge(stats, np.ones(stats.shape[0]))[None])  # (its mean is not shown)
-    elif end * m < w.s1:
-        yield dec.reduce(read_rows(sessions, run_id, end * m, w.s1), end * m)
+    elif end * m < w.s1:  # the rest from the ticks, in buckets cut as the summary's
+        yield from dec.blocks_from(window_blocks(sessions, run_id, Window(w.t0_s, w.t1_s, end * m, w.s1)), end * m)

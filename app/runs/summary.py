@@ -140,6 +140,15 @@ class SummaryWriter:
         return out
 
 
+def covered_ticks(sessions: sessionmaker[Session], run_id: int, stored_ticks: int) -> dict[int, int]:
+    """Per level, how many of the run's first ticks its stored blocks cover (all `stored_ticks` once the run has
+    ended; while it records, its whole blocks stored so far)."""
+    with sessions() as s:
+        got = {int(b): int(n or 0) for b, n in s.execute(select(RunSummary.block, func.sum(RunSummary.n))
+                                                         .where(RunSummary.run_id == run_id).group_by(RunSummary.block))}
+    return {b: min(stored_ticks, got[b] * b) for b in LEVELS if got.get(b)}
+
+
 def complete_levels(sessions: sessionmaker[Session], run_id: int, stored_ticks: int) -> set[int]:
     """The levels whose stored blocks cover all `stored_ticks` ticks of the run."""
     with sessions() as s:
