@@ -126,6 +126,7 @@ def test_round_trip_through_pandas_gives_the_database_numbers_and_metadata(store
     assert m["calibration"]["source"] == "record" and m["calibration"]["id"] == used["id"]
     assert m["calibration"]["kc_n_per_m"] == 4.0 and m["calibration"]["kc_uncertainty_n_per_m"] == 0.2
     assert m["calibration"]["kc_method"] == "thermal tune" and m["calibration"]["calibrated_on"] == "2026-11-02"
+    assert m["force_zero"]["tare_subtracted_uN"] == 0.0
     assert m["stress"]["area_um2"] == pytest.approx(math.pi * (DIAMETER_NM / 1000) ** 2 / 4, rel=1e-12)
     assert m["protocol"] == run["protocol"] and m["controller"]["kind"] == run["controller_kind"]
     assert m["analysis_version"] == run["results"]["analysis"]["version"]

@@ -103,6 +103,9 @@ def metadata(run: Run) -> dict[str, Any]:
             "x_p0_um": _scaled(started.get("x_p0_m"), UM_PER_M), "f0_uN": _scaled(started.get("f0_n"), UN_PER_N),
             "formula": "strain = (x_p − f/K_c − x_p0 + f0/K_c) / L0, with (x_p0, f0) read just before tick 0",
         },
+        "force_zero": {"tare_subtracted_uN": 0.0,
+                       "note": "the console subtracts no tare: f_uN is the force as the calibrated sensor reads it; "
+                               "f0_uN (strain_reference) is the force read just before tick 0"},
         "stress": {"area_um2": _scaled(area, UM_PER_M ** 2),
                    "formula": "stress_MPa = f / (π d²/4)" if area else "none: the sample has no diameter"},
         "calibration": {"source": cal.get("source"), "id": cal.get("id"), "rig_name": cal.get("rig_name", rig.get("rig_name")),
