@@ -14,25 +14,25 @@ import gc
 import logging
 import threading
 import time
-import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
-from sqlalchemy import select, update
+from sqlalchemy import update
 from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
 from controller import Program
 
-from ..errors import CorruptData
-from ..loop import NCOL, AbortRun, EventKind, Loop, LoopEvent, Ring
+from ..loop import AbortRun, EventKind, Loop, LoopEvent, Ring
 from ..storage import chunks
 from ..storage.models import RigEvent, Run, RunChunk, RunEvent, Sample, utcnow
 from ..units import UM_PER_M, UN_PER_N
 from .analysis import analyze_run
+from .data import read_rows
 from .results import run_results, timing_figures
+from .summary import SummaryWriter
 from .state import RunStatus, check_transition
 
 log = logging.getLogger(__name__)
@@ -60,6 +60,8 @@ class ActiveRun:
     controller: str = ""
     """the controller's kind, as planned."""
     started_by: str = "api"
+    summary: SummaryWriter = field(default_factory=SummaryWriter)
+    """the run's summary blocks, built from each chunk as it is stored"""
 
 
 
@@ -299,8 +301,13 @@ class Recorder(threading.Thread):
     def _store_chunk(self, active: ActiveRun, rows: NDArray[np.float64]) -> None:
         n = rows.shape[0]
         blob = chunks.pack(rows)
+        active.summary.add(rows)
+        blocks = active.summary.take()
         with self.sessions() as s:
             s.add(RunChunk(run_id=active.run_id, seq0=active.written, n=n, data=blob))
+            for b in blocks:
+                b.run_id = active.run_id
+                s.add(b)
             s.execute(update(Run).where(Run.id == active.run_id).values(stored_ticks=active.written + n))
             s.commit()
         active.written += n
@@ -333,6 +340,12 @@ class Recorder(threading.Thread):
         outcome = data.pop("outcome", None)
         controller_report = data.pop("controller", None)
         clock = data.pop("clock", None)
+        active.summary.finish()
+        with self.sessions() as s:
+            for b in active.summary.take(everything=True):
+                b.run_id = active.run_id
+                s.add(b)
+            s.commit()
         rows = read_rows(self.sessions, active.run_id)
         programme = programme_rows(rows, active.approach_ticks, active.holds or [])
         results = _guarded(f"run {active.run_id}: results", run_results, programme)
@@ -444,29 +457,3 @@ def _guarded(what: str, fn: Callable[..., dict[str, Any]], *args: Any) -> dict[s
     except Exception as exc:  # noqa: BLE001 — logged with its traceback, stored as the figure's error
         log.exception("%s failed", what)
         return {"error": f"{type(exc).__name__}: {exc}"}
-
-
-def _corrupt(message: str) -> CorruptData:
-    log.error("stored data damaged: %s", message)  # one line, for whoever looks after the database
-    return CorruptData(f"{message}; the database holds damaged data for this run (restore it from a backup)")
-
-
-def read_rows(sessions: sessionmaker[Session], run_id: int) -> NDArray[np.float64]:
-    """Every stored tick of a run, in order; raises if the chunks leave a gap."""
-    with sessions() as s:
-        blobs = s.execute(select(RunChunk.seq0, RunChunk.n, RunChunk.data).where(RunChunk.run_id == run_id)
-                          .order_by(RunChunk.seq0)).all()
-    parts = []
-    expect = 0
-    for i, (seq0, n, data) in enumerate(blobs):
-        if seq0 != expect:
-            raise _corrupt(f"run {run_id}: stored ticks jump from {expect} to {seq0} (chunk {i})")
-        try:
-            part = chunks.unpack(data, NCOL)
-        except (zlib.error, ValueError, TypeError) as exc:
-            raise _corrupt(f"run {run_id}: chunk {i} (ticks {seq0}–{seq0 + n - 1}) cannot be read: {exc}") from exc
-        if part.shape[0] != n:
-            raise _corrupt(f"run {run_id}: chunk {i} (ticks from {seq0}) holds {part.shape[0]} ticks, not {n}")
-        parts.append(part)
-        expect += n
-    return np.concatenate(parts) if parts else np.empty((0, NCOL))
