@@ -171,7 +171,8 @@ def test_a_run_answers_with_its_snapshots_and_is_read_back_the_same(app_client: 
     assert run["kind"] == "step" and run["controller_kind"] == "2dof" and run["controller"]["kind"] == "2dof"
     assert {k: run["protocol"][k] for k in proto} == proto
     assert run["sample"]["length_m"] == pytest.approx(45e-6) and run["sample"]["label"] == "snap"
-    assert run["expected_ticks"] == round(proto["duration_s"] / run["period_s"])
+    approach = run["rig"]["approach"]["ticks"]  # the gentle start's ramp from the force at rest comes first
+    assert run["expected_ticks"] == round(proto["duration_s"] / run["period_s"]) + approach
     done = wait_status(app_client, run["id"], FINISHED)
     assert done["status"] == "completed"
     # The run keeps the sample as it was at the start, whatever the sample becomes later.

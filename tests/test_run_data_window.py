@@ -243,7 +243,8 @@ def test_the_recorder_writes_the_summary_of_the_ticks_it_stores(db_app_client: A
     sessions = c.app.state.console.sessions
     rows = run_data.read_rows(sessions, run["id"])
     n = rows.shape[0]
-    assert n == run["stored_ticks"] == 2500
+    approach = (run["rig"].get("approach") or {}).get("ticks", 0)  # the gentle start's ramp comes first
+    assert n == run["stored_ticks"] == 2500 + approach
     assert summary.complete_levels(sessions, run["id"], n) == set(summary.LEVELS)
     for block in (1024, 4096):
         got = summary.read_blocks(sessions, run["id"], block, 0, -(-n // block))

@@ -36,10 +36,11 @@ def _start(c: Any) -> int:
 def _every_tick_in_order(run: dict[str, Any], rows: np.ndarray) -> None:
     assert run["status"] == "completed", run.get("failure_reason")
     n = run["expected_ticks"]
-    assert n == round(VIRTUAL_S / run["period_s"])
+    approach = (run["rig"].get("approach") or {}).get("ticks", 0)  # the gentle start's ramp comes first
+    assert n == round(VIRTUAL_S / run["period_s"]) + approach
     assert run["stored_ticks"] == n == rows.shape[0]
     np.testing.assert_array_equal(rows[:, 0], np.arange(n))
-    np.testing.assert_array_equal(rows[:, 1], np.arange(n) * run["period_s"])
+    np.testing.assert_array_equal(rows[:, 1], (np.arange(n) - approach) * run["period_s"])  # the approach at t < 0
     # the twin's physics ran tick by tick: the hold force is held (its mean within 2 % of the command)
     hold = (rows[:, 1] > 2.0) & (rows[:, 1] < 9.0)
     assert np.mean(rows[hold, 3]) == pytest.approx(0.8e-6, rel=0.02)
