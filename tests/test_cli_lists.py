@@ -121,7 +121,10 @@ def test_an_aborted_run_shows_the_time_it_ran_not_the_time_planned(srv: ServerPr
                                                                     capsys: pytest.CaptureFixture[str]) -> None:
     rows = list(csv.DictReader(io.StringIO(fibril(srv, capsys, "runs", "--csv", "--status", "aborted"))))
     (row,) = rows
-    assert 0 < float(row["duration_s"]) < float(row["planned_s"]) == pytest.approx(STEP["duration_s"], abs=2e-3)
+    with srv.client() as c:
+        run = c.get(f"/api/runs/{row['id']}").json()
+    approach_s = run["rig"]["approach"]["ticks"] * run["period_s"]  # the gentle start's ramp, planned with the run
+    assert 0 < float(row["duration_s"]) < float(row["planned_s"]) == pytest.approx(STEP["duration_s"] + approach_s, abs=2e-3)
     table = fibril(srv, capsys, "runs", "--status", "aborted").splitlines()
     col = table[0].split().index("duration_s")
     assert float(table[1].split()[col]) == pytest.approx(float(row["duration_s"]), rel=1e-3)

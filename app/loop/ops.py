@@ -165,15 +165,16 @@ class TareOp(RigOp):
             self.result = {"mean_n": mean, "std_n": std, "drift_n": drift, "n_ticks": n,
                            "previous_offset_n": self.offset, "max_std_n": c.max_std_n, "max_drift_n": c.max_drift_n,
                            "max_offset_n": c.max_offset_n}
-            if std > c.max_std_n:
+            # A loaded fibril first: it also creeps (drifts), and "unload first" is what the operator needs to hear.
+            if abs(mean) > c.max_offset_n:
+                self._end("refused", f"the force reads {mean * 1e6:.4f} µN, more than {c.max_offset_n * 1e6:.4f} µN "
+                          "from zero: the fibril looks loaded; unload (or find slack) before taring")
+            elif std > c.max_std_n:
                 self._end("refused", f"not at rest: the force's standard deviation over {n} ticks is "
                           f"{std * 1e6:.4f} µN, above {c.max_std_n * 1e6:.4f} µN")
             elif abs(drift) > c.max_drift_n:
                 self._end("refused", f"not at rest: the force drifted {drift * 1e6:.4f} µN between the halves of "
                           f"{n} ticks, more than {c.max_drift_n * 1e6:.4f} µN")
-            elif abs(mean) > c.max_offset_n:
-                self._end("refused", f"the force reads {mean * 1e6:.4f} µN, more than {c.max_offset_n * 1e6:.4f} µN "
-                          "from zero: the fibril looks loaded; unload (or find slack) before taring")
             else:
                 self.result["offset_n"] = self.offset + mean
                 self._end("done")
