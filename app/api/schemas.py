@@ -461,7 +461,8 @@ class ReturnCreate(BaseModel):
 class TareCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    n_ticks: int | None = Field(None, ge=20, le=60_000, description="readings to average (default 500)")
+    n_ticks: int | None = Field(None, ge=20, le=5_000, description="readings to average (default 500; at most 5000, since "
+                                "the answer waits for them: 5 s at 1 kHz)")
 
 
 class FindSlackCreate(BaseModel):
