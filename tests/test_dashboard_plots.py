@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 import pytest
 
 from conftest import ServerProcess, start_server, wait_status
@@ -86,7 +87,11 @@ def test_a_dma_runs_force_strain_chart_draws_loops_and_exports(tab: Tab, dma_run
     given = page.evaluate(f"(() => {{ const u = document.querySelector('{box}').chart.u; return [u.data[1][0], u.data[1][1]]; }})()")
     drawn = page.evaluate(f"(() => document.querySelector('{box}').chart.u.drawnPaths[1])()")
     strain, force = given
-    assert len(strain) == len(force) == dma_run["stored_ticks"]
+    # The page draws the run's whole-run view (2000 points, each bucket's extremes kept): the same the API gives.
+    view = httpx.get(f"{tab.base}/api/runs/{dma_run['id']}/data",
+                     params={"format": "json", "max_points": 2000}, timeout=30).json()["data"]
+    assert len(strain) == len(force) == len(view["strain_pct"]) <= dma_run["stored_ticks"]
+    np.testing.assert_allclose(strain, view["strain_pct"], rtol=1e-12, atol=1e-12)
     # The strain amplitude of the sweep (the analysis's), as the chart's unit (%): a swing is half of it back.
     amplitude_pct = min(p["strain_amplitude"] for p in dma_run["results"]["analysis"]["points"]) * 100
     assert swings(strain, amplitude_pct) >= SWINGS_AT_LEAST, "the data the chart is given go back and forth"
