@@ -78,13 +78,13 @@ export function logXChart(el, { title, xLabel, xUnit, yLabel, y2Label, series })
   return wrap(el, opts, series.length + 1);
 }
 
-/** Force–elongation loops (mode 2): measured ticks in data order and the fitted loop. */
-export function loopChart(el, { title, xLabel, yLabel, series }) {
-  const opts = {
+/** Options of an x–y chart (uPlot mode 2) whose series are each their own [x, y], drawn as given. */
+function xyOptions({ title, xLabel, yLabel, width, height, series }) {
+  return {
     title,
     mode: 2,
-    width: 300,
-    height: 220,
+    width,
+    height,
     scales: { x: { time: false, auto: true }, y: { auto: true } },
     axes: [
       { label: xLabel, size: 36, labelSize: 16, values: fmtTick() },
@@ -92,10 +92,18 @@ export function loopChart(el, { title, xLabel, yLabel, series }) {
     ],
     cursor: { drag: { x: false, y: false }, points: { show: false } },
     legend: { show: true, live: false },
-    series: [{}, ...series.map((s) => ({
-      label: s.label, stroke: s.color, width: s.width || 1.25, dash: s.dash, paths: inOrder, points: { show: false },
-    }))],
+    series: [{}, ...series],
   };
+}
+
+/** A series drawn as a line through its points in data order (loops stay loops). */
+function inOrderLine(s) {
+  return { label: s.label, stroke: s.color, width: s.width || 1.25, dash: s.dash, paths: inOrder, points: { show: false } };
+}
+
+/** Force–elongation loops (mode 2): measured ticks in data order and the fitted loop. */
+export function loopChart(el, { title, xLabel, yLabel, series }) {
+  const opts = xyOptions({ title, xLabel, yLabel, width: 300, height: 220, series: series.map(inOrderLine) });
   return wrap(el, opts, 0, true);
 }
 
@@ -136,21 +144,8 @@ function circles(r) {
  * [x, y]. The chart's data-points counts the first series' points (the measured curve).
  */
 export function stressStrainChart(el, { title, xLabel, yLabel, series }) {
-  const opts = {
-    title,
-    mode: 2,
-    width: 400,
-    height: 260,
-    scales: { x: { time: false, auto: true }, y: { auto: true } },
-    axes: [
-      { label: xLabel, size: 36, labelSize: 16, values: fmtTick() },
-      { label: yLabel, size: 64, labelSize: 16, values: fmtTick() },
-    ],
-    cursor: { drag: { x: false, y: false }, points: { show: false } },
-    legend: { show: true, live: false },
-    series: [{}, ...series.map((s) => (s.marker
-      ? { label: s.label, stroke: s.color, fill: s.fill || s.color, width: 2, pathKind: "markers", paths: circles((s.radius || 6) * (window.devicePixelRatio || 1)), points: { show: false } }
-      : { label: s.label, stroke: s.color, width: s.width || 1.25, dash: s.dash, paths: inOrder, points: { show: false } }))],
-  };
+  const opts = xyOptions({ title, xLabel, yLabel, width: 400, height: 260, series: series.map((s) => (s.marker
+    ? { label: s.label, stroke: s.color, fill: s.fill || s.color, width: 2, pathKind: "markers", paths: circles((s.radius || 6) * (window.devicePixelRatio || 1)), points: { show: false } }
+    : inOrderLine(s))) });
   return wrap(el, opts, 0, true);
 }
