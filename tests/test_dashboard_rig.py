@@ -10,11 +10,11 @@ from typing import Any
 import httpx
 import pytest
 
-from conftest import ROOT, ServerProcess, free_port, start_server
+from conftest import ServerProcess, free_port, start_server
+from test_dashboard import ARTIFACTS
 
 pytestmark = pytest.mark.browser
 
-ARTIFACTS = ROOT / "artifacts"
 SERVER_ENV = {"FIBRIL_WATCHDOG_S": "5", "FIBRIL_TWIN_MODEL": "realistic"}
 
 
