@@ -155,10 +155,10 @@ def check(rig: Rig, ticks: int, period_s: float | None) -> dict[str, Any]:
                 report["link"] = stats.model_dump() if stats is not None else None
             report["describe"] = rig.describe()
             budget = getattr(getattr(rig, "settings", None), "link_budget", None)
-            link = report.get("link")
-            if budget and link and not getattr(rig, "paced_by_hardware", False):
+            stats = rig.link_check if isinstance(rig, LinkChecking) else None
+            if budget and stats is not None and not getattr(rig, "paced_by_hardware", False):
                 # a link the host paces: the shortest period its p99 tick fits in (a DAQ's clock sets its own)
-                report["fastest_period_s"] = link["p99_s"] / budget
+                report["fastest_period_s"] = stats.fastest_period_s(budget)
         finally:
             rig.stop()
             rig.close()
