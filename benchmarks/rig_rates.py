@@ -130,7 +130,7 @@ def supervisor_round(rounds: int) -> tuple[float, float, float]:
     try:
         assert proc.stdout is not None
         port = int(proc.stdout.readline())
-        from hardware.gcs._connect import connect
+        from hardware.gcs._connect import connect, disconnect
 
         dev = connect(GcsSettings(host="127.0.0.1", port=port))
         g = dev.gcsdevice
@@ -142,7 +142,7 @@ def supervisor_round(rounds: int) -> tuple[float, float, float]:
             g.qOVF("1")
             g.qPOS("1")
             times.append(time.perf_counter() - t0)
-        dev.__exit__(None, None, None)
+        disconnect(dev)
     finally:
         proc.terminate()
         proc.wait(timeout=10)

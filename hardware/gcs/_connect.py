@@ -108,3 +108,11 @@ def connect(settings: GcsSettings) -> Any:
     dev = GCSDevice(gateway=PIUSB())
     dev.ConnectUSB(s.usb_serial_number, pid=s.usb_product_id)
     return dev
+
+
+def disconnect(dev: Any) -> None:
+    """Release a GCSDevice (unregister pipython's callback, close the interface); a dead link never stops it."""
+    try:
+        dev.__exit__(None, None, None)
+    except Exception:  # noqa: BLE001 - a dead link must not stop the release
+        pass

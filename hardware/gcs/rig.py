@@ -36,7 +36,7 @@ from typing import Any
 from ..calibration import Calibration
 from ..link_timing import LinkStats, LinkTimer, require_fast_link
 from ..rig import RigError, RigLimits
-from ._connect import connect, interface
+from ._connect import connect, disconnect, interface
 from .models import ANALOG_TARGET_PARAM, MODELS, ControllerModel, Identity, identify, looks_like_identity
 from .settings import GcsSettings
 
@@ -572,12 +572,8 @@ class GcsRig:
 
     def _drop(self) -> None:
         dev, self._dev, self._g = self._dev, None, None
-        if dev is None:
-            return
-        try:
-            dev.__exit__(None, None, None)  # unregisters pipython's callback, closes the interface
-        except Exception:  # noqa: BLE001 - a dead link must not stop the release
-            pass
+        if dev is not None:
+            disconnect(dev)
 
     def describe(self) -> dict[str, Any]:
         """Backend, controller (model, serial number, firmware), checked channels, link, limits and calibration."""

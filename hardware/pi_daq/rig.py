@@ -24,7 +24,7 @@ from ..calibration import Calibration
 from ..daq import DaqRig, DaqSettings
 from ..daq.io import DaqIO
 from ..gcs import GcsSettings
-from ..gcs._connect import connect
+from ..gcs._connect import connect, disconnect
 from ..gcs.models import ANALOG_TARGET_PARAM, MODELS, SEE_MANUAL, ControllerModel, identify
 from ..rig import RigError
 
@@ -140,10 +140,7 @@ class PiDaqRig(DaqRig):
     def _close_controller(self) -> None:
         dev, self._dev, self._g = self._dev, None, None
         if dev is not None:
-            try:
-                dev.__exit__(None, None, None)  # unregisters pipython's callback, closes the interface
-            except Exception:  # noqa: BLE001 - a dead link must not stop the release
-                pass
+            disconnect(dev)
 
     def _supervise(self) -> None:
         ps = self.servo_settings
