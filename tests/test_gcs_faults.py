@@ -222,7 +222,8 @@ def test_persisting_controller_error_keeps_rearm_refused_until_it_clears(rig: Gc
 
 def test_controller_that_restarts_is_reconnected_by_rearm(rig: GcsRig, sim: GcsSimulator) -> None:
     sim.drop_clients()  # power cycle: the connection closes, the controller listens again
-    with pytest.raises(RigError, match=r"while reading: Connection\w*Error"):  # closed or reset
+    # closed or reset: found by the read (ConnectionError) or by the tick's one write of its queries (BrokenPipeError)
+    with pytest.raises(RigError, match=r"while reading: (Connection\w*|BrokenPipe)Error"):
         rig.read()
     sim.position_um = 25.0
     rig.rearm()
